@@ -1,0 +1,303 @@
+"""The batched meta-environment base class and the family contract.
+
+`MetaEnv` is a TorchRL `EnvBase` with batch size ``[B]`` in which every row is its own task
+(its own factor values). Subclasses give the physics as pure tensor functions; the base class
+does the bookkeeping (specs, validation, partial resets, horizon, seeding) once for all families.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any, ClassVar, Protocol
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, OneHot, TensorSpec, Unbounded
+from torchrl.envs import EnvBase
+
+from metadreamer_rl import keys
+from metadreamer_rl.tasks import TaskFamily, TaskSet
+
+__all__ = ["MetaEnv", "PhysicsPrior"]
+
+# Actions may overshoot their bounds by float rounding (e.g. a tanh squashed to exactly 1.0);
+# anything beyond this is a caller bug and is rejected.
+_ACTION_BOUND_TOLERANCE = 1e-5
+
+
+class PhysicsPrior(Protocol):
+    """The known part of a family's transition, for physics-informed decoders.
+
+    ``num_params`` task-dependent physical quantities (for CartPole: gravity and force magnitude)
+    are supplied by the caller, usually a network of the latent context; everything else is the
+    family's known law. ``__call__(state [.., S], action [.., A], params [.., P]) -> next_state``.
+    """
+
+    num_params: int
+
+    def __call__(
+        self, state: torch.Tensor, action: torch.Tensor, params: torch.Tensor
+    ) -> torch.Tensor:
+        """Next state from state, action and the task-dependent parameters."""
+        ...
+
+
+class MetaEnv(EnvBase, abc.ABC):
+    """A batch of tasks of one family, stepped together in one tensor.
+
+    Every output tensordict carries ``"observation"``, ``"step_count"``, ``"factors"`` (ground
+    truth ``[B, K]``) and ``"task_id"`` (``[B]``). The last two are for metrics and bookkeeping:
+    feed only ``"observation"`` to policies and encoders.
+
+    Args:
+        tasks: a `TaskSet` (one row per task; its ``allow_extrapolation`` is honoured) or a
+            factor tensor ``[B, K]``, validated against the family's ranges.
+        task_ids: ids for a raw factor tensor (ignored for a `TaskSet`); default ``0..B-1``.
+        allow_extrapolation: accept raw factors outside the meta-training ranges.
+        device: where the state lives.
+        seed: seed of the initial-state generator.
+    """
+
+    family: ClassVar[TaskFamily]
+    state_dim: ClassVar[int]
+    horizon: ClassVar[int]
+
+    def __init__(
+        self,
+        tasks: TaskSet | torch.Tensor,
+        *,
+        task_ids: torch.Tensor | None = None,
+        allow_extrapolation: bool = False,
+        device: torch.device | str | None = None,
+        seed: int | None = None,
+    ) -> None:
+        factors, ids, allow = self._unpack_tasks(tasks, task_ids, allow_extrapolation)
+        super().__init__(device=device or "cpu", batch_size=torch.Size([len(factors)]))
+        self.allow_extrapolation = allow
+        self._factors = factors.to(self.device)
+        self._task_ids = ids.to(self.device)
+        self._state = torch.zeros(*self.batch_size, self.state_dim, device=self.device)
+        self._step_count = torch.zeros(*self.batch_size, 1, dtype=torch.int64, device=self.device)
+        self._generator = torch.Generator(device=self.device)
+        self._make_specs()
+        self.set_seed(torch.seed() % 2**31 if seed is None else seed)
+
+    # ---- the family-specific part -------------------------------------------------------------
+    @abc.abstractmethod
+    def _observation_spec(self) -> TensorSpec:
+        """Spec of ``"observation"`` for the whole batch."""
+
+    @abc.abstractmethod
+    def _action_spec(self) -> TensorSpec:
+        """Spec of ``"action"`` for the whole batch."""
+
+    @abc.abstractmethod
+    def _initial_state(self, num: int) -> torch.Tensor:
+        """``num`` start states ``[num, S]``, drawn with ``self._generator``."""
+
+    @abc.abstractmethod
+    def _transition(
+        self, state: torch.Tensor, action: torch.Tensor, factors: torch.Tensor
+    ) -> torch.Tensor:
+        """Next state ``[B, S]`` for a validated action."""
+
+    @abc.abstractmethod
+    def _reward(
+        self,
+        state: torch.Tensor,
+        action: torch.Tensor,
+        next_state: torch.Tensor,
+        factors: torch.Tensor,
+    ) -> torch.Tensor:
+        """Reward ``[B, 1]`` of the transition."""
+
+    @classmethod
+    @abc.abstractmethod
+    def is_terminal(cls, observation: torch.Tensor) -> torch.Tensor:
+        """The family's termination rule on observations ``[..., S]``: bool ``[..., 1]``.
+
+        Also used to end imagined rollouts, so it reads observations only.
+        """
+
+    @classmethod
+    @abc.abstractmethod
+    def speculate_factors(cls, transitions: TensorDictBase) -> torch.Tensor:
+        """Factor values ``[..., K]`` inferred from transitions ``[..., T]`` of each task (SFI)."""
+
+    @classmethod
+    def physics_prior(cls) -> PhysicsPrior | None:
+        """The known part of the transition, or None where the family gives none."""
+        return None
+
+    def _observe(self, state: torch.Tensor) -> torch.Tensor:
+        """Observation of a state; the families here are fully observed."""
+        return state
+
+    # ---- tasks --------------------------------------------------------------------------------
+    @property
+    def factors(self) -> torch.Tensor:
+        """Ground-truth factors of the current tasks, ``[B, K]``."""
+        return self._factors
+
+    @property
+    def task_ids(self) -> torch.Tensor:
+        """Ids of the current tasks, ``[B]``."""
+        return self._task_ids
+
+    def set_tasks(
+        self,
+        tasks: TaskSet | torch.Tensor,
+        *,
+        task_ids: torch.Tensor | None = None,
+        allow_extrapolation: bool = False,
+    ) -> None:
+        """Replaces the tasks (same batch size); call `reset` afterwards to start episodes."""
+        factors, ids, allow = self._unpack_tasks(tasks, task_ids, allow_extrapolation)
+        if len(factors) != self.batch_size[0]:
+            raise ValueError(
+                f"{self.family.name}: got {len(factors)} tasks for an env of batch size "
+                f"{self.batch_size[0]}; build a new env to change the batch size"
+            )
+        self.allow_extrapolation = allow
+        self._factors = factors.to(self.device)
+        self._task_ids = ids.to(self.device)
+
+    def _unpack_tasks(
+        self, tasks: Any, task_ids: torch.Tensor | None, allow_extrapolation: bool
+    ) -> tuple[torch.Tensor, torch.Tensor, bool]:
+        if isinstance(tasks, TaskSet):
+            if tasks.family.name != self.family.name:
+                raise ValueError(
+                    f"{type(self).__name__} needs {self.family.name!r} tasks, "
+                    f"got {tasks.family.name!r} tasks"
+                )
+            return tasks.factors, tasks.task_ids, tasks.allow_extrapolation
+        factors = self.family.validate(tasks, allow_extrapolation=allow_extrapolation)
+        if task_ids is None:
+            task_ids = torch.arange(len(factors))
+        task_ids = torch.as_tensor(task_ids, dtype=torch.int64)
+        if task_ids.shape != (len(factors),):
+            raise ValueError(
+                f"task_ids must have shape [{len(factors)}], got {tuple(task_ids.shape)}"
+            )
+        return factors, task_ids, allow_extrapolation
+
+    # ---- TorchRL plumbing ---------------------------------------------------------------------
+    def _make_specs(self) -> None:
+        B = self.batch_size
+        K = self.family.num_factors
+        self.observation_spec = Composite(
+            {
+                keys.OBSERVATION: self._observation_spec(),
+                keys.STEP_COUNT: Bounded(
+                    0, self.horizon, shape=(*B, 1), dtype=torch.int64, device=self.device
+                ),
+                keys.FACTORS: Unbounded(shape=(*B, K), device=self.device),
+                keys.TASK_ID: Unbounded(shape=B, dtype=torch.int64, device=self.device),
+            },
+            shape=B,
+            device=self.device,
+        )
+        self.action_spec = self._action_spec()
+        self.reward_spec = Unbounded(shape=(*B, 1), device=self.device)
+        flag = Categorical(2, shape=(*B, 1), dtype=torch.bool, device=self.device)
+        self.done_spec = Composite(
+            {keys.DONE: flag, keys.TERMINATED: flag.clone(), keys.TRUNCATED: flag.clone()},
+            shape=B,
+            device=self.device,
+        )
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._generator.manual_seed(int(seed) if seed is not None else torch.seed() % 2**31)
+
+    def _outputs(self, **extra: torch.Tensor) -> TensorDict:
+        return TensorDict(
+            {
+                keys.OBSERVATION: self._observe(self._state),
+                keys.STEP_COUNT: self._step_count.clone(),
+                keys.FACTORS: self._factors,
+                keys.TASK_ID: self._task_ids,
+                **extra,
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDict:
+        mask = None if tensordict is None else tensordict.get(keys.RESET, None)
+        fresh = self._initial_state(self.batch_size[0])
+        if mask is None:
+            self._state = fresh
+            self._step_count.zero_()
+        else:
+            mask = mask.reshape(self.batch_size[0], 1)
+            self._state = torch.where(mask, fresh, self._state)
+            self._step_count.masked_fill_(mask, 0)
+        done = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)
+        return self._outputs(
+            **{keys.DONE: done, keys.TERMINATED: done.clone(), keys.TRUNCATED: done.clone()}
+        )
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDict:
+        action = self._checked_action(tensordict)
+        next_state = self._transition(self._state, action, self._factors)
+        reward = self._reward(self._state, action, next_state, self._factors)
+        self._state = next_state
+        self._step_count += 1
+        terminated = self.is_terminal(self._observe(next_state))
+        truncated = self._step_count >= self.horizon
+        return self._outputs(
+            **{
+                keys.REWARD: reward,
+                keys.DONE: terminated | truncated,
+                keys.TERMINATED: terminated,
+                keys.TRUNCATED: truncated,
+            }
+        )
+
+    def _checked_action(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The action of the input, checked against the action spec (and clamped to it)."""
+        action = tensordict.get(keys.ACTION, None)
+        if action is None:
+            raise KeyError(
+                f"{type(self).__name__}.step needs {keys.ACTION!r} in the input tensordict, "
+                f"found keys {list(tensordict.keys())}"
+            )
+        spec = self.action_spec
+        if action.shape != spec.shape:
+            raise ValueError(
+                f"{type(self).__name__}: action must have shape {tuple(spec.shape)} "
+                f"(batch {tuple(self.batch_size)}), got {tuple(action.shape)}"
+            )
+        if isinstance(spec, OneHot):
+            valid = ((action == 0) | (action == 1)).all(-1) & (action.sum(-1) == 1)
+            if not bool(valid.all()):
+                row = int((~valid).nonzero()[0])
+                raise ValueError(
+                    f"{type(self).__name__}: action row {row} is not one-hot: "
+                    f"{action[row].tolist()}"
+                )
+            return action
+        if isinstance(spec, Categorical):
+            bad = (action < 0) | (action >= spec.space.n)
+            if bool(bad.any()):
+                raise ValueError(
+                    f"{type(self).__name__}: actions must be integers in [0, {spec.space.n}), "
+                    f"got {action[bad][0].item()}"
+                )
+            return action
+        action = action.to(spec.dtype)
+        if not bool(torch.isfinite(action).all()):
+            raise ValueError(f"{type(self).__name__}: action contains non-finite values")
+        low, high = spec.space.low, spec.space.high
+        if bool(
+            (
+                (action < low - _ACTION_BOUND_TOLERANCE) | (action > high + _ACTION_BOUND_TOLERANCE)
+            ).any()
+        ):
+            raise ValueError(
+                f"{type(self).__name__}: actions must lie in [{low.min().item()}, "
+                f"{high.max().item()}], got values in [{action.min().item():.4g}, "
+                f"{action.max().item():.4g}]"
+            )
+        return action.clamp(low, high)

@@ -1,0 +1,31 @@
+"""The tensordict keys the library reads and writes, defined once.
+
+Every module imports its key names from here, so a key string is written in exactly one place.
+"""
+
+from __future__ import annotations
+
+# Standard TorchRL keys (spelled as TorchRL spells them).
+OBSERVATION = "observation"
+ACTION = "action"
+REWARD = "reward"
+DONE = "done"
+TERMINATED = "terminated"
+TRUNCATED = "truncated"
+NEXT = "next"
+RESET = "_reset"
+
+# Bookkeeping carried by every meta-environment tensordict. These never reach the policy or the
+# encoder: they exist for metrics (ground truth) and for per-task replay sampling.
+FACTORS = "factors"
+TASK_ID = "task_id"
+STEP_COUNT = "step_count"
+
+# Latent task context produced by the context encoders.
+LATENT = "latent"
+LATENT_LOC = (LATENT, "loc")
+LATENT_SCALE = (LATENT, "scale")
+LATENT_SAMPLE = (LATENT, "sample")
+
+# Which data source produced a transition: real (R), imagined-real (IR) or imaginary (I).
+SOURCE = "source"
