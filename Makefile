@@ -1,0 +1,28 @@
+# The two commands of the README. Each creates .venv and installs what it needs on first use.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test benchmarks lint
+
+# torch goes in first, on its own: pinned to the CPU build that lies on these machines' disk,
+# so that pip does not pull a multi-GB CUDA build while resolving the project.
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet torch==2.13.0
+	$(PY) -m pip install --quiet -e ".[test]"
+	touch $(STAMP)
+
+demo: $(STAMP)
+	MPLBACKEND=Agg $(PY) -m metadreamer_rl.demo
+
+test: $(STAMP)
+	$(PY) -m ruff check src tests benchmarks recipes
+	$(PY) -m ruff format --check src tests benchmarks recipes
+	MPLBACKEND=Agg $(PY) -m pytest -q
+
+benchmarks: $(STAMP)
+	$(PY) -m pytest benchmarks/test_env_throughput.py --benchmark-json docs/benchmarks/env_throughput.json
+	$(PY) benchmarks/report.py docs/benchmarks/env_throughput.json
