@@ -11,17 +11,27 @@ import matplotlib
 
 matplotlib.use("Agg")  # figures are written to files; no screen on these machines
 
-import matplotlib.pyplot as plt  # noqa: E402
-import torch  # noqa: E402
+import matplotlib.pyplot as plt
+import torch
 
-from metadreamer_rl.tasks import TaskSplits  # noqa: E402
+from metadreamer_rl.tasks import TaskSplits
 
 __all__ = ["plot_navigation_layout", "save_figure"]
 
 _SPLIT_STYLE = {
-    "train": dict(marker="*", s=180, color="tab:red", label="meta-train goals"),
-    "interpolation": dict(marker="o", s=40, color="tab:green", label="interpolation-test goals"),
-    "extrapolation": dict(marker="x", s=40, color="tab:purple", label="extrapolation-test goals"),
+    "train": {"marker": "*", "s": 180, "color": "tab:red", "label": "meta-train goals"},
+    "interpolation": {
+        "marker": "o",
+        "s": 40,
+        "color": "tab:green",
+        "label": "interpolation-test goals",
+    },
+    "extrapolation": {
+        "marker": "x",
+        "s": 40,
+        "color": "tab:purple",
+        "label": "extrapolation-test goals",
+    },
 }
 
 
