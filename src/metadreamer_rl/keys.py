@@ -29,3 +29,8 @@ LATENT_SAMPLE = (LATENT, "sample")
 
 # Which data source produced a transition: real (R), imagined-real (IR) or imaginary (I).
 SOURCE = "source"
+
+# Decoder outputs: the predicted next observation and reward of a transition.
+PREDICTION = "prediction"
+PREDICTED_NEXT_OBSERVATION = (PREDICTION, "next_observation")
+PREDICTED_REWARD = (PREDICTION, "reward")

@@ -31,9 +31,12 @@ class PhysicsPrior(Protocol):
     ``num_params`` task-dependent physical quantities (for CartPole: gravity and force magnitude)
     are supplied by the caller, usually a network of the latent context; everything else is the
     family's known law. ``__call__(state [.., S], action [.., A], params [.., P]) -> next_state``.
+    ``param_scale`` gives each parameter's typical magnitude (all are positive quantities), so a
+    decoder can output them as ``param_scale * softplus(.)``.
     """
 
     num_params: int
+    param_scale: tuple[float, ...]
 
     def __call__(
         self, state: torch.Tensor, action: torch.Tensor, params: torch.Tensor
@@ -60,6 +63,7 @@ class MetaEnv(EnvBase, abc.ABC):
 
     family: ClassVar[TaskFamily]
     state_dim: ClassVar[int]
+    action_dim: ClassVar[int]
     horizon: ClassVar[int]
 
     def __init__(
@@ -80,7 +84,7 @@ class MetaEnv(EnvBase, abc.ABC):
         self._step_count = torch.zeros(*self.batch_size, 1, dtype=torch.int64, device=self.device)
         self._generator = torch.Generator(device=self.device)
         self._make_specs()
-        self.set_seed(torch.seed() % 2**31 if seed is None else seed)
+        self.set_seed(seed)
 
     # ---- the family-specific part -------------------------------------------------------------
     @abc.abstractmethod
@@ -208,7 +212,9 @@ class MetaEnv(EnvBase, abc.ABC):
         )
 
     def _set_seed(self, seed: int | None) -> None:
-        self._generator.manual_seed(int(seed) if seed is not None else torch.seed() % 2**31)
+        if seed is None:  # drawn from torch's global RNG, so torch.manual_seed governs it
+            seed = int(torch.randint(2**31, ()))
+        self._generator.manual_seed(int(seed))
 
     def _outputs(self, **extra: torch.Tensor) -> TensorDict:
         return TensorDict(
@@ -279,7 +285,8 @@ class MetaEnv(EnvBase, abc.ABC):
                 )
             return action
         if isinstance(spec, Categorical):
-            bad = (action < 0) | (action >= spec.space.n)
+            # action != floor(action) also catches fractional and NaN indices of float actions.
+            bad = (action < 0) | (action >= spec.space.n) | (action != action.floor())
             if bool(bad.any()):
                 raise ValueError(
                     f"{type(self).__name__}: actions must be integers in [0, {spec.space.n}), "

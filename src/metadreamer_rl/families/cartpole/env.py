@@ -41,6 +41,7 @@ class CartPoleEnv(MetaEnv):
 
     family = CARTPOLE
     state_dim = 4
+    action_dim = 2  # one-hot width
     horizon = int(CARTPOLE.constants["horizon"])
 
     def __init__(self, tasks, *, categorical_action_encoding: bool = False, **kwargs) -> None:

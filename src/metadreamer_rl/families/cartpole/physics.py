@@ -87,6 +87,8 @@ class CartPolePhysics:
     """
 
     num_params = 2
+    # Typical magnitudes (Earth gravity, gymnasium's push): decoders output params in these units.
+    param_scale = (9.8, 10.0)
 
     def __call__(
         self, state: torch.Tensor, action: torch.Tensor, params: torch.Tensor

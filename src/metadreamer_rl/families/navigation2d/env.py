@@ -35,6 +35,7 @@ class Navigation2DEnv(MetaEnv):
 
     family = NAVIGATION2D
     state_dim = 2
+    action_dim = 2
     horizon = int(NAVIGATION2D.constants["horizon"])
 
     def __init__(self, tasks, *, init_noise: float = 0.0, **kwargs) -> None:

@@ -32,6 +32,7 @@ class Navigation2DPhysics:
     """
 
     num_params = 0
+    param_scale = ()
 
     def __call__(
         self, state: torch.Tensor, action: torch.Tensor, params: torch.Tensor | None = None
