@@ -16,7 +16,12 @@ import torch
 
 from metadreamer_rl.tasks import TaskSplits
 
-__all__ = ["plot_navigation_layout", "save_figure"]
+__all__ = [
+    "plot_latents_vs_factors",
+    "plot_navigation_layout",
+    "plot_navigation_reward_sweeps",
+    "save_figure",
+]
 
 _SPLIT_STYLE = {
     "train": {"marker": "*", "s": 180, "color": "tab:red", "label": "meta-train goals"},
@@ -71,6 +76,89 @@ def plot_navigation_layout(
     ax.set(xlim=(-half, half), ylim=(-half, half), xlabel="x [m]", ylabel="y [m]", title=title)
     ax.set_aspect("equal")
     ax.legend(loc="lower left", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def plot_latents_vs_factors(
+    latents: torch.Tensor,
+    factors: torch.Tensor,
+    factor_names: tuple[str, ...],
+    *,
+    active: torch.Tensor | None = None,
+    title: str = "",
+) -> plt.Figure:
+    """Each latent dimension's value against each factor (the disentangled-latent figure).
+
+    Args:
+        latents: posterior means ``[N, Z]`` (one per context window or per task).
+        factors: the true factors ``[N, K]`` of the same rows.
+        factor_names: K names, for the axes.
+        active: bool ``[Z]``; inactive dimensions are drawn grey.
+        title: figure title.
+    """
+    Z, K = latents.shape[-1], factors.shape[-1]
+    fig, axes = plt.subplots(Z, K, figsize=(3.2 * K, 1.9 * Z), squeeze=False, sharey="row")
+    for d in range(Z):
+        is_active = active is None or bool(active[d])
+        for k in range(K):
+            ax = axes[d, k]
+            other = factors[:, (k + 1) % K] if K > 1 else None
+            ax.scatter(
+                factors[:, k],
+                latents[:, d],
+                s=8,
+                c=other if is_active else "0.7",
+                cmap="viridis" if is_active else None,
+            )
+            if d == Z - 1:
+                ax.set_xlabel(factor_names[k])
+            if k == 0:
+                ax.set_ylabel(f"z{d}" + ("" if is_active else " (inactive)"))
+    fig.suptitle(title or "latent value per dimension against each factor")
+    fig.tight_layout()
+    return fig
+
+
+@torch.no_grad()
+def plot_navigation_reward_sweeps(
+    reward_model: torch.nn.Module,
+    base_latent: torch.Tensor,
+    *,
+    values: torch.Tensor,
+    grid_size: int = 41,
+    half_width: float = 4.0,
+) -> plt.Figure:
+    """Reward heatmaps of generated Navigation-2D tasks as one latent dimension sweeps.
+
+    Row d sets latent dimension d to each of ``values`` (left to right), the other dimensions
+    staying at ``base_latent``; each panel is the decoder's reward of standing at each position
+    (zero action), so its brightest spot is the imagined goal.
+    """
+    Z = base_latent.shape[-1]
+    axis = torch.linspace(-half_width, half_width, grid_size)
+    position = torch.cartesian_prod(axis, axis).flip(-1)  # rows: y, columns: x
+    action = torch.zeros_like(position)
+    fig, axes = plt.subplots(Z, len(values), figsize=(1.6 * len(values), 1.6 * Z), squeeze=False)
+    for d in range(Z):
+        for j, value in enumerate(values.tolist()):
+            latent = base_latent.clone()
+            latent[d] = value
+            reward = reward_model(position, action, position, latent.expand(len(position), Z))
+            ax = axes[d, j]
+            ax.imshow(
+                reward.reshape(grid_size, grid_size),
+                origin="lower",
+                cmap="magma",
+                extent=(-half_width, half_width, -half_width, half_width),
+            )
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if j == 0:
+                ax.set_ylabel(f"z{d}")
+            if d == 0:
+                ax.set_title(f"{value:+.1f}", fontsize=8)
+    fig.suptitle("decoder reward as one latent dimension sweeps (low to high)")
     fig.tight_layout()
     return fig
 

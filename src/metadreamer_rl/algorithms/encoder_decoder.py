@@ -1,0 +1,252 @@
+"""Training the encoder-generative model on real context data (the first half of MetaDreamer).
+
+`EncoderDecoderTrainer` owns the encoder, the decoder, `ContextVAELoss` and the optimiser; it
+draws balanced context batches from a `TaskReplay` and is resumable through `state_dict`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tqdm.auto import tqdm
+
+from metadreamer_rl.data import TaskReplay
+from metadreamer_rl.families.base import MetaEnv
+from metadreamer_rl.modules import make_context_encoder, make_decoder
+from metadreamer_rl.objectives import ContextVAELoss
+
+__all__ = ["EncoderDecoderConfig", "EncoderDecoderTrainer"]
+
+
+@dataclass
+class EncoderDecoderConfig:
+    """Hyperparameters of the encoder-decoder and its training."""
+
+    latent_dim: int = 4
+    """Z: latent dimensions, more than the factors (the inactive ones stay at the prior)."""
+    encoder: str = "gru"
+    """Encoder: "gru" (MetaDreamer), "mlp" (PEARL's product of Gaussians) or "attention"."""
+    encoder_hidden_dim: int = 64
+    """Width of the encoder's layers."""
+    decoder_hidden_dim: int = 128
+    """Width of the decoder's layers."""
+    physics: bool = True
+    """Physics-informed transition model (False: plain MLP, the ablation)."""
+    beta: float = 4.0
+    """KL weight; 1 is a plain VAE."""
+    beta_warmup_steps: int = 500
+    """beta ramps linearly from 0 over these steps, which avoids early posterior collapse."""
+    alpha_transition: float = 1.0
+    """alpha_T, weight of the next-state error."""
+    alpha_reward: float = 1.0
+    """alpha_R, weight of the reward error."""
+    alpha_intra: float = 1.0
+    """alpha_c1, weight of the intra-cluster loss (0 drops it)."""
+    alpha_inter: float = 1.0
+    """alpha_c2, weight of the inter-cluster loss (0 drops it)."""
+    sigma: float = 1.0
+    """Hinge of the inter-cluster loss: task means closer than this are pushed apart."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    grad_clip: float = 10.0
+    """Global gradient-norm clip."""
+    context_length: int = 32
+    """L: context tuples per window."""
+    windows_per_task: int = 8
+    """M: windows of each task in a batch (the cluster losses compare them)."""
+    tasks_per_batch: int = 16
+    """Tasks drawn (without replacement) for each batch; all tasks if fewer."""
+
+    def __post_init__(self) -> None:
+        positive = (
+            "latent_dim",
+            "encoder_hidden_dim",
+            "decoder_hidden_dim",
+            "context_length",
+            "windows_per_task",
+            "tasks_per_batch",
+            "lr",
+            "grad_clip",
+        )
+        bad = [f"{name}={getattr(self, name)}" for name in positive if not getattr(self, name) > 0]
+        non_negative = (
+            "beta",
+            "beta_warmup_steps",
+            "alpha_transition",
+            "alpha_reward",
+            "alpha_intra",
+            "alpha_inter",
+            "sigma",
+        )
+        bad += [
+            f"{name}={getattr(self, name)}" for name in non_negative if not getattr(self, name) >= 0
+        ]
+        if bad:
+            raise ValueError(f"EncoderDecoderConfig: invalid values {', '.join(bad)}")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> EncoderDecoderConfig:
+        """Builds a config, rejecting unknown fields by name."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(
+                f"unknown encoder-decoder config fields {unknown}; known: {sorted(known)}"
+            )
+        return cls(**data)
+
+
+class EncoderDecoderTrainer:
+    """Fits encoder and decoder to a family's real transitions with Eq. 6.
+
+    Args:
+        env_class: the family's batched env class (for dimensions and physics prior).
+        config: hyperparameters.
+        device: where the networks live.
+        seed: seeds network initialisation and batch sampling.
+
+    Example:
+        >>> trainer = EncoderDecoderTrainer(Navigation2DEnv, EncoderDecoderConfig())
+        >>> metrics = trainer.train(replay, num_steps=1000)   # replay: a filled TaskReplay
+        >>> loc, scale = trainer.infer(replay.sample_context(4))   # [N, M, Z]
+    """
+
+    def __init__(
+        self,
+        env_class: type[MetaEnv],
+        config: EncoderDecoderConfig | None = None,
+        *,
+        device: torch.device | str = "cpu",
+        seed: int = 0,
+    ) -> None:
+        self.env_class = env_class
+        self.config = config or EncoderDecoderConfig()
+        self.device = torch.device(device)
+        torch.manual_seed(seed)
+        c = self.config
+        self.encoder = make_context_encoder(
+            c.encoder,
+            observation_dim=env_class.state_dim,
+            action_dim=env_class.action_dim,
+            latent_dim=c.latent_dim,
+            hidden_dim=c.encoder_hidden_dim,
+        ).to(self.device)
+        self.decoder = make_decoder(
+            env_class, latent_dim=c.latent_dim, physics=c.physics, hidden_dim=c.decoder_hidden_dim
+        ).to(self.device)
+        self.loss = ContextVAELoss(
+            self.encoder,
+            self.decoder,
+            beta=c.beta,
+            alpha_transition=c.alpha_transition,
+            alpha_reward=c.alpha_reward,
+            alpha_intra=c.alpha_intra,
+            alpha_inter=c.alpha_inter,
+            sigma=c.sigma,
+        )
+        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=c.lr)
+        self.generator = torch.Generator().manual_seed(seed)
+        self.step = 0
+
+    def sample_batch(self, replay: TaskReplay) -> TensorDictBase:
+        """A balanced context batch ``[tasks_per_batch, windows_per_task, L]``."""
+        if replay.context_length != self.config.context_length:
+            raise ValueError(
+                f"replay windows have length {replay.context_length}, the config asks for "
+                f"{self.config.context_length}"
+            )
+        ids = replay.task_ids
+        pick = torch.randperm(len(ids), generator=self.generator)[: self.config.tasks_per_batch]
+        return replay.sample_context(self.config.windows_per_task, [ids[i] for i in pick.tolist()])
+
+    def update(self, batch: TensorDictBase) -> TensorDict:
+        """One gradient step on a context batch; returns the detached loss terms."""
+        c = self.config
+        self.loss.beta = (
+            c.beta * min(1.0, self.step / c.beta_warmup_steps) if c.beta_warmup_steps else c.beta
+        )
+        out = self.loss(batch.to(self.device))
+        total = sum(value for key, value in out.items() if key.startswith("loss_"))
+        if not torch.isfinite(total):
+            raise FloatingPointError(
+                f"encoder-decoder loss became {total.item()} at step {self.step}: "
+                f"{ {k: float(v.detach()) for k, v in out.items() if k.startswith('loss_')} }"
+            )
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(self.loss.parameters(), c.grad_clip)
+        self.optimizer.step()
+        self.step += 1
+        out.set("loss", total.detach())
+        out.set("beta", torch.tensor(self.loss.beta))
+        return out.detach()
+
+    def train(
+        self,
+        replay: TaskReplay,
+        num_steps: int,
+        *,
+        progress: bool = True,
+        callback: Callable[[int, TensorDict], None] | None = None,
+    ) -> TensorDict:
+        """Runs updates until ``self.step == num_steps`` (so a resumed trainer continues).
+
+        ``callback(step, metrics)`` runs after every update (logging, checkpointing).
+        Returns the last update's metrics.
+        """
+        metrics = TensorDict({}, [])
+        bar = tqdm(total=num_steps, initial=self.step, disable=not progress, desc="encoder-decoder")
+        while self.step < num_steps:
+            metrics = self.update(self.sample_batch(replay))
+            bar.update(1)
+            if self.step % 50 == 0:
+                bar.set_postfix(
+                    loss=f"{metrics['loss'].item():.3f}",
+                    reco=f"{metrics['reconstruction_error'].item():.3f}",
+                    kl=f"{metrics['kl'].item():.2f}",
+                )
+            if callback is not None:
+                callback(self.step, metrics)
+        bar.close()
+        return metrics
+
+    @torch.no_grad()
+    def infer(self, context: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posterior ``loc, scale`` ``[..., Z]`` after each whole context window ``[..., L]``."""
+        return self.loss.infer(context.to(self.device))
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume: networks, optimiser, step, config and sampler RNG."""
+        return {
+            "config": asdict(self.config),
+            "family": self.env_class.family.name,
+            "networks": self.loss.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "step": self.step,
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores `state_dict`; refuses a checkpoint of another family or config."""
+        missing = {"config", "family", "networks", "optimizer", "step", "generator"} - set(state)
+        if missing:
+            raise ValueError(f"encoder-decoder checkpoint lacks {sorted(missing)}")
+        if state["family"] != self.env_class.family.name:
+            raise ValueError(
+                f"checkpoint is for family {state['family']!r}, not {self.env_class.family.name!r}"
+            )
+        if state["config"] != asdict(self.config):
+            changed = {
+                k: (v, asdict(self.config).get(k))
+                for k, v in state["config"].items()
+                if asdict(self.config).get(k) != v
+            }
+            raise ValueError(f"checkpoint was written with another config (saved, now): {changed}")
+        self.loss.load_state_dict(state["networks"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.step = int(state["step"])
+        self.generator.set_state(state["generator"])

@@ -1,0 +1,121 @@
+"""Per-task replay: transitions stored by task, sampled as context windows or uniformly.
+
+Each task gets its own TorchRL `TensorDictReplayBuffer` over a `LazyTensorStorage`. Context
+windows are contiguous slices of a task's transition stream drawn by TorchRL's `SliceSampler`;
+a window may span an episode boundary, which is harmless: every tuple in it is evidence about
+the same task.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
+
+from metadreamer_rl import keys
+
+__all__ = ["TaskReplay"]
+
+
+class TaskReplay:
+    """Transitions of many tasks, kept apart by ``"task_id"``.
+
+    Args:
+        capacity_per_task: transitions kept per task (oldest dropped first).
+        context_length: length L of the windows `sample_context` returns.
+        device: where sampled batches are put.
+
+    Example:
+        >>> replay = TaskReplay(capacity_per_task=10_000, context_length=32)
+        >>> replay.extend(env.rollout(100, break_when_any_done=False))  # [B, T]
+        >>> replay.sample_context(8).shape  # [tasks, windows per task, L]
+        torch.Size([8, 8, 32])
+    """
+
+    def __init__(
+        self,
+        *,
+        capacity_per_task: int,
+        context_length: int,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        if capacity_per_task < context_length or context_length < 1:
+            raise ValueError(
+                f"need 1 <= context_length ({context_length}) <= capacity_per_task "
+                f"({capacity_per_task})"
+            )
+        self.capacity_per_task = capacity_per_task
+        self.context_length = context_length
+        self.device = torch.device(device)
+        self._buffers: dict[int, TensorDictReplayBuffer] = {}
+
+    @property
+    def task_ids(self) -> list[int]:
+        """Ids of the tasks with data, sorted."""
+        return sorted(self._buffers)
+
+    def num_transitions(self, task_id: int) -> int:
+        """Transitions stored for ``task_id``."""
+        return len(self._buffers[task_id]) if task_id in self._buffers else 0
+
+    def __len__(self) -> int:
+        return sum(len(b) for b in self._buffers.values())
+
+    def _buffer(self, task_id: int) -> TensorDictReplayBuffer:
+        if task_id not in self._buffers:
+            self._buffers[task_id] = TensorDictReplayBuffer(
+                storage=LazyTensorStorage(self.capacity_per_task),
+                sampler=SliceSampler(
+                    slice_len=self.context_length, traj_key=keys.TASK_ID, strict_length=True
+                ),
+            )
+        return self._buffers[task_id]
+
+    def extend(self, transitions: TensorDictBase) -> None:
+        """Adds transitions of any batch shape whose first dimension indexes env rows.
+
+        Rows with the same ``"task_id"`` go to the same task, in time order.
+        """
+        if keys.TASK_ID not in transitions:
+            raise KeyError(f"transitions need {keys.TASK_ID!r} to be sorted by task")
+        task_id = transitions.get(keys.TASK_ID)
+        flat = transitions.reshape(-1)
+        flat_ids = task_id.reshape(-1)
+        for tid in torch.unique(flat_ids).tolist():
+            self._buffer(tid).extend(flat[flat_ids == tid].cpu())
+
+    def sample_context(
+        self, windows_per_task: int, task_ids: Sequence[int] | None = None
+    ) -> TensorDictBase:
+        """``windows_per_task`` context windows of length L from each task: ``[N, M, L]``."""
+        task_ids = self.task_ids if task_ids is None else list(task_ids)
+        missing = [t for t in task_ids if self.num_transitions(t) < self.context_length]
+        if missing:
+            raise ValueError(
+                f"tasks {missing} hold fewer than context_length={self.context_length} "
+                f"transitions; collect more before sampling context"
+            )
+        L = self.context_length
+        windows = [
+            self._buffers[t].sample(windows_per_task * L).reshape(windows_per_task, L)
+            for t in task_ids
+        ]
+        return torch.stack(windows).to(self.device)
+
+    def sample(self, batch_size: int, task_ids: Sequence[int] | None = None) -> TensorDictBase:
+        """``batch_size`` transitions drawn uniformly over the chosen tasks' transitions."""
+        task_ids = self.task_ids if task_ids is None else list(task_ids)
+        sizes = torch.tensor([self.num_transitions(t) for t in task_ids], dtype=torch.float)
+        if sizes.sum() == 0:
+            raise ValueError("the replay is empty")
+        counts = torch.bincount(
+            torch.multinomial(sizes, batch_size, replacement=True), minlength=len(task_ids)
+        ).tolist()
+        parts = [
+            self._buffers[t].storage[torch.randint(self.num_transitions(t), (n,))]
+            for t, n in zip(task_ids, counts, strict=True)
+            if n > 0
+        ]
+        return torch.cat(parts).to(self.device)

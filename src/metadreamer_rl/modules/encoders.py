@@ -1,0 +1,256 @@
+"""Context encoders q(z | c): a Gaussian task posterior after every context tuple.
+
+Three architectures behind one interface (the paper's encoder ablation): the GRU of MetaDreamer,
+PEARL's product-of-Gaussians MLP, and multi-head attention whose per-step Gaussians are
+multiplied. Each maps the context tuples ``(s, a, r, s')`` ``[..., L, *]`` to ``loc, scale``
+``[..., L, Z]``, where step ``t`` uses tuples ``0..t`` only, so the posterior can be read (and,
+for the GRU, updated) online.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Literal
+
+import torch
+from tensordict.nn import (
+    ProbabilisticTensorDictModule,
+    ProbabilisticTensorDictSequential,
+    TensorDictModule,
+)
+from torch import nn
+from torchrl.modules import MLP, IndependentNormal
+
+from metadreamer_rl import keys
+
+__all__ = [
+    "AttentionContextEncoder",
+    "ContextEncoder",
+    "GRUContextEncoder",
+    "ProductOfGaussiansEncoder",
+    "context_encoder_module",
+    "gaussian_product",
+    "latent_prior_kl",
+    "make_context_encoder",
+]
+
+EncoderKind = Literal["gru", "mlp", "attention"]
+
+# Posterior scales are kept above this so the KL and the products of Gaussians stay finite.
+MIN_SCALE = 1e-3
+
+
+def gaussian_product(
+    loc: torch.Tensor, var: torch.Tensor, dim: int = -2
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Running product of Gaussian factors along ``dim``: ``loc, scale`` after each factor.
+
+    For factors ``N(mu_i, var_i)`` the product of the first t is Gaussian with precision
+    ``sum_i 1/var_i`` and mean ``sum_i (mu_i / var_i) / precision`` (PEARL, Rakelly et al. 2019).
+    """
+    precision = torch.cumsum(1.0 / var, dim=dim)
+    mean = torch.cumsum(loc / var, dim=dim) / precision
+    return mean, precision.rsqrt()
+
+
+class ContextEncoder(nn.Module, abc.ABC):
+    """Base: concatenates the context tuple and flattens batch dimensions for the subclass.
+
+    Args:
+        observation_dim: S.
+        action_dim: A (one-hot width for discrete actions).
+        latent_dim: Z.
+    """
+
+    def __init__(self, observation_dim: int, action_dim: int, latent_dim: int) -> None:
+        super().__init__()
+        self.observation_dim = observation_dim
+        self.action_dim = action_dim
+        self.latent_dim = latent_dim
+        self.context_dim = 2 * observation_dim + action_dim + 1
+
+    def forward(
+        self,
+        observation: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        next_observation: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posterior ``loc, scale`` ``[..., L, Z]`` after each of the L context tuples."""
+        context = torch.cat(
+            [observation, action.to(observation.dtype), reward, next_observation], dim=-1
+        )
+        if context.ndim < 2 or context.shape[-1] != self.context_dim:
+            raise ValueError(
+                f"{type(self).__name__}: context tuples must be [..., L, {self.context_dim}] "
+                f"(2*S + A + 1), got {tuple(context.shape)}"
+            )
+        batch, (L, D) = context.shape[:-2], context.shape[-2:]
+        loc, scale = self._encode(context.reshape(-1, L, D))
+        return loc.reshape(*batch, L, -1), scale.reshape(*batch, L, -1)
+
+    @abc.abstractmethod
+    def _encode(self, context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posterior per step for flat context ``[B, L, D]``."""
+
+
+class GRUContextEncoder(ContextEncoder):
+    """MetaDreamer's encoder: a GRU reads the tuples in order; its state holds the posterior.
+
+    Online use at meta-test: `step` consumes one tuple and returns the updated posterior and
+    GRU state, so the posterior improves with every environment step.
+    """
+
+    def __init__(
+        self, observation_dim: int, action_dim: int, latent_dim: int, *, hidden_dim: int = 64
+    ) -> None:
+        super().__init__(observation_dim, action_dim, latent_dim)
+        self.hidden_dim = hidden_dim
+        self.embed = MLP(
+            self.context_dim, hidden_dim, num_cells=[hidden_dim], activation_class=nn.ELU
+        )
+        self.gru = nn.GRU(hidden_dim, hidden_dim, batch_first=True)
+        self.head = MLP(hidden_dim, 2 * latent_dim, num_cells=[hidden_dim], activation_class=nn.ELU)
+
+    def _posterior(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc, raw_scale = self.head(features).chunk(2, dim=-1)
+        return loc, nn.functional.softplus(raw_scale) + MIN_SCALE
+
+    def _encode(self, context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        features, _ = self.gru(self.embed(context))  # [B, L, H]
+        return self._posterior(features)
+
+    def step(
+        self, context_tuple: torch.Tensor, hidden: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One online update: tuple ``[B, D]`` and state ``[1, B, H]`` (None at the start).
+
+        Returns ``loc, scale`` ``[B, Z]`` and the new state.
+        """
+        features, hidden = self.gru(self.embed(context_tuple).unsqueeze(1), hidden)
+        loc, scale = self._posterior(features[:, 0])
+        return loc, scale, hidden
+
+
+class ProductOfGaussiansEncoder(ContextEncoder):
+    """PEARL's encoder: a shared MLP gives one Gaussian per tuple; the posterior is their product.
+
+    Permutation invariant, so every tuple counts the same however informative it is.
+    """
+
+    def __init__(
+        self, observation_dim: int, action_dim: int, latent_dim: int, *, hidden_dim: int = 64
+    ) -> None:
+        super().__init__(observation_dim, action_dim, latent_dim)
+        self.net = MLP(
+            self.context_dim,
+            2 * latent_dim,
+            num_cells=[hidden_dim, hidden_dim],
+            activation_class=nn.ELU,
+        )
+
+    def _encode(self, context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc, raw_var = self.net(context).chunk(2, dim=-1)
+        return gaussian_product(loc, nn.functional.softplus(raw_var) + MIN_SCALE**2)
+
+
+class AttentionContextEncoder(ContextEncoder):
+    """Causal multi-head self-attention over the tuples; the per-step Gaussians are multiplied.
+
+    Step t attends to tuples 0..t only, so its posterior uses no future data; it must keep every
+    tuple in memory, unlike the GRU.
+    """
+
+    def __init__(
+        self,
+        observation_dim: int,
+        action_dim: int,
+        latent_dim: int,
+        *,
+        hidden_dim: int = 64,
+        num_heads: int = 4,
+    ) -> None:
+        super().__init__(observation_dim, action_dim, latent_dim)
+        if hidden_dim % num_heads:
+            raise ValueError(
+                f"hidden_dim ({hidden_dim}) must be divisible by num_heads ({num_heads})"
+            )
+        self.embed = MLP(
+            self.context_dim, hidden_dim, num_cells=[hidden_dim], activation_class=nn.ELU
+        )
+        self.attention = nn.MultiheadAttention(hidden_dim, num_heads, batch_first=True)
+        self.head = MLP(hidden_dim, 2 * latent_dim, num_cells=[hidden_dim], activation_class=nn.ELU)
+
+    def _encode(self, context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        L = context.shape[1]
+        embedded = self.embed(context)
+        future = torch.ones(L, L, dtype=torch.bool, device=context.device).triu(1)
+        attended, _ = self.attention(
+            embedded, embedded, embedded, attn_mask=future, need_weights=False
+        )
+        loc, raw_var = self.head(attended + embedded).chunk(2, dim=-1)
+        return gaussian_product(loc, nn.functional.softplus(raw_var) + MIN_SCALE**2)
+
+
+_ENCODERS: dict[str, type[ContextEncoder]] = {
+    "gru": GRUContextEncoder,
+    "mlp": ProductOfGaussiansEncoder,
+    "attention": AttentionContextEncoder,
+}
+
+
+def make_context_encoder(
+    kind: EncoderKind,
+    *,
+    observation_dim: int,
+    action_dim: int,
+    latent_dim: int = 4,
+    hidden_dim: int = 64,
+    **kwargs,
+) -> ContextEncoder:
+    """The context encoder of the given kind (``"gru"``, ``"mlp"`` or ``"attention"``).
+
+    Example:
+        >>> encoder = make_context_encoder("gru", observation_dim=2, action_dim=2)
+        >>> loc, scale = encoder(torch.zeros(8, 32, 2), torch.zeros(8, 32, 2),
+        ...                      torch.zeros(8, 32, 1), torch.zeros(8, 32, 2))
+        >>> loc.shape
+        torch.Size([8, 32, 4])
+    """
+    if kind not in _ENCODERS:
+        raise ValueError(f"unknown encoder kind {kind!r}; choose one of {sorted(_ENCODERS)}")
+    if latent_dim < 1 or hidden_dim < 1:
+        raise ValueError(
+            f"latent_dim and hidden_dim must be positive, got {latent_dim}, {hidden_dim}"
+        )
+    return _ENCODERS[kind](observation_dim, action_dim, latent_dim, hidden_dim=hidden_dim, **kwargs)
+
+
+def context_encoder_module(encoder: ContextEncoder) -> ProbabilisticTensorDictSequential:
+    """Wraps an encoder for tensordicts: context keys in, ``("latent", ...)`` out.
+
+    Reads ``observation``, ``action``, ``("next", "reward")``, ``("next", "observation")`` of a
+    ``[..., L]`` tensordict and writes ``("latent", "loc")``, ``("latent", "scale")`` and a
+    sample ``("latent", "sample")`` (the mode under ``set_interaction_type("deterministic")``).
+    """
+    params = TensorDictModule(
+        encoder,
+        in_keys=[
+            keys.OBSERVATION,
+            keys.ACTION,
+            (keys.NEXT, keys.REWARD),
+            (keys.NEXT, keys.OBSERVATION),
+        ],
+        out_keys=[keys.LATENT_LOC, keys.LATENT_SCALE],
+    )
+    sampler = ProbabilisticTensorDictModule(
+        in_keys={"loc": keys.LATENT_LOC, "scale": keys.LATENT_SCALE},
+        out_keys=[keys.LATENT_SAMPLE],
+        distribution_class=IndependentNormal,
+    )
+    return ProbabilisticTensorDictSequential(params, sampler)
+
+
+def latent_prior_kl(loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """KL(N(loc, scale^2) || N(0, 1)) per latent dimension (same shape as ``loc``)."""
+    return 0.5 * (loc.square() + scale.square() - 1.0) - torch.log(scale)

@@ -1,0 +1,220 @@
+"""The encoder-decoder objective of MetaDreamer: a beta-VAE with two cluster losses (Eq. 3-6).
+
+``L = sum_t alpha_T ||s'_hat - s'||^2 + alpha_R (r_hat - r)^2     (Eq. 4, over the window)
+    + beta KL(q(z|c) || N(0, I))                                  (Eq. 3)
+    + alpha_c1 L_intra + alpha_c2 L_inter                         (Eq. 5)``
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.objectives import LossModule
+
+from metadreamer_rl import keys
+from metadreamer_rl.modules.decoders import ContextDecoder
+from metadreamer_rl.modules.encoders import ContextEncoder, latent_prior_kl
+
+__all__ = ["ContextVAELoss", "cluster_losses"]
+
+# The square root is smoothed so that its gradient stays finite when two latents coincide.
+_DISTANCE_EPS = 1e-12
+
+
+def _distance(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    return ((x - y).square().sum(-1) + _DISTANCE_EPS).sqrt()
+
+
+def cluster_losses(
+    latents: torch.Tensor, task_ids: torch.Tensor, *, sigma: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Intra- and inter-cluster losses of Eq. 5 for latents ``[B, Z]`` grouped by ``task_ids [B]``.
+
+    * intra: for each task, the mean Euclidean distance of its latents to their mean; averaged
+      over tasks.
+    * inter: ``clip(sigma - d(mean_i, mean_j), 0, sigma)`` over task pairs ``i < j``; averaged
+      over pairs (zero with a single task).
+
+    Eq. 5 sums over tasks and pairs; we average so that the weights do not need retuning when
+    the number of tasks in a batch changes (a constant factor for a fixed task count).
+    """
+    unique, group = torch.unique(task_ids, return_inverse=True)
+    N = len(unique)
+    counts = torch.bincount(group, minlength=N).to(latents.dtype)  # [N]
+    means = torch.zeros(N, latents.shape[-1], dtype=latents.dtype, device=latents.device)
+    means = means.index_add(0, group, latents) / counts[:, None]
+    spread = _distance(latents, means[group])  # [B]
+    intra = (torch.zeros_like(counts).index_add(0, group, spread) / counts).mean()
+    if N < 2:
+        return intra, latents.new_zeros(())
+    i, j = torch.triu_indices(N, N, offset=1, device=latents.device)
+    gaps = _distance(means[i], means[j])
+    inter = (sigma - gaps).clamp(0.0, sigma).mean()
+    return intra, inter
+
+
+class ContextVAELoss(LossModule):
+    """Eq. 6 for context windows ``[..., L]``: encode each window, decode its transitions.
+
+    The posterior after the whole window (the last step) gives the latent of that window: its
+    sample (reparameterised) conditions the decoder on every transition of the window, its KL to
+    the prior is the beta term, and its mean enters the cluster losses, grouped by task id.
+
+    Args:
+        encoder: a `ContextEncoder` (plain module; the loss reads its inputs by key).
+        decoder: a `ContextDecoder`.
+        beta: KL weight (beta > 1 for disentanglement).
+        alpha_transition: weight alpha_T of the next-state error.
+        alpha_reward: weight alpha_R of the reward error.
+        alpha_intra: weight alpha_c1 of the intra-cluster loss.
+        alpha_inter: weight alpha_c2 of the inter-cluster loss.
+        sigma: minimal inter-cluster distance of the hinge.
+        active_kl_threshold: a latent dimension whose mean KL exceeds this (nats) is reported
+            active in the diagnostics.
+
+    Returns (``forward``): ``loss_transition``, ``loss_reward``, ``loss_kl``, ``loss_intra``,
+    ``loss_inter`` (weighted; their sum is Eq. 6), and detached diagnostics: the unweighted
+    ``transition_error``, ``reward_error``, ``reconstruction_error`` (their sum), ``kl``,
+    ``intra``, ``inter``, ``kl_per_dim [Z]`` and ``active_dims [Z]``.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Keys of the input tensordict; remap with `set_keys`."""
+
+        observation: NestedKey = keys.OBSERVATION
+        action: NestedKey = keys.ACTION
+        reward: NestedKey = (keys.NEXT, keys.REWARD)
+        next_observation: NestedKey = (keys.NEXT, keys.OBSERVATION)
+        task_id: NestedKey = keys.TASK_ID
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    out_keys = [  # noqa: RUF012 (TorchRL declares out_keys as a class list)
+        "loss_transition",
+        "loss_reward",
+        "loss_kl",
+        "loss_intra",
+        "loss_inter",
+    ]
+
+    def __init__(
+        self,
+        encoder: ContextEncoder,
+        decoder: ContextDecoder,
+        *,
+        beta: float = 4.0,
+        alpha_transition: float = 1.0,
+        alpha_reward: float = 1.0,
+        alpha_intra: float = 1.0,
+        alpha_inter: float = 1.0,
+        sigma: float = 1.0,
+        active_kl_threshold: float = 0.1,
+    ) -> None:
+        super().__init__()
+        weights = {
+            "beta": beta,
+            "alpha_transition": alpha_transition,
+            "alpha_reward": alpha_reward,
+            "alpha_intra": alpha_intra,
+            "alpha_inter": alpha_inter,
+            "sigma": sigma,
+        }
+        bad = {k: v for k, v in weights.items() if not (v >= 0 and torch.isfinite(torch.tensor(v)))}
+        if bad:
+            raise ValueError(f"loss weights must be finite and non-negative, got {bad}")
+        self.encoder = encoder
+        self.decoder = decoder
+        self.beta = beta
+        self.alpha_transition = alpha_transition
+        self.alpha_reward = alpha_reward
+        self.alpha_intra = alpha_intra
+        self.alpha_inter = alpha_inter
+        self.sigma = sigma
+        self.active_kl_threshold = active_kl_threshold
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        """The input keys, after any `set_keys` remapping."""
+        k = self.tensor_keys
+        return [k.observation, k.action, k.reward, k.next_observation, k.task_id]
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass  # no value estimator: in_keys are read from tensor_keys directly
+
+    def _read(self, tensordict: TensorDictBase, name: str) -> torch.Tensor:
+        key = getattr(self.tensor_keys, name)
+        value = tensordict.get(key, None)
+        if value is None:
+            raise KeyError(
+                f"ContextVAELoss needs {key!r} ({name}) in the input; remap it with "
+                f"set_keys({name}=...) if it is stored under another key"
+            )
+        return value
+
+    def infer(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posterior ``loc, scale`` ``[..., Z]`` after each whole context window ``[..., L]``."""
+        loc, scale = self.encoder(
+            self._read(tensordict, "observation"),
+            self._read(tensordict, "action"),
+            self._read(tensordict, "reward"),
+            self._read(tensordict, "next_observation"),
+        )
+        return loc[..., -1, :], scale[..., -1, :]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Loss terms and diagnostics for context windows ``[..., L]`` (at least two dims)."""
+        if tensordict.ndim < 2:
+            raise ValueError(
+                "ContextVAELoss needs context windows [..., L], got batch "
+                f"{tuple(tensordict.shape)}"
+            )
+        observation = self._read(tensordict, "observation")
+        action = self._read(tensordict, "action")
+        reward = self._read(tensordict, "reward")
+        next_observation = self._read(tensordict, "next_observation")
+        task_id = self._read(tensordict, "task_id")
+
+        loc, scale = self.infer(tensordict)  # [..., Z], posterior after the whole window
+        latent = loc + scale * torch.randn_like(scale)
+        L = observation.shape[-2]
+        latent_per_step = latent.unsqueeze(-2).expand(*latent.shape[:-1], L, latent.shape[-1])
+        predicted_next, predicted_reward = self.decoder(observation, action, latent_per_step)
+
+        # Errors per transition (the reported reconstruction error); the loss uses their sum over
+        # the window, the Gaussian log-likelihood of the whole context, so that beta = 1 is the
+        # plain VAE and beta > 1 a beta-VAE whatever the context length.
+        transition_error = (predicted_next - next_observation).square().sum(-1).mean()
+        reward_error = (predicted_reward - reward).square().sum(-1).mean()
+        kl_per_dim = latent_prior_kl(loc, scale).reshape(-1, loc.shape[-1]).mean(0)  # [Z]
+        kl = kl_per_dim.sum()
+        if task_id.shape != observation.shape[:-1]:
+            raise ValueError(
+                f"task_id must have the batch shape {tuple(observation.shape[:-1])} of the "
+                f"context, got {tuple(task_id.shape)}"
+            )
+        window_task = task_id[..., 0]  # a window never mixes tasks
+        intra, inter = cluster_losses(
+            loc.reshape(-1, loc.shape[-1]), window_task.reshape(-1), sigma=self.sigma
+        )
+        return TensorDict(
+            {
+                "loss_transition": self.alpha_transition * L * transition_error,
+                "loss_reward": self.alpha_reward * L * reward_error,
+                "loss_kl": self.beta * kl,
+                "loss_intra": self.alpha_intra * intra,
+                "loss_inter": self.alpha_inter * inter,
+                "transition_error": transition_error.detach(),
+                "reward_error": reward_error.detach(),
+                "reconstruction_error": (transition_error + reward_error).detach(),
+                "kl": kl.detach(),
+                "intra": intra.detach(),
+                "inter": inter.detach(),
+                "kl_per_dim": kl_per_dim.detach(),
+                "active_dims": kl_per_dim.detach() > self.active_kl_threshold,
+            },
+            batch_size=[],
+        )
