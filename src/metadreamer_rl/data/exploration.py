@@ -2,9 +2,9 @@
 
 ``"random"``: TorchRL's `RandomPolicy`, independent uniform actions each step (for
 Navigation-2D this wanders only about half a metre from the start). ``"ou"``: temporally
-correlated actions from TorchRL's Ornstein-Uhlenbeck process around a zero action, which covers
-the Navigation-2D arena (about 2 m from the start in 100 steps) and so shows the encoder more of
-each task's reward landscape. Continuous actions only.
+correlated actions from TorchRL's Ornstein-Uhlenbeck process around a zero action (clipped to the
+action bounds), which sweeps the Navigation-2D arena within an episode and so shows the encoder
+more of each task's reward landscape. Continuous actions only.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ class _ZeroAction(torch.nn.Module):
 
 
 def make_exploration_policy(
-    action_spec: TensorSpec, kind: ExplorationKind = "random", *, ou_sigma: float = 0.5
+    action_spec: TensorSpec, kind: ExplorationKind = "random", *, ou_sigma: float = 2.0
 ) -> TensorDictModuleBase:
     """An exploration policy for ``action_spec`` (a batched env's spec).
 

@@ -1,0 +1,40 @@
+"""Hydra recipe: train and evaluate the encoder-generative model of one family and variant.
+
+    python recipes/encoder_decoder/train.py family=navigation2d variant=metadreamer seed=0
+
+Writes checkpoint, logs, metrics.json and figures into ``run_dir``; rerun to resume.
+"""
+
+from __future__ import annotations
+
+import json
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from metadreamer_rl.experiments import EncoderDecoderRunConfig, run_encoder_decoder
+
+
+def run_config(cfg: DictConfig) -> EncoderDecoderRunConfig:
+    """The library's run config from the hydra config (unknown fields are rejected)."""
+    return EncoderDecoderRunConfig.for_family(
+        cfg.family,
+        variant=cfg.variant,
+        seed=cfg.seed,
+        device=cfg.device,
+        logger=cfg.logger,
+        model=OmegaConf.to_container(cfg.model, resolve=True),
+        **OmegaConf.to_container(cfg.run, resolve=True),
+    )
+
+
+@hydra.main(config_path=".", config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    """Runs (or resumes) the configured encoder-decoder run and prints its metrics."""
+    metrics = run_encoder_decoder(run_config(cfg), cfg.run_dir, progress=cfg.progress)
+    print(json.dumps(metrics, indent=2))
+    print(f"outputs in {cfg.run_dir}")
+
+
+if __name__ == "__main__":
+    main()

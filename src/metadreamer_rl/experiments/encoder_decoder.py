@@ -1,0 +1,262 @@
+"""One encoder-decoder run, end to end: collect, train (checkpointed), evaluate, plot.
+
+`run_encoder_decoder` is what the hydra recipe ``recipes/encoder_decoder`` and the report
+command call; rerunning it on the same run directory resumes from the last checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+from torchrl.record.loggers import get_logger
+
+from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTrainer
+from metadreamer_rl.checkpoint import load_checkpoint, save_checkpoint
+from metadreamer_rl.data import TaskReplay, collect_transitions
+from metadreamer_rl.evaluation.metrics import evaluate_encoder_decoder, posterior_mean
+from metadreamer_rl.families import get_env_class
+from metadreamer_rl.imagination import active_dimensions
+from metadreamer_rl.plotting import (
+    plot_latents_vs_factors,
+    plot_navigation_reward_sweeps,
+    save_figure,
+)
+
+__all__ = ["EncoderDecoderRunConfig", "run_encoder_decoder"]
+
+CHECKPOINT_KIND = "encoder_decoder_run"
+VARIANTS: dict[str, dict[str, Any]] = {
+    # The paper's ablation table, as overrides of the model config.
+    "metadreamer": {},
+    "beta1": {"beta": 1.0},
+    "no_physics": {"physics": False},
+    "mlp_encoder": {"encoder": "mlp"},
+    "attention_encoder": {"encoder": "attention"},
+    "no_intra": {"alpha_intra": 0.0},
+    "no_inter": {"alpha_inter": 0.0},
+    "no_cluster": {"alpha_intra": 0.0, "alpha_inter": 0.0},
+}
+
+
+# Per-family defaults, chosen by the measurements in docs/results.md. Navigation-2D explores with
+# correlated actions: uniform noise keeps the agent within half a metre of the start, where the
+# reward says little about the goal's direction.
+FAMILY_DEFAULTS: dict[str, dict[str, Any]] = {
+    "navigation2d": {"exploration": "ou"},
+    "cartpole": {"exploration": "random"},
+}
+MODEL_DEFAULTS: dict[str, Any] = {
+    "beta": 4.0,
+    "alpha_transition": 30.0,
+    "alpha_reward": 30.0,
+    "alpha_intra": 10.0,
+    "alpha_inter": 1.0,
+    "sigma": 1.0,
+    "lr": 3e-3,
+    "encoder_hidden_dim": 128,
+}
+
+
+@dataclass
+class EncoderDecoderRunConfig:
+    """Everything one encoder-decoder run depends on."""
+
+    family: str = "navigation2d"
+    """Task family name."""
+    variant: str = "metadreamer"
+    """Ablation variant (see VARIANTS); its overrides apply on top of ``model``."""
+    seed: int = 0
+    """Seeds tasks, data, initialisation and evaluation."""
+    num_train_tasks: int = 32
+    """Meta-training tasks, drawn uniformly over the factor ranges."""
+    rollouts_per_task: int = 8
+    """Exploration rollouts of a horizon each, per task."""
+    exploration: str = "random"
+    """Exploration policy: "random" or "ou" (temporally correlated, continuous actions)."""
+    num_steps: int = 3000
+    """Encoder-decoder gradient steps."""
+    checkpoint_every: int = 250
+    """Steps between checkpoints (an interruption loses at most this many)."""
+    log_every: int = 25
+    """Steps between logged training scalars."""
+    logger: str = "csv"
+    """"csv" (default), "wandb" (offline mode) or "none"."""
+    device: str = "cpu"
+    """Torch device."""
+    evaluation: dict[str, Any] = field(default_factory=dict)
+    """Keyword overrides for `evaluate_encoder_decoder` (e.g. num_train_batches)."""
+    model: dict[str, Any] = field(default_factory=dict)
+    """Fields of `EncoderDecoderConfig` (before the variant's overrides)."""
+
+    def __post_init__(self) -> None:
+        get_env_class(self.family)  # raises on an unknown family
+        if self.variant not in VARIANTS:
+            raise ValueError(f"unknown variant {self.variant!r}; choose one of {sorted(VARIANTS)}")
+        if self.logger not in ("csv", "wandb", "none"):
+            raise ValueError(f"logger must be 'csv', 'wandb' or 'none', got {self.logger!r}")
+        for name in (
+            "num_train_tasks",
+            "rollouts_per_task",
+            "num_steps",
+            "checkpoint_every",
+            "log_every",
+        ):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        self.model_config()  # validates the model fields early, before any work
+
+    @classmethod
+    def for_family(
+        cls, family: str, *, model: dict[str, Any] | None = None, **overrides: Any
+    ) -> EncoderDecoderRunConfig:
+        """The library's defaults for ``family``, updated by the non-None ``overrides``."""
+        get_env_class(family)
+        fields_ = {
+            **FAMILY_DEFAULTS.get(family, {}),
+            **{k: v for k, v in overrides.items() if v is not None},
+        }
+        model_ = {**MODEL_DEFAULTS, **{k: v for k, v in (model or {}).items() if v is not None}}
+        return cls.from_dict({"family": family, **fields_, "model": model_})
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> EncoderDecoderRunConfig:
+        """Builds a config, rejecting unknown fields by name."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown run config fields {unknown}; known: {sorted(known)}")
+        return cls(**data)
+
+    def model_config(self) -> EncoderDecoderConfig:
+        """The model config with the variant's overrides applied."""
+        return EncoderDecoderConfig.from_dict({**self.model, **VARIANTS[self.variant]})
+
+    def run_name(self) -> str:
+        """``{family}__{variant}__{seed}``."""
+        return f"{self.family}__{self.variant}__{self.seed}"
+
+
+def _make_logger(config: EncoderDecoderRunConfig, run_dir: Path, state: dict | None):
+    if config.logger == "none":
+        return None
+    kwargs = {"offline": True, "project": "metadreamer_rl"} if config.logger == "wandb" else {}
+    return get_logger(
+        config.logger, str(run_dir / "logs"), config.run_name(), state_dict=state, **kwargs
+    )
+
+
+def _log(logger, prefix: str, metrics: TensorDict | dict, step: int) -> None:
+    if logger is None:
+        return
+    for name, value in metrics.items():
+        if isinstance(value, torch.Tensor) and value.numel() != 1:
+            continue
+        if value is not None:
+            logger.log_scalar(f"{prefix}/{name}", float(value), step=step)
+
+
+def run_encoder_decoder(
+    config: EncoderDecoderRunConfig, run_dir: str | Path, *, progress: bool = True
+) -> dict[str, Any]:
+    """Trains and evaluates one encoder-decoder; resumes from ``run_dir/checkpoint.pt``.
+
+    Writes into ``run_dir``: ``config.json``, ``checkpoint.pt``, ``logs/`` (training curves),
+    ``metrics.json`` (the five metrics) and the figures ``latents_vs_factors.png`` and, for
+    Navigation-2D, ``reward_sweeps.png``. Returns the metrics dict.
+    """
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config_dict = asdict(config)
+    (run_dir / "config.json").write_text(json.dumps(config_dict, indent=2))
+    env_class = get_env_class(config.family)
+    device = torch.device(config.device)
+
+    # Data are a deterministic function of the seed, so a resumed run recollects them.
+    tasks = env_class.family.sample_uniform(config.num_train_tasks, seed=config.seed)
+    model_config = config.model_config()
+    data = collect_transitions(
+        tasks,
+        rollouts_per_task=config.rollouts_per_task,
+        policy=config.exploration,
+        seed=config.seed,
+        device=device,
+    )
+    replay = TaskReplay(
+        capacity_per_task=config.rollouts_per_task * env_class.horizon,
+        context_length=model_config.context_length,
+        device=device,
+    )
+    replay.extend(data)
+
+    trainer = EncoderDecoderTrainer(env_class, model_config, device=device, seed=config.seed)
+    checkpoint_path = run_dir / "checkpoint.pt"
+    logger_state = None
+    if checkpoint_path.exists():
+        state = load_checkpoint(checkpoint_path, kind=CHECKPOINT_KIND, config=config_dict)
+        trainer.load_state_dict(state["trainer"])
+        torch.set_rng_state(state["torch_rng"])
+        logger_state = state.get("logger")
+        if progress:
+            print(f"resuming {config.run_name()} from step {trainer.step}")
+    logger = _make_logger(config, run_dir, logger_state)
+
+    def checkpoint() -> None:
+        save_checkpoint(
+            checkpoint_path,
+            {
+                "trainer": trainer.state_dict(),
+                "torch_rng": torch.get_rng_state(),
+                "logger": logger.state_dict() if logger is not None else None,
+            },
+            kind=CHECKPOINT_KIND,
+            config=config_dict,
+        )
+
+    def on_step(step: int, metrics: TensorDict) -> None:
+        if step % config.log_every == 0:
+            _log(logger, "train", metrics, step)
+        if step % config.checkpoint_every == 0:
+            checkpoint()
+
+    start = time.perf_counter()
+    trainer.train(replay, config.num_steps, progress=progress, callback=on_step)
+    checkpoint()
+    train_seconds = time.perf_counter() - start
+
+    evaluation = {"policy": config.exploration, "seed": config.seed, **config.evaluation}
+    metrics = evaluate_encoder_decoder(trainer, replay, tasks, **evaluation)
+    metrics["train_seconds_this_session"] = train_seconds
+    _log(logger, "eval", {k: v for k, v in metrics.items() if isinstance(v, float)}, trainer.step)
+    (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    _write_figures(trainer, replay, tasks, run_dir)
+    return metrics
+
+
+def _write_figures(
+    trainer: EncoderDecoderTrainer, replay: TaskReplay, tasks, run_dir: Path
+) -> None:
+    context = replay.sample_context(8, tasks.task_ids.tolist())
+    loc, scale = trainer.infer(context)  # [N, M, Z]
+    active = active_dimensions(loc.flatten(0, 1), scale.flatten(0, 1))
+    factors = tasks.factors[:, None].expand(-1, loc.shape[1], -1)
+    fig = plot_latents_vs_factors(
+        loc.flatten(0, 1).cpu(),
+        factors.flatten(0, 1),
+        tasks.family.factor_names,
+        active=active.cpu(),
+        title=f"{tasks.family.name}: latent context per window",
+    )
+    save_figure(fig, run_dir / "latents_vs_factors.png")
+    if tasks.family.name == "navigation2d":
+        base = posterior_mean(trainer.encoder, context).mean((0, 1)).cpu()
+        fig = plot_navigation_reward_sweeps(
+            trainer.decoder.reward.cpu(), base, values=torch.linspace(-2.0, 2.0, 7)
+        )
+        save_figure(fig, run_dir / "reward_sweeps.png")
+        trainer.decoder.reward.to(trainer.device)
