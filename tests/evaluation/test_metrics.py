@@ -61,7 +61,8 @@ class OracleEncoder(ContextEncoder):
                 keys.OBSERVATION: context[..., :S],
                 keys.ACTION: context[..., S : S + A],
                 (keys.NEXT, keys.REWARD): context[..., S + A : S + A + 1],
-                (keys.NEXT, keys.OBSERVATION): context[..., S + A + 1 :],
+                # the encoders read s' as the change s' - s
+                (keys.NEXT, keys.OBSERVATION): context[..., :S] + context[..., S + A + 1 :],
             },
             batch_size=context.shape[:2],
         )

@@ -152,10 +152,9 @@ class TestContextEncoders:
         B, L = 4, 7
         context = _context((B,), L, S, A)
         loc, scale = encoder(*context)
-        tuples = torch.cat(context, dim=-1)  # [B, L, 2S + A + 1], the order forward uses
         hidden = None
         for t in range(L):
-            loc_t, scale_t, hidden = encoder.step(tuples[:, t], hidden)
+            loc_t, scale_t, hidden = encoder.step(*[c[:, t] for c in context], hidden)
             assert loc_t.shape == scale_t.shape == (B, 3)
             assert hidden.shape == (1, B, encoder.hidden_dim)
             torch.testing.assert_close(loc_t, loc[:, t], rtol=1e-5, atol=1e-6)
@@ -206,7 +205,7 @@ class TestContextEncoders:
             )
         )
         context[bad] = torch.cat([context[bad], context[bad][..., :1]], dim=-1)  # one too wide
-        with pytest.raises(ValueError, match=r"\[\.\.\., L, 7\]"):
+        with pytest.raises(ValueError, match=r"\[\.\.\., L, 7\].*widths"):
             encoder(**context)
 
     @pytest.mark.parametrize("kind", KINDS)

@@ -70,14 +70,18 @@ METRICS = (
 ABLATIONS = tuple(PAPER_ABLATION)
 
 
+def _finished(config_dict: dict[str, Any], run_dir: str) -> dict[str, Any] | None:
+    """The metrics of a finished run of exactly this config, else None."""
+    done, saved = Path(run_dir) / "metrics.json", Path(run_dir) / "config.json"
+    if done.exists() and saved.exists() and json.loads(saved.read_text()) == config_dict:
+        return json.loads(done.read_text())
+    return None
+
+
 def _run_one(job: tuple[dict[str, Any], str]) -> dict[str, Any]:
     torch.set_num_threads(1)  # one run per core
     config_dict, run_dir = job
     config = EncoderDecoderRunConfig.from_dict(config_dict)
-    done = Path(run_dir) / "metrics.json"
-    saved = Path(run_dir) / "config.json"
-    if done.exists() and saved.exists() and json.loads(saved.read_text()) == config_dict:
-        return json.loads(done.read_text())
     print(f"running {config.run_name()} in {run_dir}", flush=True)
     return run_encoder_decoder(config, run_dir, progress=False)
 
@@ -113,8 +117,12 @@ def run_table1(args: argparse.Namespace) -> list[dict]:
                 run_dir = Path(args.runs) / config.run_name()
                 jobs.append((asdict(config), str(run_dir)))
                 tables.append("table1" if variant == "metadreamer" else "ablation")
-    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        results = list(pool.map(_run_one, jobs))
+    results = [_finished(*job) for job in jobs]
+    todo = [job for job, result in zip(jobs, results, strict=True) if result is None]
+    if todo:
+        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+            fresh = iter(pool.map(_run_one, todo))
+        results = [result if result is not None else next(fresh) for result in results]
     records = []
     for (config_dict, run_dir), table, metrics in zip(jobs, tables, results, strict=True):
         config = EncoderDecoderRunConfig.from_dict(config_dict)

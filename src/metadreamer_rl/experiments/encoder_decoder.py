@@ -6,6 +6,7 @@ command call; rerunning it on the same run directory resumes from the last check
 
 from __future__ import annotations
 
+import inspect
 import json
 import time
 from dataclasses import asdict, dataclass, field, fields
@@ -98,6 +99,18 @@ class EncoderDecoderRunConfig:
         get_env_class(self.family)  # raises on an unknown family
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown variant {self.variant!r}; choose one of {sorted(VARIANTS)}")
+        if self.exploration not in ("random", "ou"):
+            raise ValueError(f"exploration must be 'random' or 'ou', got {self.exploration!r}")
+        settable = set(inspect.signature(evaluate_encoder_decoder).parameters) - {
+            "trainer",
+            "replay",
+            "tasks",
+            "policy",
+            "seed",
+        }
+        unknown = sorted(set(self.evaluation) - settable)
+        if unknown:
+            raise ValueError(f"unknown evaluation fields {unknown}; known: {sorted(settable)}")
         if self.logger not in ("csv", "wandb", "none"):
             raise ValueError(f"logger must be 'csv', 'wandb' or 'none', got {self.logger!r}")
         for name in (
@@ -173,7 +186,6 @@ def run_encoder_decoder(
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     config_dict = asdict(config)
-    (run_dir / "config.json").write_text(json.dumps(config_dict, indent=2))
     env_class = get_env_class(config.family)
     device = torch.device(config.device)
 
@@ -204,6 +216,9 @@ def run_encoder_decoder(
         logger_state = state.get("logger")
         if progress:
             print(f"resuming {config.run_name()} from step {trainer.step}")
+    # Written only once any checkpoint is known to match, so that a refused run leaves the
+    # directory describing the run it holds.
+    (run_dir / "config.json").write_text(json.dumps(config_dict, indent=2))
     logger = _make_logger(config, run_dir, logger_state)
 
     def checkpoint() -> None:

@@ -18,7 +18,7 @@ from torchrl.envs import EnvBase
 from metadreamer_rl import keys
 from metadreamer_rl.tasks import TaskFamily, TaskSet
 
-__all__ = ["MetaEnv", "PhysicsPrior"]
+__all__ = ["MetaEnv", "PhysicsPrior", "checked_action"]
 
 # Actions may overshoot their bounds by float rounding (e.g. a tanh squashed to exactly 1.0);
 # anything beyond this is a caller bug and is rejected.
@@ -263,48 +263,52 @@ class MetaEnv(EnvBase, abc.ABC):
 
     def _checked_action(self, tensordict: TensorDictBase) -> torch.Tensor:
         """The action of the input, checked against the action spec (and clamped to it)."""
-        action = tensordict.get(keys.ACTION, None)
-        if action is None:
-            raise KeyError(
-                f"{type(self).__name__}.step needs {keys.ACTION!r} in the input tensordict, "
-                f"found keys {list(tensordict.keys())}"
-            )
-        spec = self.action_spec
-        if action.shape != spec.shape:
+        return checked_action(tensordict, self.action_spec, owner=type(self).__name__)
+
+
+def checked_action(tensordict: TensorDictBase, spec: TensorSpec, *, owner: str) -> torch.Tensor:
+    """The ``"action"`` of ``tensordict``, checked against ``spec`` and clamped to its bounds.
+
+    Raises KeyError when it is missing and ValueError, naming ``owner`` and the problem, for a
+    wrong shape, a non-one-hot row, a bad index, a non-finite value or a value out of bounds.
+    Real and imagined envs share it, so both reject the same inputs.
+    """
+    action = tensordict.get(keys.ACTION, None)
+    if action is None:
+        raise KeyError(
+            f"{owner}.step needs {keys.ACTION!r} in the input tensordict, "
+            f"found keys {list(tensordict.keys())}"
+        )
+    if action.shape != spec.shape:
+        raise ValueError(
+            f"{owner}: action must have shape {tuple(spec.shape)} (the env's batch shape "
+            f"{tuple(spec.shape[:-1])} and action size), got {tuple(action.shape)}"
+        )
+    if isinstance(spec, OneHot):
+        valid = ((action == 0) | (action == 1)).all(-1) & (action.sum(-1) == 1)
+        if not bool(valid.all()):
+            row = int((~valid).nonzero()[0])
+            raise ValueError(f"{owner}: action row {row} is not one-hot: {action[row].tolist()}")
+        return action
+    if isinstance(spec, Categorical):
+        # action != floor(action) also catches fractional and NaN indices of float actions.
+        bad = (action < 0) | (action >= spec.space.n) | (action != action.floor())
+        if bool(bad.any()):
             raise ValueError(
-                f"{type(self).__name__}: action must have shape {tuple(spec.shape)} "
-                f"(batch {tuple(self.batch_size)}), got {tuple(action.shape)}"
+                f"{owner}: actions must be integers in [0, {spec.space.n}), "
+                f"got {action[bad][0].item()}"
             )
-        if isinstance(spec, OneHot):
-            valid = ((action == 0) | (action == 1)).all(-1) & (action.sum(-1) == 1)
-            if not bool(valid.all()):
-                row = int((~valid).nonzero()[0])
-                raise ValueError(
-                    f"{type(self).__name__}: action row {row} is not one-hot: "
-                    f"{action[row].tolist()}"
-                )
-            return action
-        if isinstance(spec, Categorical):
-            # action != floor(action) also catches fractional and NaN indices of float actions.
-            bad = (action < 0) | (action >= spec.space.n) | (action != action.floor())
-            if bool(bad.any()):
-                raise ValueError(
-                    f"{type(self).__name__}: actions must be integers in [0, {spec.space.n}), "
-                    f"got {action[bad][0].item()}"
-                )
-            return action
-        action = action.to(spec.dtype)
-        if not bool(torch.isfinite(action).all()):
-            raise ValueError(f"{type(self).__name__}: action contains non-finite values")
-        low, high = spec.space.low, spec.space.high
-        if bool(
-            (
-                (action < low - _ACTION_BOUND_TOLERANCE) | (action > high + _ACTION_BOUND_TOLERANCE)
-            ).any()
-        ):
-            raise ValueError(
-                f"{type(self).__name__}: actions must lie in [{low.min().item()}, "
-                f"{high.max().item()}], got values in [{action.min().item():.4g}, "
-                f"{action.max().item():.4g}]"
-            )
-        return action.clamp(low, high)
+        return action
+    action = action.to(spec.dtype)
+    if not bool(torch.isfinite(action).all()):
+        raise ValueError(f"{owner}: action contains non-finite values")
+    low, high = spec.space.low, spec.space.high
+    if bool(
+        ((action < low - _ACTION_BOUND_TOLERANCE) | (action > high + _ACTION_BOUND_TOLERANCE)).any()
+    ):
+        raise ValueError(
+            f"{owner}: actions must lie in [{low.min().item()}, "
+            f"{high.max().item()}], got values in [{action.min().item():.4g}, "
+            f"{action.max().item():.4g}]"
+        )
+    return action.clamp(low, high)

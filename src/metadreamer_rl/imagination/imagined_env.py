@@ -16,7 +16,7 @@ from torchrl.envs.model_based import ModelBasedEnvBase
 
 from metadreamer_rl import keys
 from metadreamer_rl.data.replay import TaskReplay
-from metadreamer_rl.families.base import MetaEnv
+from metadreamer_rl.families.base import MetaEnv, checked_action
 from metadreamer_rl.modules.decoders import ContextDecoder, decoder_module
 
 __all__ = ["ImaginedMetaEnv", "start_observation_pool"]
@@ -266,22 +266,11 @@ class ImaginedMetaEnv(ModelBasedEnvBase):
         )
 
     def _decoder_action(self, tensordict: TensorDictBase) -> torch.Tensor:
-        action = tensordict.get(keys.ACTION, None)
-        if action is None:
-            raise KeyError(
-                f"{type(self).__name__}.step needs {keys.ACTION!r} in the input tensordict, "
-                f"found keys {list(tensordict.keys())}"
-            )
+        """The checked action, one-hot encoded for the decoder when it is an index."""
         spec = self.action_spec
-        if action.shape != spec.shape:
-            raise ValueError(
-                f"{type(self).__name__}: action must have shape {tuple(spec.shape)} "
-                f"(batch {tuple(self.batch_size)}), got {tuple(action.shape)}"
-            )
+        action = checked_action(tensordict, spec, owner=type(self).__name__)
         if isinstance(spec, Categorical) and not isinstance(spec, OneHot):
             return torch.nn.functional.one_hot(action.long(), spec.space.n)
-        if isinstance(spec, Bounded):
-            return action.to(spec.dtype).clamp(spec.space.low, spec.space.high)
         return action
 
     def _step(self, tensordict: TensorDictBase) -> TensorDict:

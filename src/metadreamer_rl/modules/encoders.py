@@ -77,10 +77,8 @@ class ContextEncoder(nn.Module, abc.ABC):
         next_observation: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Posterior ``loc, scale`` ``[..., L, Z]`` after each of the L context tuples."""
-        context = torch.cat(
-            [observation, action.to(observation.dtype), reward, next_observation], dim=-1
-        )
-        if context.ndim < 2 or context.shape[-1] != self.context_dim:
+        context = self.context_tuples(observation, action, reward, next_observation)
+        if context.ndim < 2:
             raise ValueError(
                 f"{type(self).__name__}: context tuples must be [..., L, {self.context_dim}] "
                 f"(2*S + A + 1), got {tuple(context.shape)}"
@@ -88,6 +86,30 @@ class ContextEncoder(nn.Module, abc.ABC):
         batch, (L, D) = context.shape[:-2], context.shape[-2:]
         loc, scale = self._encode(context.reshape(-1, L, D))
         return loc.reshape(*batch, L, -1), scale.reshape(*batch, L, -1)
+
+    def context_tuples(
+        self,
+        observation: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        next_observation: torch.Tensor,
+    ) -> torch.Tensor:
+        """The encoder's input ``[..., D]``: ``(s, a, r, s' - s)``, after checking the widths.
+
+        s' enters as the change s' - s: the same information, but a task's effect (an
+        acceleration, say) is the whole of the change and a tiny part of s'.
+        """
+        widths = (observation.shape[-1], action.shape[-1], reward.shape[-1])
+        expected = (self.observation_dim, self.action_dim, 1)
+        if widths != expected or next_observation.shape != observation.shape:
+            raise ValueError(
+                f"{type(self).__name__}: context tuples must be [..., L, {self.context_dim}] "
+                f"(2*S + A + 1): observation, action and reward widths {expected} and s' shaped "
+                f"like s, got widths {widths} and s' {tuple(next_observation.shape)} for s "
+                f"{tuple(observation.shape)}"
+            )
+        change = next_observation - observation
+        return torch.cat([observation, action.to(observation.dtype), reward, change], dim=-1)
 
     @abc.abstractmethod
     def _encode(self, context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -121,12 +143,19 @@ class GRUContextEncoder(ContextEncoder):
         return self._posterior(features)
 
     def step(
-        self, context_tuple: torch.Tensor, hidden: torch.Tensor | None = None
+        self,
+        observation: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        next_observation: torch.Tensor,
+        hidden: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """One online update: tuple ``[B, D]`` and state ``[1, B, H]`` (None at the start).
+        """One online update from one transition ``[B, *]`` and the state ``[1, B, H]``.
 
-        Returns ``loc, scale`` ``[B, Z]`` and the new state.
+        ``hidden`` is None at the start of a task. Returns ``loc, scale`` ``[B, Z]`` and the
+        new state.
         """
+        context_tuple = self.context_tuples(observation, action, reward, next_observation)
         features, hidden = self.gru(self.embed(context_tuple).unsqueeze(1), hidden)
         loc, scale = self._posterior(features[:, 0])
         return loc, scale, hidden

@@ -1,0 +1,268 @@
+"""Writes docs/benchmarks.md from pytest-benchmark JSON files, one section per benchmark group.
+
+Usage: ``python benchmarks/report.py docs/benchmarks/*.json``; new suites add a `SECTIONS` entry.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+DEFAULT_OUTPUT = Path("docs/benchmarks.md")
+
+# The batched CartPole at this batch size must beat gymnasium's single env by this factor.
+CARTPOLE_TARGET_BATCH = 4096
+CARTPOLE_TARGET_RATIO = 20.0
+
+# CPUs this busy (as a fraction) just before or after the run mean other processes competed.
+BUSY_FRACTION = 0.2
+
+
+@dataclass(frozen=True)
+class Run:
+    """One pytest-benchmark JSON file: where it lies, the machine and date it records."""
+
+    path: Path
+    machine: dict
+    datetime: str
+    argv: list[str]
+
+    @classmethod
+    def load(cls, path: Path) -> tuple[Run, list[dict]]:
+        """The run and its benchmark entries."""
+        data = json.loads(path.read_text())
+        machine = data.get("machine_info", {})
+        run = cls(path, machine, data.get("datetime", "unknown"), list(machine.get("argv", [])))
+        return run, data.get("benchmarks", [])
+
+
+@dataclass(frozen=True)
+class Section:
+    """How to report one benchmark group: its title, the command that runs it, its writer."""
+
+    title: str
+    pytest_command: str  # used where the JSON does not record the command line
+    write: Callable[[Run, list[dict]], list[str]]
+
+
+def _fmt(value: float) -> str:
+    """A rate with thousands separators and no misleading decimals."""
+    return f"{value:,.0f}" if value >= 100 else f"{value:,.1f}"
+
+
+def _median_s(bench: dict) -> float:
+    return bench["stats"]["median"]
+
+
+def _spread(bench: dict) -> str:
+    """Interquartile range of the round times, as a percentage of the median."""
+    stats = bench["stats"]
+    return f"{100 * stats['iqr'] / stats['median']:.0f}%"
+
+
+# ---- sections ---------------------------------------------------------------------------------
+def env_throughput_section(run: Run, benchmarks: list[dict]) -> list[str]:
+    """Steps/s of each batched env and batch size, relative to gymnasium's CartPole-v1."""
+    references = [b for b in benchmarks if b["extra_info"].get("reference")]
+    if len(references) != 1:
+        raise ValueError(f"{run.path}: env_throughput needs one gymnasium reference benchmark")
+    reference = references[0]
+    gym_rate = reference["extra_info"]["transitions_per_round"] / _median_s(reference)
+
+    rows = sorted(
+        (b for b in benchmarks if b is not reference),
+        key=lambda b: (b["extra_info"]["env"], b["extra_info"]["batch_size"]),
+    )
+    lines = [
+        "One *transition* is one env-step of one task, so one batched `env.step` at batch size B",
+        "yields B transitions. Each timed round runs a fixed number of steps (100 batched",
+        "`env.step_and_maybe_reset` calls on a pre-drawn random valid action tensor, as a TorchRL",
+        "collector loop does, resetting terminated and truncated rows; or 1000 gymnasium",
+        "`env.step(action)` calls on `gymnasium.make('CartPole-v1')`, with `env.reset()` when an",
+        "episode ends). Rates use the median round time; spread is the interquartile range of",
+        "the round times over the median.",
+        "",
+        "| env | B | env.step calls/s | transitions/s | vs gymnasium CartPole-v1 | rounds "
+        "| spread |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    ratios: dict[tuple[str, int], float] = {}
+    for bench in [reference, *rows]:
+        info = bench["extra_info"]
+        median = _median_s(bench)
+        rate = info["transitions_per_round"] / median
+        ratio = rate / gym_rate
+        ratios[info["env"], info["batch_size"]] = ratio
+        lines.append(
+            f"| {info['env']} | {info['batch_size']} | {_fmt(info['env_steps_per_round'] / median)}"
+            f" | {_fmt(rate)} | {ratio:.2f}x | {bench['stats']['rounds']} | {_spread(bench)} |"
+        )
+
+    ratio = ratios.get(("CartPoleEnv", CARTPOLE_TARGET_BATCH))
+    if ratio is None:
+        verdict = f"NOT MEASURED (no CartPoleEnv B={CARTPOLE_TARGET_BATCH} benchmark)"
+    else:
+        verdict = f"{'PASS' if ratio >= CARTPOLE_TARGET_RATIO else 'FAIL'} (measured {ratio:.1f}x)"
+    lines += [
+        "",
+        f"**Target:** the batched CartPoleEnv at B={CARTPOLE_TARGET_BATCH} must reach at least "
+        f"{CARTPOLE_TARGET_RATIO:.0f}x the transitions/s of gymnasium's single-env CartPole-v1 "
+        f"measured in the same run: **{verdict}**.",
+        "",
+        *THREAD_CONTENTION_NOTE,
+    ]
+    return lines
+
+
+# Seen on the 2-core development machine (torch 2.13 CPU); keep it in mind reading any run.
+THREAD_CONTENTION_NOTE = [
+    "Caveat: torch runs `sin`, `cos` and `tanh` on its intra-op threads from a few thousand",
+    "elements (4096 were, 1024 were not), so CartPoleEnv steps from B = 1024 on (its reward's",
+    "`tanh` sees B x 4 elements) are multi-threaded by default. When another",
+    "process holds a core, each such op waits milliseconds for the descheduled thread and",
+    "CartPoleEnv at B >= 1024 slows down by 10x or more (B = 4096 was measured at 43 instead of",
+    "about 1,070 env.step calls/s). One thread (`--torch-threads 1`) was as fast on an idle",
+    "machine and does not collapse. The CPU-load line above flags runs that shared the CPUs.",
+]
+
+
+def generic_section(run: Run, benchmarks: list[dict]) -> list[str]:
+    """Fallback for a group without its own section: round times and rates."""
+    lines = [
+        "| benchmark | median round | rounds/s | rounds | spread |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for bench in sorted(benchmarks, key=lambda b: b["name"]):
+        median = _median_s(bench)
+        lines.append(
+            f"| `{bench['name']}` | {median * 1e3:.3f} ms | {_fmt(1 / median)} "
+            f"| {bench['stats']['rounds']} | {_spread(bench)} |"
+        )
+    return lines
+
+
+SECTIONS: dict[str, Section] = {
+    "env_throughput": Section(
+        title="Environment throughput",
+        pytest_command=".venv/bin/pytest benchmarks/test_env_throughput.py "
+        "--benchmark-json docs/benchmarks/env_throughput.json",
+        write=env_throughput_section,
+    ),
+    # Later suites (imagination throughput, SAC update overhead, highway simulator) add an entry.
+}
+
+
+# ---- the document -----------------------------------------------------------------------------
+def _machine_line(run: Run) -> str:
+    m = run.machine
+    cpu = m.get("cpu", {}).get("brand_raw", m.get("processor") or "unknown CPU")
+    versions = ", ".join(
+        f"{name} {m[key]}"
+        for name, key in [
+            ("torch", "torch_version"),
+            ("torchrl", "torchrl_version"),
+            ("tensordict", "tensordict_version"),
+            ("gymnasium", "gymnasium_version"),
+        ]
+        if key in m
+    )
+    return (
+        f"{cpu}, nproc = {m.get('nproc', '?')}, torch.get_num_threads() = "
+        f"{m.get('torch_num_threads', '?')}; Python {m.get('python_version', '?')}, {versions}"
+    )
+
+
+def _load_line(run: Run) -> str:
+    """How busy the CPUs were just before and just after the run, with a warning if busy."""
+    before, after = run.machine.get("cpu_busy_before"), run.machine.get("cpu_busy_after")
+    if before is None or after is None:
+        return "not recorded"
+    line = (
+        f"{100 * before:.0f}% busy in the second before the run, {100 * after:.0f}% in the "
+        "second after (other processes; the benchmark itself sleeps then)"
+    )
+    if max(before, after) >= BUSY_FRACTION:
+        line += (
+            ". **Warning:** other processes shared the CPUs, so the rates below are likely "
+            "too low; rerun on an idle machine"
+        )
+    return line
+
+
+def _pytest_command(run: Run) -> str | None:
+    """The pytest command line recorded in the JSON, with the repo's own paths made relative."""
+    if not run.argv:
+        return None
+    exe = Path(run.argv[0])
+    if exe.name != "pytest":
+        exe = Path("python -m pytest")
+    elif exe.is_absolute() and exe.is_relative_to(Path.cwd()):
+        exe = exe.relative_to(Path.cwd())
+    return " ".join([exe.as_posix(), *run.argv[1:]])
+
+
+def render(runs: list[tuple[Run, list[dict]]], report_args: list[str]) -> str:
+    """The markdown document for the given runs."""
+    groups: dict[str, tuple[Run, list[dict]]] = {}
+    for run, benchmarks in runs:
+        for bench in benchmarks:
+            group = bench.get("group") or "ungrouped"
+            if group in groups and groups[group][0] is not run:
+                raise ValueError(f"group {group!r} appears in more than one JSON file")
+            groups.setdefault(group, (run, []))[1].append(bench)
+
+    report_command = " ".join([".venv/bin/python", "benchmarks/report.py", *report_args])
+    lines = [
+        "# Benchmarks",
+        "",
+        "Speed benchmarks of the library (pytest-benchmark). They are not part of the default",
+        'test run (`testpaths = ["tests"]`); run each suite by path with the command given in',
+        "its section. Raw JSON lies next to this file in `docs/benchmarks/`. This file is",
+        f"generated by `{report_command}`: do not edit it by hand.",
+    ]
+    known = [g for g in SECTIONS if g in groups]
+    for group in known + sorted(set(groups) - set(SECTIONS)):
+        run, benchmarks = groups[group]
+        section = SECTIONS.get(group)
+        pytest_command = _pytest_command(run) or (section.pytest_command if section else None)
+        command = f"{pytest_command} && {report_command}" if pytest_command else report_command
+        lines += [
+            "",
+            f"## {section.title if section else group}",
+            "",
+            f"- Command: `{command}`",
+            f"- Machine: {_machine_line(run)}",
+            f"- CPU load from other processes: {_load_line(run)}",
+            f"- Date: {run.datetime}",
+            f"- Raw data: `{run.path.as_posix()}`",
+            "",
+            *(section.write if section else generic_section)(run, benchmarks),
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Reads the JSON files and writes the markdown report."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("json", nargs="+", type=Path, help="pytest-benchmark JSON files")
+    parser.add_argument("-o", "--output", type=Path, default=DEFAULT_OUTPUT)
+    args = parser.parse_args(argv)
+    runs = [Run.load(path) for path in args.json]
+    report_args = [p.as_posix() for p in args.json]
+    if args.output != DEFAULT_OUTPUT:
+        report_args += ["--output", args.output.as_posix()]
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(render(runs, report_args))
+    print(f"wrote {args.output}")
+    for run, benchmarks in runs:  # the verdict, for a terminal or CI log
+        env_benchmarks = [b for b in benchmarks if b.get("group") == "env_throughput"]
+        if env_benchmarks:
+            lines = env_throughput_section(run, env_benchmarks)
+            print(*(line for line in lines if line.startswith("**Target:**")))
+
+
+if __name__ == "__main__":
+    main()

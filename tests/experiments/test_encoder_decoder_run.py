@@ -1,0 +1,285 @@
+"""One encoder-decoder run end to end: outputs, exact resumption, refusals, config validation."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+from dataclasses import asdict
+
+import pytest
+import torch
+
+from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTrainer
+from metadreamer_rl.checkpoint import CheckpointError, load_checkpoint
+from metadreamer_rl.experiments import VARIANTS, EncoderDecoderRunConfig, run_encoder_decoder
+from metadreamer_rl.experiments import encoder_decoder as experiment
+from metadreamer_rl.experiments.encoder_decoder import CHECKPOINT_KIND, MODEL_DEFAULTS
+
+METRICS = (
+    "disentanglement_score",
+    "intra_cluster_variance",
+    "reconstruction_error",
+    "sfi_error",
+    "sci_error",
+)
+TINY_MODEL = {
+    "encoder_hidden_dim": 16,
+    "decoder_hidden_dim": 16,
+    "context_length": 8,
+    "windows_per_task": 2,
+    "tasks_per_batch": 4,
+}
+TINY_EVALUATION = {
+    "num_train_batches": 10,
+    "num_test_batches": 5,
+    "pairs_per_batch": 4,
+    "max_imagined_latents": 8,
+    "windows_per_task": 2,
+}
+
+
+def _config(family: str = "navigation2d", model: dict | None = None, **overrides):
+    kwargs = {
+        "num_train_tasks": 4,
+        "rollouts_per_task": 2,
+        "num_steps": 20,
+        "checkpoint_every": 10,
+        "log_every": 5,
+        "evaluation": TINY_EVALUATION,
+        "logger": "csv",
+        **overrides,
+    }
+    return EncoderDecoderRunConfig.for_family(
+        family, model={**TINY_MODEL, **(model or {})}, **kwargs
+    )
+
+
+def _checkpoint(run_dir, config: EncoderDecoderRunConfig) -> dict:
+    return load_checkpoint(run_dir / "checkpoint.pt", kind=CHECKPOINT_KIND, config=asdict(config))
+
+
+def _logged_steps(run_dir, config: EncoderDecoderRunConfig, name: str) -> list[int]:
+    path = run_dir / "logs" / config.run_name() / "scalars" / "train" / f"{name}.csv"
+    with path.open() as handle:
+        return [int(row[0]) for row in csv.reader(handle)]
+
+
+def _without_timing(metrics: dict) -> dict:
+    return {k: v for k, v in metrics.items() if k != "train_seconds_this_session"}
+
+
+class InterruptedTrainer(EncoderDecoderTrainer):
+    """Raises KeyboardInterrupt instead of the 16th update (15 updates were done)."""
+
+    def update(self, batch):
+        if self.step == 15:
+            raise KeyboardInterrupt
+        return super().update(batch)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """An uninterrupted Navigation-2D run: (config, run_dir, returned metrics)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    config = _config()
+    run_dir = tmp_path_factory.mktemp("finished") / config.run_name()
+    metrics = run_encoder_decoder(config, run_dir, progress=False)
+    torch.set_num_threads(threads)
+    return config, run_dir, metrics
+
+
+class TestOutputs:
+    def test_writes_config_checkpoint_metrics_and_figures(self, finished):
+        config, run_dir, _ = finished
+        for name in ("config.json", "checkpoint.pt", "metrics.json"):
+            assert (run_dir / name).is_file(), name
+        for name in ("latents_vs_factors.png", "reward_sweeps.png"):
+            assert (run_dir / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert json.loads((run_dir / "config.json").read_text()) == asdict(config)
+        assert not list(run_dir.glob("*.tmp"))
+
+    def test_metrics_json_holds_the_five_metrics(self, finished):
+        _, run_dir, metrics = finished
+        saved = json.loads((run_dir / "metrics.json").read_text())
+        assert saved == metrics
+        assert set(METRICS) <= set(saved)
+        for name in METRICS[:4]:
+            assert isinstance(saved[name], float), name
+            assert math.isfinite(saved[name]), name
+        assert 0.0 <= saved["disentanglement_score"] <= 1.0
+        assert saved["sci_error"] is None or math.isfinite(saved["sci_error"])
+        assert saved["train_seconds_this_session"] > 0
+
+    def test_final_checkpoint_is_at_num_steps(self, finished):
+        config, run_dir, _ = finished
+        state = _checkpoint(run_dir, config)
+        assert state["trainer"]["step"] == config.num_steps
+        assert state["trainer"]["family"] == "navigation2d"
+        assert state["trainer"]["config"] == asdict(config.model_config())
+
+    def test_csv_logs_every_log_every_steps_and_the_evaluation(self, finished):
+        config, run_dir, _ = finished
+        assert _logged_steps(run_dir, config, "loss") == [5, 10, 15, 20]
+        scalars = run_dir / "logs" / config.run_name() / "scalars"
+        for name in METRICS[:4]:
+            assert (scalars / "eval" / f"{name}.csv").is_file(), name
+
+    def test_cartpole_run_has_no_reward_sweeps(self, tmp_path):
+        config = _config("cartpole", num_steps=5, checkpoint_every=5, logger="none")
+        metrics = run_encoder_decoder(config, tmp_path, progress=False)
+        assert set(METRICS) <= set(metrics)
+        assert (tmp_path / "latents_vs_factors.png").is_file()
+        assert not (tmp_path / "reward_sweeps.png").exists()
+        assert not (tmp_path / "logs").exists()
+
+
+class TestResume:
+    def test_interrupted_run_resumes_from_its_checkpoint_and_matches_an_uninterrupted_one(
+        self, finished, tmp_path, monkeypatch, capsys
+    ):
+        config, finished_dir, finished_metrics = finished
+        run_dir = tmp_path / config.run_name()
+        with monkeypatch.context() as patch:
+            patch.setattr(experiment, "EncoderDecoderTrainer", InterruptedTrainer)
+            with pytest.raises(KeyboardInterrupt):
+                run_encoder_decoder(config, run_dir, progress=False)
+        assert _checkpoint(run_dir, config)["trainer"]["step"] == 10
+        assert not (run_dir / "metrics.json").exists()
+
+        metrics = run_encoder_decoder(config, run_dir, progress=True)
+        assert f"resuming {config.run_name()} from step 10" in capsys.readouterr().out
+        resumed = _checkpoint(run_dir, config)["trainer"]
+        assert resumed["step"] == 20
+
+        expected = _checkpoint(finished_dir, config)["trainer"]
+        assert resumed["networks"].keys() == expected["networks"].keys()
+        for name, tensor in expected["networks"].items():
+            assert torch.equal(resumed["networks"][name], tensor), name
+        assert torch.equal(resumed["generator"], expected["generator"])
+        assert _without_timing(metrics) == _without_timing(finished_metrics)
+        # the logger resumed too: every step is logged, the ones after the checkpoint again
+        assert _logged_steps(run_dir, config, "loss") == [5, 10, 15, 15, 20]
+
+    def test_rerunning_a_finished_run_trains_no_further(self, finished, tmp_path, capsys):
+        config, finished_dir, finished_metrics = finished
+        run_dir = tmp_path / config.run_name()
+        shutil.copytree(finished_dir, run_dir)
+        metrics = run_encoder_decoder(config, run_dir, progress=True)
+        assert f"from step {config.num_steps}" in capsys.readouterr().out
+        assert _checkpoint(run_dir, config)["trainer"]["step"] == config.num_steps
+        assert _without_timing(metrics) == _without_timing(finished_metrics)
+        assert _logged_steps(run_dir, config, "loss") == [5, 10, 15, 20]
+
+    def test_a_corrupt_checkpoint_raises_instead_of_restarting(self, tmp_path):
+        config = _config()
+        (tmp_path / "checkpoint.pt").write_bytes(b"\x00half a checkpoint")
+        with pytest.raises(CheckpointError, match="corrupt") as info:
+            run_encoder_decoder(config, tmp_path, progress=False)
+        assert str(tmp_path / "checkpoint.pt") in str(info.value)
+        assert (tmp_path / "checkpoint.pt").read_bytes() == b"\x00half a checkpoint"
+        assert not (tmp_path / "metrics.json").exists()
+
+    @pytest.mark.parametrize(
+        ("overrides", "field"),
+        [({"num_steps": 30}, "num_steps"), ({"model": {"lr": 1e-4}}, "model")],
+        ids=["num_steps", "model_lr"],
+    )
+    def test_a_changed_config_raises_naming_the_field(self, finished, tmp_path, overrides, field):
+        config, finished_dir, _ = finished
+        run_dir = tmp_path / config.run_name()
+        shutil.copytree(finished_dir, run_dir)
+        changed = _config(**overrides)
+        with pytest.raises(CheckpointError, match=rf"fields \['{field}'\] differ"):
+            run_encoder_decoder(changed, run_dir, progress=False)
+        assert _checkpoint(run_dir, config)["trainer"]["step"] == config.num_steps
+
+    def test_a_refused_config_change_leaves_the_run_directory_as_it_was(self, finished, tmp_path):
+        # config.json must keep describing checkpoint.pt and metrics.json: the report reuses a
+        # run whose config.json equals its config and whose metrics.json exists.
+        config, finished_dir, _ = finished
+        run_dir = tmp_path / config.run_name()
+        shutil.copytree(finished_dir, run_dir)
+        with pytest.raises(CheckpointError):
+            run_encoder_decoder(_config(num_steps=30), run_dir, progress=False)
+        assert json.loads((run_dir / "config.json").read_text()) == asdict(config)
+
+
+class TestConfig:
+    @pytest.mark.parametrize("variant", sorted(VARIANTS))
+    def test_every_variant_builds_and_its_overrides_land_in_the_model_config(self, variant):
+        config = EncoderDecoderRunConfig.for_family("navigation2d", variant=variant, seed=2)
+        model = config.model_config()
+        assert isinstance(model, EncoderDecoderConfig)
+        expected = {**asdict(EncoderDecoderConfig()), **MODEL_DEFAULTS, **VARIANTS[variant]}
+        assert asdict(model) == expected
+        assert config.run_name() == f"navigation2d__{variant}__2"
+
+    def test_variant_overrides_win_over_model_fields(self):
+        config = EncoderDecoderRunConfig.for_family(
+            "navigation2d", variant="beta1", model={"beta": 8.0, "lr": 1e-4}
+        )
+        assert config.model_config().beta == 1.0
+        assert config.model_config().lr == 1e-4
+
+    def test_for_family_applies_family_defaults_and_ignores_none(self):
+        nav = EncoderDecoderRunConfig.for_family(
+            "navigation2d", num_steps=None, model={"beta": None}
+        )
+        assert nav.exploration == "ou"
+        assert nav.num_steps == EncoderDecoderRunConfig.num_steps
+        assert nav.model_config().beta == MODEL_DEFAULTS["beta"]
+        cartpole = EncoderDecoderRunConfig.for_family("cartpole", exploration=None)
+        assert cartpole.exploration == "random"
+
+    def test_from_dict_round_trips_asdict(self):
+        config = _config()
+        assert EncoderDecoderRunConfig.from_dict(asdict(config)) == config
+
+    def test_unknown_run_fields_are_named(self):
+        with pytest.raises(ValueError, match=r"unknown run config fields \['bogus', 'steps'\]"):
+            EncoderDecoderRunConfig.from_dict({"family": "navigation2d", "bogus": 1, "steps": 2})
+        with pytest.raises(ValueError, match=r"\['bogus'\]"):
+            EncoderDecoderRunConfig.for_family("navigation2d", bogus=1)
+
+    def test_unknown_model_fields_are_named(self):
+        with pytest.raises(ValueError, match=r"unknown encoder-decoder config fields \['bogus'\]"):
+            EncoderDecoderRunConfig.for_family("navigation2d", model={"bogus": 1})
+
+    def test_unknown_variant_is_named(self):
+        with pytest.raises(ValueError, match=r"unknown variant 'nope'.*'beta1'"):
+            EncoderDecoderRunConfig(variant="nope")
+
+    def test_unknown_family_is_named(self):
+        # get_env_class's contract (tests/test_tasks.py) is a KeyError
+        with pytest.raises(KeyError, match=r"unknown task family 'ant'"):
+            EncoderDecoderRunConfig(family="ant")
+        with pytest.raises(KeyError, match=r"unknown task family 'ant'"):
+            EncoderDecoderRunConfig.for_family("ant")
+
+    def test_unknown_logger_is_named(self):
+        with pytest.raises(ValueError, match=r"logger must be .*got 'tensorboard'"):
+            EncoderDecoderRunConfig(logger="tensorboard")
+
+    @pytest.mark.parametrize(
+        "name",
+        ["num_train_tasks", "rollouts_per_task", "num_steps", "checkpoint_every", "log_every"],
+    )
+    @pytest.mark.parametrize("value", [0, -1])
+    def test_non_positive_counts_are_refused(self, name, value):
+        with pytest.raises(ValueError, match=rf"{name} must be positive, got {value}"):
+            EncoderDecoderRunConfig(**{name: value})
+
+    def test_invalid_model_values_are_refused_before_any_work(self):
+        with pytest.raises(ValueError, match=r"invalid values lr=0"):
+            EncoderDecoderRunConfig.for_family("navigation2d", model={"lr": 0})

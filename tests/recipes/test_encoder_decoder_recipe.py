@@ -1,0 +1,171 @@
+"""The hydra recipe recipes/encoder_decoder: end-to-end runs, resumption and refused overrides."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
+
+from metadreamer_rl.experiments import EncoderDecoderRunConfig
+
+REPO = Path(__file__).resolve().parents[2]
+RECIPE = REPO / "recipes" / "encoder_decoder"
+TIMEOUT = 180
+METRICS = (
+    "disentanglement_score",
+    "intra_cluster_variance",
+    "reconstruction_error",
+    "sfi_error",
+    "sci_error",
+)
+# A tiny run: few tasks and steps, a small model and a short evaluation.
+TINY = [
+    "run.num_steps=10",
+    "run.checkpoint_every=5",
+    "run.num_train_tasks=4",
+    "run.rollouts_per_task=2",
+    "run.evaluation={num_train_batches:10,num_test_batches:5,pairs_per_batch:4,"
+    "max_imagined_latents:8,windows_per_task:2}",
+    "model.context_length=8",
+    "+model.encoder_hidden_dim=16",
+    "+model.decoder_hidden_dim=16",
+    "+model.windows_per_task=2",
+    "+model.tasks_per_batch=4",
+    "logger=none",
+]
+
+
+def _command(run_dir: Path, *overrides: str, progress: bool = False) -> list[str]:
+    return [
+        sys.executable,
+        str(RECIPE / "train.py"),
+        *TINY,
+        *overrides,
+        f"run_dir={run_dir}",
+        f"progress={str(progress).lower()}",
+    ]
+
+
+def _start(command: list[str]) -> subprocess.Popen:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
+    return subprocess.Popen(
+        command, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+
+
+def _finish(process: subprocess.Popen) -> subprocess.CompletedProcess:
+    try:
+        out, err = process.communicate(timeout=TIMEOUT)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        raise
+    return subprocess.CompletedProcess(process.args, process.returncode, out, err)
+
+
+def _check(result: subprocess.CompletedProcess) -> subprocess.CompletedProcess:
+    assert result.returncode == 0, f"{result.args} failed:\n{result.stdout}\n{result.stderr}"
+    return result
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> dict:
+    """The recipe's processes started together (they spend most of their time importing)."""
+    root = tmp_path_factory.mktemp("recipe")
+    commands = {
+        "navigation2d": _command(root / "navigation2d"),
+        "cartpole": _command(root / "cartpole", "family=cartpole"),
+        "bogus_model_field": _command(root / "bogus", "+model.bogus=1"),
+    }
+    processes = {name: _start(command) for name, command in commands.items()}
+    results = {name: _finish(process) for name, process in processes.items()}
+    return {"root": root, **results}
+
+
+def _load_recipe_module():
+    spec = importlib.util.spec_from_file_location("encoder_decoder_recipe", RECIPE / "train.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _compose(*overrides: str):
+    with initialize_config_dir(config_dir=str(RECIPE), version_base="1.3"):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+class TestEndToEnd:
+    @pytest.mark.parametrize("family", ["navigation2d", "cartpole"])
+    def test_a_run_writes_its_outputs(self, runs, family):
+        result = _check(runs[family])
+        run_dir = runs["root"] / family
+        metrics = json.loads((run_dir / "metrics.json").read_text())
+        assert set(METRICS) <= set(metrics)
+        assert f"outputs in {run_dir}" in result.stdout
+        assert (run_dir / "checkpoint.pt").is_file()
+        assert (run_dir / "latents_vs_factors.png").is_file()
+        assert (run_dir / "reward_sweeps.png").is_file() == (family == "navigation2d")
+        config = json.loads((run_dir / "config.json").read_text())
+        assert config["family"] == family
+        assert config["num_steps"] == 10
+        assert config["logger"] == "none"
+        assert config["model"]["context_length"] == 8
+        assert config["model"]["encoder_hidden_dim"] == 16
+        assert config["evaluation"]["num_train_batches"] == 10
+        assert config["exploration"] == ("ou" if family == "navigation2d" else "random")
+
+    def test_rerunning_the_same_command_resumes(self, runs):
+        _check(runs["navigation2d"])
+        run_dir = runs["root"] / "navigation2d"
+        first = json.loads((run_dir / "metrics.json").read_text())
+        result = _check(_finish(_start(_command(run_dir, progress=True))))
+        assert "resuming navigation2d__metadreamer__0 from step 10" in result.stdout
+        again = json.loads((run_dir / "metrics.json").read_text())
+        first.pop("train_seconds_this_session")
+        again.pop("train_seconds_this_session")
+        assert again == first
+
+    def test_an_unknown_model_field_fails_naming_it(self, runs):
+        result = runs["bogus_model_field"]
+        assert result.returncode != 0
+        assert "unknown encoder-decoder config fields ['bogus']" in result.stderr
+        assert not (runs["root"] / "bogus" / "checkpoint.pt").exists()
+
+
+class TestRunConfig:
+    def test_nulls_mean_the_library_defaults(self):
+        config = _load_recipe_module().run_config(_compose())
+        assert config == EncoderDecoderRunConfig.for_family("navigation2d")
+
+    def test_overrides_reach_the_run_config(self):
+        cfg = _compose("family=cartpole", "variant=no_physics", "seed=3", "run.num_steps=7")
+        config = _load_recipe_module().run_config(cfg)
+        assert config == EncoderDecoderRunConfig.for_family(
+            "cartpole", variant="no_physics", seed=3, num_steps=7
+        )
+        assert config.model_config().physics is False
+
+    def test_an_override_of_a_missing_key_is_refused_by_hydra(self):
+        with pytest.raises(ConfigCompositionException, match="bogus"):
+            _compose("model.bogus=1")
+
+    @pytest.mark.parametrize(
+        ("override", "message"),
+        [
+            ("+run.bogus=1", r"unknown run config fields \['bogus'\]"),
+            ("+model.bogus=1", r"unknown encoder-decoder config fields \['bogus'\]"),
+            ("variant=nope", r"unknown variant 'nope'"),
+            ("logger=tensorboard", r"got 'tensorboard'"),
+            ("run.num_steps=0", r"num_steps must be positive"),
+        ],
+    )
+    def test_invalid_values_are_refused_by_the_library(self, override, message):
+        cfg = _compose(override)
+        with pytest.raises(ValueError, match=message):
+            _load_recipe_module().run_config(cfg)
