@@ -14,6 +14,7 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 
 from metadreamer_rl.experiments import EncoderDecoderRunConfig
+from metadreamer_rl.experiments.encoder_decoder import FAMILY_DEFAULTS
 
 REPO = Path(__file__).resolve().parents[2]
 RECIPE = REPO / "recipes" / "encoder_decoder"
@@ -118,7 +119,7 @@ class TestEndToEnd:
         assert config["model"]["context_length"] == 8
         assert config["model"]["encoder_hidden_dim"] == 16
         assert config["evaluation"]["num_train_batches"] == 10
-        assert config["exploration"] == ("ou" if family == "navigation2d" else "random")
+        assert config["exploration"] == FAMILY_DEFAULTS[family]["exploration"]
 
     def test_rerunning_the_same_command_resumes(self, runs):
         _check(runs["navigation2d"])

@@ -34,7 +34,7 @@ class _ZeroAction(torch.nn.Module):
 
 
 def make_exploration_policy(
-    action_spec: TensorSpec, kind: ExplorationKind = "random", *, ou_sigma: float = 2.0
+    action_spec: TensorSpec, kind: ExplorationKind = "random", *, ou_sigma: float = 1.0
 ) -> TensorDictModuleBase:
     """An exploration policy for ``action_spec`` (a batched env's spec).
 

@@ -45,21 +45,25 @@ VARIANTS: dict[str, dict[str, Any]] = {
 }
 
 
-# Per-family defaults, chosen by the measurements in docs/results.md. Navigation-2D explores with
-# correlated actions: uniform noise keeps the agent within half a metre of the start, where the
-# reward says little about the goal's direction.
+# Per-family defaults. Uniform random actions serve both families: on Navigation-2D their jittery
+# paths pin the goal down better than the straighter paths of "ou" exploration, along which the
+# goal and its mirror image give the same rewards.
 FAMILY_DEFAULTS: dict[str, dict[str, Any]] = {
-    "navigation2d": {"exploration": "ou"},
-    "cartpole": {"exploration": "random"},
+    "navigation2d": {"exploration": "random"},
+    # CartPole's task effects are small velocity changes, so its state error needs a large
+    # weight to be worth the KL of encoding them (1e4 brings gravity in, 30 encodes force only).
+    "cartpole": {"exploration": "random", "model": {"alpha_transition": 1e4, "alpha_inter": 1.0}},
 }
 MODEL_DEFAULTS: dict[str, Any] = {
     "beta": 4.0,
     "alpha_transition": 30.0,
     "alpha_reward": 30.0,
     "alpha_intra": 10.0,
-    "alpha_inter": 1.0,
+    # A strong hinge keeps task means apart, which stops Navigation-2D settling on a single
+    # latent dimension (goal distance) for its two factors.
+    "alpha_inter": 50.0,
     "sigma": 1.0,
-    "lr": 3e-3,
+    "lr": 2e-3,
     "encoder_hidden_dim": 128,
 }
 
@@ -130,11 +134,14 @@ class EncoderDecoderRunConfig:
     ) -> EncoderDecoderRunConfig:
         """The library's defaults for ``family``, updated by the non-None ``overrides``."""
         get_env_class(family)
-        fields_ = {
-            **FAMILY_DEFAULTS.get(family, {}),
-            **{k: v for k, v in overrides.items() if v is not None},
+        family_fields = dict(FAMILY_DEFAULTS.get(family, {}))
+        family_model = family_fields.pop("model", {})
+        fields_ = {**family_fields, **{k: v for k, v in overrides.items() if v is not None}}
+        model_ = {
+            **MODEL_DEFAULTS,
+            **family_model,
+            **{k: v for k, v in (model or {}).items() if v is not None},
         }
-        model_ = {**MODEL_DEFAULTS, **{k: v for k, v in (model or {}).items() if v is not None}}
         return cls.from_dict({"family": family, **fields_, "model": model_})
 
     @classmethod

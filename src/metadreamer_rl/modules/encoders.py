@@ -129,7 +129,7 @@ class GRUContextEncoder(ContextEncoder):
         super().__init__(observation_dim, action_dim, latent_dim)
         self.hidden_dim = hidden_dim
         self.embed = MLP(
-            self.context_dim, hidden_dim, num_cells=[hidden_dim], activation_class=nn.ELU
+            self.context_dim, hidden_dim, num_cells=[hidden_dim] * 2, activation_class=nn.ELU
         )
         self.gru = nn.GRU(hidden_dim, hidden_dim, batch_first=True)
         self.head = MLP(hidden_dim, 2 * latent_dim, num_cells=[hidden_dim], activation_class=nn.ELU)
@@ -205,7 +205,7 @@ class AttentionContextEncoder(ContextEncoder):
                 f"hidden_dim ({hidden_dim}) must be divisible by num_heads ({num_heads})"
             )
         self.embed = MLP(
-            self.context_dim, hidden_dim, num_cells=[hidden_dim], activation_class=nn.ELU
+            self.context_dim, hidden_dim, num_cells=[hidden_dim] * 2, activation_class=nn.ELU
         )
         self.attention = nn.MultiheadAttention(hidden_dim, num_heads, batch_first=True)
         self.head = MLP(hidden_dim, 2 * latent_dim, num_cells=[hidden_dim], activation_class=nn.ELU)
