@@ -1,0 +1,10 @@
+"""Collectors: real and imagined experience, tagged by source, for the policy's replay buffers."""
+
+from metadreamer_rl.collectors.mixed_source import (
+    SOURCE_DTYPE,
+    LatentContext,
+    MixedSourceCollector,
+    Source,
+)
+
+__all__ = ["SOURCE_DTYPE", "LatentContext", "MixedSourceCollector", "Source"]

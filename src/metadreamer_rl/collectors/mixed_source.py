@@ -1,0 +1,515 @@
+"""Mixing real (R), imagined-real (IR) and imaginary (I) experience in one TorchRL collector.
+
+`LatentContext` gives real envs their tasks' latents; `MixedSourceCollector` mixes sources by ratio.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from collections.abc import Iterator, Mapping
+from enum import IntEnum
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torchrl.collectors import BaseCollector, Collector
+from torchrl.collectors.utils import _TrajectoryPool
+from torchrl.data import Composite, Unbounded
+from torchrl.envs import EnvBase, Transform, TransformedEnv
+from torchrl.envs.utils import ExplorationType
+
+from metadreamer_rl import keys
+from metadreamer_rl.imagination.imagined_env import ImaginedMetaEnv
+
+__all__ = [
+    "SOURCE_DTYPE",
+    "LatentContext",
+    "MixedSourceCollector",
+    "Source",
+]
+
+SOURCE_DTYPE = torch.int64
+"""Dtype of the ``"source"`` tag (int64, like ``"task_id"``, so it indexes without a cast)."""
+
+
+class Source(IntEnum):
+    """Where a transition came from; the value is what ``"source"`` holds."""
+
+    REAL = 0
+    """R: the policy on a real task's env, conditioned on that task's latent."""
+    IMAGINED_REAL = 1
+    """IR: the policy on the decoder, conditioned on a real task's latent."""
+    IMAGINARY = 2
+    """I: the policy on the decoder, conditioned on an interpolated (imaginary) latent."""
+
+    @property
+    def label(self) -> str:
+        """The paper's letters: ``"R"``, ``"IR"`` or ``"I"``."""
+        return _LABELS[self]
+
+    @classmethod
+    def from_label(cls, label: str) -> Source:
+        """The source of a label (``"R"``, ``"IR"`` or ``"I"``)."""
+        for source, name in _LABELS.items():
+            if name == label:
+                return source
+        raise ValueError(f"unknown data source {label!r}; choose from {list(_LABELS.values())}")
+
+
+_LABELS = {Source.REAL: "R", Source.IMAGINED_REAL: "IR", Source.IMAGINARY: "I"}
+
+
+def _checked_latents(latents: Any, name: str) -> torch.Tensor:
+    if not isinstance(latents, torch.Tensor) or latents.ndim != 2 or 0 in latents.shape:
+        shape = tuple(latents.shape) if isinstance(latents, torch.Tensor) else type(latents)
+        raise ValueError(f"{name} must be a non-empty tensor [N, Z], got {shape}")
+    if not latents.is_floating_point():
+        raise ValueError(f"{name} must be floating point, got {latents.dtype}")
+    if not bool(torch.isfinite(latents).all()):
+        raise ValueError(f"{name} contain non-finite values")
+    return latents.detach()
+
+
+class LatentContext(Transform):
+    """Writes a per-row task latent into every output of a batched env (reset and step).
+
+    Row ``b`` of the env (one task per row, as in `MetaEnv`) gets ``latents[b]`` under
+    ``latent_key`` in the reset output and in ``"next"`` of every step, so a z-conditioned policy
+    can act on the real env and SAC finds the latent of ``s'`` for its target. The latent is
+    stored detached and written as a copy; `set_latents` replaces it (call ``reset`` after it so
+    that no transition mixes two latents). The table is a buffer: it moves with ``.to`` and is
+    part of ``state_dict``.
+
+    Args:
+        latents: ``[N, Z]``, N the env's batch size.
+        latent_key: where the latent is written.
+
+    Example:
+        >>> env = TransformedEnv(Navigation2DEnv(tasks), LatentContext(z))  # z: [len(tasks), Z]
+        >>> env.rollout(10, actor)["latent", "sample"].shape
+        torch.Size([N, 10, Z])
+    """
+
+    latents: torch.Tensor
+
+    def __init__(self, latents: torch.Tensor, *, latent_key: NestedKey = keys.LATENT_SAMPLE):
+        latents = _checked_latents(latents, "latents")
+        super().__init__(in_keys=[], out_keys=[latent_key])
+        self.latent_key = latent_key
+        self.register_buffer("latents", latents.clone())
+
+    def set_latents(self, latents: torch.Tensor) -> None:
+        """Replaces the latent table (same shape ``[N, Z]``)."""
+        latents = _checked_latents(latents, "latents")
+        if latents.shape != self.latents.shape:
+            raise ValueError(
+                f"set_latents needs latents of shape {tuple(self.latents.shape)} (one per env "
+                f"row; Z is fixed), got {tuple(latents.shape)}"
+            )
+        self.latents.copy_(latents)
+
+    def _check_batch(self, batch: torch.Size) -> None:
+        if tuple(batch) != tuple(self.latents.shape[:-1]):
+            raise ValueError(
+                f"LatentContext holds {self.latents.shape[0]} latents but the env has batch "
+                f"size {tuple(batch)}; give one latent per env row"
+            )
+
+    def _write(self, tensordict: TensorDictBase) -> TensorDictBase:
+        self._check_batch(tensordict.batch_size)
+        latents = self.latents
+        if tensordict.device is not None:
+            latents = latents.to(tensordict.device)
+        tensordict.set(self.latent_key, latents.clone())
+        return tensordict
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        return self._write(tensordict_reset)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._write(next_tensordict)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        """Adds the latent's spec, ``Unbounded`` ``[N, Z]``."""
+        batch = observation_spec.shape
+        self._check_batch(batch)
+        observation_spec[self.latent_key] = Unbounded(
+            shape=(*batch, self.latents.shape[-1]),
+            dtype=self.latents.dtype,
+            device=observation_spec.device,
+        )
+        return observation_spec
+
+
+class MixedSourceCollector(BaseCollector):
+    """A TorchRL collector over the three data sources of MetaDreamer (R, IR and I).
+
+    Every batch runs ``round(ratios[s] * frames_per_batch)`` transitions of each enabled source
+    ``s`` and yields a `TensorDict` (batch size ``[]``) holding one sub-tensordict ``[rows, T_s]``
+    per enabled source under its label ``"R"``, ``"IR"`` or ``"I"``. Every transition carries
+    ``"source"`` (a `Source` value, dtype `SOURCE_DTYPE`) and its latent under ``latent_key``
+    (root and ``"next"``), as well as ``("collector", "traj_ids")``, unique across sources.
+    A ratio of 0 (or a missing one) disables a source: nothing of it is stepped or returned.
+
+    - R: ``real_env`` (one real task per row) wrapped in `LatentContext(real_latents)`.
+    - IR: ``imagined_real_env``, an `ImaginedMetaEnv` whose rows are the real tasks, each
+      repeated ``r`` times (row ``i`` is task ``i // r``); the collector sets its latents to
+      ``real_latents.repeat_interleave(r)``, so they always match R's.
+    - I: ``imaginary_env``, an `ImaginedMetaEnv` over interpolated latents (its own, or those
+      given to `set_latents`).
+
+    Each source is stepped by its own TorchRL `Collector` (auto-reset, trajectory ids,
+    exploration mode); episodes continue across batches. The policy is shared, by reference,
+    by all of them. Write ``batch["R"]`` to the real replay (B) and ``batch["IR"]`` /
+    ``batch["I"]`` to the imaginary one (B~); IR and I have the same keys, so
+    ``torch.cat([batch["IR"].reshape(-1), batch["I"].reshape(-1)])`` works.
+
+    Args:
+        policy: the z-conditioned policy (e.g. the actor of `make_sac_agent`).
+        real_env: the real tasks' batched env, batch ``[N]``.
+        real_latents: ``[N, Z]``, the latent of each real task.
+        imagined_real_env: the IR env (batch a multiple of N), or None.
+        imaginary_env: the I env, or None.
+        frames_per_batch: frames of a source of ratio 1 per batch.
+        ratios: frames of each source relative to ``frames_per_batch``, by label; default 1 for
+            every source given an env. Each source's frames must be a whole multiple of its
+            env's batch size.
+        total_frames: stop after this many frames over all sources (-1: never).
+        exploration_type: exploration mode of the policy while collecting.
+        reset_at_each_iter: start fresh episodes at every batch (e.g. short imagined horizons
+            from fresh real start states).
+        latent_key: where the latent is written and read.
+
+    Example:
+        >>> collector = MixedSourceCollector(
+        ...     actor, Navigation2DEnv(tasks), z, imagined_real_env=ir_env,
+        ...     imaginary_env=i_env, frames_per_batch=800, ratios={"R": 1, "IR": 1, "I": 1})
+        >>> batch = collector.next()
+        >>> real_replay.extend(batch["R"]); imaginary_buffer.extend(batch["I"].reshape(-1))
+    """
+
+    def __init__(
+        self,
+        policy: TensorDictModuleBase,
+        real_env: EnvBase,
+        real_latents: torch.Tensor,
+        *,
+        imagined_real_env: ImaginedMetaEnv | None = None,
+        imaginary_env: ImaginedMetaEnv | None = None,
+        frames_per_batch: int,
+        ratios: Mapping[str, float] | None = None,
+        total_frames: int = -1,
+        exploration_type: ExplorationType = ExplorationType.RANDOM,
+        reset_at_each_iter: bool = False,
+        latent_key: NestedKey = keys.LATENT_SAMPLE,
+    ) -> None:
+        super().__init__()
+        if int(frames_per_batch) != frames_per_batch or frames_per_batch < 1:
+            raise ValueError(f"frames_per_batch must be a positive integer, got {frames_per_batch}")
+        real_latents = _checked_latents(real_latents, "real_latents")
+        if real_env.batch_size != real_latents.shape[:1]:
+            raise ValueError(
+                f"real_latents must have one row per real env row: env batch size "
+                f"{tuple(real_env.batch_size)}, got latents {tuple(real_latents.shape)}"
+            )
+        for name, env in (
+            ("imagined_real_env", imagined_real_env),
+            ("imaginary_env", imaginary_env),
+        ):
+            if env is not None and not isinstance(env, ImaginedMetaEnv):
+                raise TypeError(f"{name} must be an ImaginedMetaEnv, got {type(env).__name__}")
+        self.policy = policy
+        self.latent_key = latent_key
+        self.latent_context = LatentContext(real_latents, latent_key=latent_key)
+        self._real_base = real_env
+        envs: dict[Source, EnvBase | None] = {
+            Source.REAL: TransformedEnv(real_env, self.latent_context),
+            Source.IMAGINED_REAL: imagined_real_env,
+            Source.IMAGINARY: imaginary_env,
+        }
+        self._envs = envs
+        for source in (Source.IMAGINED_REAL, Source.IMAGINARY):
+            env = envs[source]
+            if env is not None and env.latent_key != latent_key:
+                raise ValueError(
+                    f"{source.label} env writes its latent under {env.latent_key!r}, the "
+                    f"collector uses {latent_key!r}"
+                )
+        if imagined_real_env is not None:
+            self._repeats = self._ir_repeats(imagined_real_env, real_latents)
+            imagined_real_env.set_latents(real_latents.repeat_interleave(self._repeats, 0))
+
+        self.ratios = self._checked_ratios(ratios, envs)
+        self.frames_per_source: dict[str, int] = {}
+        for source, ratio in self.ratios.items():
+            if ratio == 0:
+                continue
+            env = envs[source]
+            frames = ratio * frames_per_batch
+            rows = env.batch_size.numel()
+            if abs(frames - round(frames)) > 1e-6 or round(frames) % rows != 0:
+                raise ValueError(
+                    f"{source.label}: ratio {ratio} x frames_per_batch {frames_per_batch} = "
+                    f"{frames:g} frames is not a whole multiple of its env's {rows} rows"
+                )
+            self.frames_per_source[source.label] = round(frames)
+        if not self.frames_per_source:
+            raise ValueError("every data source has ratio 0: nothing to collect")
+
+        self.frames_per_batch = int(frames_per_batch)
+        self.requested_frames_per_batch = sum(self.frames_per_source.values())
+        self.total_frames = int(total_frames)
+        self.exploration_type = exploration_type
+        self._frames = 0
+        self._iter = -1
+        self._traj_pool = _TrajectoryPool()
+        self._collectors: dict[str, Collector] = {}
+        for label, frames in self.frames_per_source.items():
+            self._collectors[label] = Collector(
+                envs[Source.from_label(label)],
+                policy,
+                frames_per_batch=frames,
+                total_frames=-1,
+                exploration_type=exploration_type,
+                reset_at_each_iter=reset_at_each_iter,
+                traj_pool=self._traj_pool,
+                # The policy is not recurrent: it needs no InitTracker/primer on the envs.
+                auto_register_policy_transforms=False,
+            )
+        self._iterators: dict[str, Iterator[TensorDictBase]] = {}
+        self.closed = False
+
+    # ---- configuration ------------------------------------------------------------------------
+    @staticmethod
+    def _ir_repeats(env: ImaginedMetaEnv, real_latents: torch.Tensor) -> int:
+        M, N = env.batch_size[0], real_latents.shape[0]
+        if M % N != 0:
+            raise ValueError(
+                f"the IR env's batch size ({M}) must be a multiple of the number of real "
+                f"tasks ({N}): each real task gets the same number of imagined rows"
+            )
+        if env.latents.shape[-1] != real_latents.shape[-1]:
+            raise ValueError(
+                f"the IR env has latents of size {env.latents.shape[-1]}, real_latents of size "
+                f"{real_latents.shape[-1]}"
+            )
+        return M // N
+
+    @staticmethod
+    def _checked_ratios(
+        ratios: Mapping[str, float] | None, envs: Mapping[Source, EnvBase | None]
+    ) -> dict[Source, float]:
+        if ratios is None:
+            ratios = {s.label: 1.0 for s, env in envs.items() if env is not None}
+        out = dict.fromkeys(Source, 0.0)
+        for label, ratio in ratios.items():
+            source = Source.from_label(label)
+            ratio = float(ratio)
+            if not math.isfinite(ratio) or ratio < 0:
+                raise ValueError(f"ratio of {label} must be finite and >= 0, got {ratio}")
+            if ratio > 0 and envs[source] is None:
+                raise ValueError(f"ratio of {label} is {ratio} but no env was given for it")
+            out[source] = ratio
+        return out
+
+    @property
+    def sources(self) -> tuple[str, ...]:
+        """Labels of the enabled sources, in the order they are collected."""
+        return tuple(self._collectors)
+
+    @property
+    def real_env(self) -> TransformedEnv:
+        """The real env, wrapped in `LatentContext`."""
+        return self._envs[Source.REAL]
+
+    @property
+    def imagined_real_env(self) -> ImaginedMetaEnv | None:
+        """The IR env, or None."""
+        return self._envs[Source.IMAGINED_REAL]
+
+    @property
+    def imaginary_env(self) -> ImaginedMetaEnv | None:
+        """The I env, or None."""
+        return self._envs[Source.IMAGINARY]
+
+    @property
+    def real_latents(self) -> torch.Tensor:
+        """The real tasks' latents, ``[N, Z]``."""
+        return self.latent_context.latents
+
+    @property
+    def imaginary_latents(self) -> torch.Tensor | None:
+        """The imaginary tasks' latents, ``[M, Z]``, or None without an I env."""
+        env = self.imaginary_env
+        return None if env is None else env.latents
+
+    def set_latents(
+        self,
+        real: torch.Tensor | None = None,
+        imaginary: torch.Tensor | None = None,
+        *,
+        imagined_real_starts: torch.Tensor | None = None,
+        imaginary_starts: torch.Tensor | None = None,
+    ) -> None:
+        """Replaces the latents (and, if given, the imagined envs' start pools).
+
+        ``real`` ``[N, Z]`` goes to the real env's `LatentContext` and, repeated, to the IR env;
+        ``imaginary`` to the I env (same shape as before: build a new collector to change the
+        number of imaginary tasks). The sources whose latents change start new episodes.
+        """
+        changed: set[Source] = set()
+        if real is not None:
+            real = _checked_latents(real, "real latents")
+            self.latent_context.set_latents(real)
+            changed.add(Source.REAL)
+            if self.imagined_real_env is not None:
+                self.imagined_real_env.set_latents(
+                    real.repeat_interleave(self._repeats, 0), imagined_real_starts
+                )
+                changed.add(Source.IMAGINED_REAL)
+        elif imagined_real_starts is not None:
+            raise ValueError("imagined_real_starts go with new real latents")
+        if imaginary is not None:
+            if self.imaginary_env is None:
+                raise ValueError("no imaginary env: cannot set imaginary latents")
+            self.imaginary_env.set_latents(imaginary, imaginary_starts)
+            changed.add(Source.IMAGINARY)
+        elif imaginary_starts is not None:
+            raise ValueError("imaginary_starts go with new imaginary latents")
+        self.reset(sources=[s.label for s in changed])
+
+    def reset(self, sources: list[str] | None = None) -> None:
+        """Starts new episodes in the given enabled sources (default: all)."""
+        for label in self.sources if sources is None else sources:
+            if label in self._collectors:
+                self._collectors[label].reset()
+
+    # ---- collection ---------------------------------------------------------------------------
+    def iterator(self) -> Iterator[TensorDictBase]:
+        """Yields one mixed batch per iteration until ``total_frames`` is reached."""
+        while self.total_frames < 0 or self._frames < self.total_frames:
+            yield self._collect()
+
+    def _collect(self) -> TensorDictBase:
+        self._iter += 1
+        out: dict[str, TensorDictBase] = {}
+        for label, collector in self._collectors.items():
+            if label not in self._iterators:
+                self._iterators[label] = collector.iterator()
+            data = next(self._iterators[label])
+            tag = torch.full(
+                data.batch_size,
+                int(Source.from_label(label)),
+                dtype=SOURCE_DTYPE,
+                device=data.device,
+            )
+            data.set(keys.SOURCE, tag)
+            out[label] = data
+        frames = sum(data.numel() for data in out.values())
+        self._frames += frames
+        self._record_stepped_frames(frames)
+        devices = {data.device for data in out.values()}
+        return TensorDict(out, batch_size=[], device=devices.pop() if len(devices) == 1 else None)
+
+    def set_seed(self, seed: int, static_seed: bool = False) -> int:
+        """Seeds the envs of all sources in turn (R, IR, I); returns the last seed."""
+        for env in self._envs.values():
+            if env is not None:
+                seed = env.set_seed(seed, static_seed=static_seed)
+        return seed
+
+    def update_policy_weights_(
+        self,
+        policy_or_weights: TensorDictBase | TensorDictModuleBase | dict | None = None,
+        *,
+        worker_ids: Any = None,
+        **kwargs: Any,
+    ) -> None:
+        """Forwards a weight update to every source's collector (a no-op for a shared policy)."""
+        for collector in self._collectors.values():
+            collector.update_policy_weights_(policy_or_weights, worker_ids=worker_ids, **kwargs)
+
+    def shutdown(
+        self,
+        timeout: float | None = None,
+        close_env: bool = True,
+        raise_on_error: bool = True,
+    ) -> None:
+        """Shuts down every source's collector (closing the envs when ``close_env``)."""
+        if self.closed:
+            return
+        self.closed = True
+        for collector in self._collectors.values():
+            collector.shutdown(timeout=timeout, close_env=close_env, raise_on_error=raise_on_error)
+        self._iterators.clear()
+
+    # ---- checkpoints --------------------------------------------------------------------------
+    def _generators(self) -> dict[str, torch.Generator]:
+        envs = {
+            Source.REAL: self._real_base,
+            Source.IMAGINED_REAL: self.imagined_real_env,
+            Source.IMAGINARY: self.imaginary_env,
+        }
+        out = {}
+        for source, env in envs.items():
+            generator = getattr(env, "_generator", None)
+            if isinstance(generator, torch.Generator):
+                out[source.label] = generator
+        return out
+
+    def state_dict(self) -> OrderedDict:
+        """Latents, start pools, env generator states and counters (not the policy)."""
+        starts = {}
+        for source in (Source.IMAGINED_REAL, Source.IMAGINARY):
+            env = self._envs[source]
+            if env is not None:
+                starts[source.label] = env.start_observations.clone()
+        return OrderedDict(
+            real_latents=self.real_latents.clone(),
+            imaginary_latents=None
+            if self.imaginary_latents is None
+            else self.imaginary_latents.clone(),
+            start_observations=starts,
+            generators={label: g.get_state() for label, g in self._generators().items()},
+            frames=self._frames,
+            iter=self._iter,
+            traj_pool=self._traj_pool.state_dict(),
+            collector_progress=self._progress_state_dict(),
+        )
+
+    def load_state_dict(self, state_dict: Mapping[str, Any]) -> None:
+        """Restores a `state_dict`; every source then starts new episodes.
+
+        Environment states in mid-episode are not saved, so a resumed collector continues with
+        fresh episodes drawn from the restored generators.
+        """
+        starts = state_dict["start_observations"]
+        self.latent_context.set_latents(state_dict["real_latents"])
+        if self.imagined_real_env is not None:
+            self.imagined_real_env.set_latents(
+                self.real_latents.repeat_interleave(self._repeats, 0), starts.get("IR")
+            )
+        if self.imaginary_env is not None:
+            if state_dict["imaginary_latents"] is None:
+                raise ValueError(
+                    "the state has no imaginary latents but this collector has an I env"
+                )
+            self.imaginary_env.set_latents(state_dict["imaginary_latents"], starts.get("I"))
+        self._traj_pool.load_state_dict(state_dict["traj_pool"])
+        self._frames = int(state_dict["frames"])
+        self._iter = int(state_dict["iter"])
+        self._load_progress_state_dict(state_dict.get("collector_progress"))
+        generators = self._generators()
+        for label, gen_state in state_dict["generators"].items():
+            if label in generators:
+                generators[label].set_state(gen_state)
+        self.reset()
+
+    def __repr__(self) -> str:
+        mix = ", ".join(f"{label}={n}" for label, n in self.frames_per_source.items())
+        return f"{type(self).__name__}(frames per batch: {mix}, total_frames={self.total_frames})"
