@@ -147,12 +147,14 @@ def _mean_std(values: Sequence[float]) -> tuple[float, float]:
     return mean, math.sqrt(var)
 
 
-def _cell(name: str, mean: float, std: float) -> str:
+def _cell(name: str, mean: float, std: float | None = None) -> str:
     if math.isnan(mean):
         return "-"
-    if name == "disentanglement_score":
-        return f"{100 * mean:.1f} ± {100 * std:.1f}%"
-    return f"{mean:.3f} ± {std:.3f}"
+    percent = name == "disentanglement_score"
+    value = f"{100 * mean:.1f}" if percent else f"{mean:.3f}"
+    if std is not None:
+        value += f" ± {100 * std:.1f}" if percent else f" ± {std:.3f}"
+    return value + ("%" if percent else "")
 
 
 def render_markdown(records: list[dict], commands: dict[str, str]) -> str:
@@ -162,10 +164,16 @@ def render_markdown(records: list[dict], commands: dict[str, str]) -> str:
     for r in records:
         by_key[(r["table"], r["family"], r["variant"], r["metric"])].append(r["value"])
         seeds[(r["table"], r["family"], r["variant"])].add(r["seed"])
+
+    def measured_row(label: str, table: str, family: str, variant: str) -> str:
+        cells = [_cell(m, *_mean_std(by_key[(table, family, variant, m)])) for m in METRICS]
+        n = len(seeds[(table, family, variant)])
+        return f"| {label} | {n} | " + " | ".join(cells) + " |"
+
     lines = ["# Results", "", "Generated from `docs/results.json`; do not edit by hand.", ""]
-    header = "| family | seeds | " + " | ".join(METRICS) + " |"
     rule = "|---" * (len(METRICS) + 2) + "|"
-    if any(r["table"] == "table1" for r in records):
+    table1_families = sorted({r["family"] for r in records if r["table"] == "table1"})
+    if table1_families:
         lines += [
             "## Encoder-generative model (paper Table 1)",
             "",
@@ -174,18 +182,30 @@ def render_markdown(records: list[dict], commands: dict[str, str]) -> str:
             "Mean ± std over seeds. Lower is better for every metric but the disentanglement",
             "score. The paper's numbers are the `paper` rows.",
             "",
-            header,
+            "| family | seeds | " + " | ".join(METRICS) + " |",
             rule,
         ]
-        for family in sorted({r["family"] for r in records if r["table"] == "table1"}):
-            cells = [
-                _cell(m, *_mean_std(by_key[("table1", family, "metadreamer", m)])) for m in METRICS
-            ]
-            n = len(seeds[("table1", family, "metadreamer")])
-            lines.append(f"| {family} | {n} | " + " | ".join(cells) + " |")
+        for family in table1_families:
+            lines.append(measured_row(family, "table1", family, "metadreamer"))
             paper = PAPER_TABLE1.get(family, {})
             cells = [_cell(m, *paper[m]) if paper.get(m) else "-" for m in METRICS]
             lines.append(f"| {family} (paper) | | " + " | ".join(cells) + " |")
+        lines += ["", "SFI error per factor (absolute, in the factor's unit):", ""]
+        for family in table1_families:
+            parts = sorted(
+                {
+                    r["metric"]
+                    for r in records
+                    if r["metric"].startswith("sfi_error/")
+                    and r["family"] == family
+                    and r["table"] == "table1"
+                }
+            )
+            cells = []
+            for part in parts:
+                mean, std = _mean_std(by_key[("table1", family, "metadreamer", part)])
+                cells.append(f"{part.split('/', 1)[1]} {_cell(part, mean, std)}")
+            lines.append(f"- {family}: " + ", ".join(cells))
         lines.append("")
     if any(r["table"] == "ablation" for r in records):
         lines += [
@@ -200,16 +220,8 @@ def render_markdown(records: list[dict], commands: dict[str, str]) -> str:
             table = "table1" if variant == "metadreamer" else "ablation"
             if not seeds[(table, "navigation2d", variant)]:
                 continue
-            cells = [
-                _cell(m, *_mean_std(by_key[(table, "navigation2d", variant, m)])) for m in METRICS
-            ]
-            n = len(seeds[(table, "navigation2d", variant)])
-            lines.append(f"| {variant} | {n} | " + " | ".join(cells) + " |")
-            paper = PAPER_ABLATION[variant]
-            cells = [
-                _cell(m, v, 0.0).split(" ±")[0] + ("%" if m == "disentanglement_score" else "")
-                for m, v in zip(METRICS, paper, strict=True)
-            ]
+            lines.append(measured_row(variant, table, "navigation2d", variant))
+            cells = [_cell(m, v) for m, v in zip(METRICS, PAPER_ABLATION[variant], strict=True)]
             lines.append(f"| {variant} (paper, mean) | | " + " | ".join(cells) + " |")
         lines.append("")
     figures = sorted(FIGURES.glob("*.png")) if FIGURES.exists() else []
