@@ -293,3 +293,12 @@ class TestConfig:
     def test_invalid_model_values_are_refused_before_any_work(self):
         with pytest.raises(ValueError, match=r"invalid values lr=0"):
             EncoderDecoderRunConfig.for_family("navigation2d", model={"lr": 0})
+
+
+def test_wandb_logger_runs_offline(tmp_path, monkeypatch):
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    monkeypatch.delenv("WANDB_API_KEY", raising=False)
+    run_encoder_decoder(_config(logger="wandb", num_steps=10), tmp_path, progress=False)
+    offline_runs = list((tmp_path / "logs" / "wandb").glob("offline-run-*"))
+    assert len(offline_runs) == 1
+    assert list(offline_runs[0].glob("*.wandb"))

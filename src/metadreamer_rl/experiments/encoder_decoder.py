@@ -165,9 +165,17 @@ class EncoderDecoderRunConfig:
 def _make_logger(config: EncoderDecoderRunConfig, run_dir: Path, state: dict | None):
     if config.logger == "none":
         return None
-    kwargs = {"offline": True, "project": "metadreamer_rl"} if config.logger == "wandb" else {}
+    if config.logger == "csv":
+        return get_logger("csv", str(run_dir / "logs"), config.run_name(), state_dict=state)
+    # wandb only ever runs offline here (no network); its files go under run_dir/logs. TorchRL's
+    # own offline flag sets WANDB_MODE=dryrun, which wandb 0.31 no longer treats as offline, so
+    # the mode goes to wandb.init directly. An offline run cannot be resumed by id, so a resumed
+    # training logs into a new offline run (`wandb sync` uploads both).
     return get_logger(
-        config.logger, str(run_dir / "logs"), config.run_name(), state_dict=state, **kwargs
+        "wandb",
+        str(run_dir / "logs"),
+        config.run_name(),
+        wandb_kwargs={"mode": "offline", "project": "metadreamer_rl"},
     )
 
 
