@@ -182,6 +182,9 @@ class TestTable1Command:
 
         assert json.loads((tmp_path / "docs" / "results.json").read_text()) == first
         assert (tmp_path / "docs" / "results.md").read_text() == markdown
+        # the settings line is rendered from the stored run config
+        assert "- navigation2d: 32 uniform meta-training tasks" in markdown
+        assert "navigation2d__metadreamer__0" in first["configs"]
 
     def test_keeps_the_records_of_other_families(self, tmp_path, monkeypatch):
         monkeypatch.chdir(tmp_path)
@@ -192,7 +195,7 @@ class TestTable1Command:
             json.dumps({"commands": {"other": "x"}, "records": old + stale})
         )
         new = [{**r, "family": "navigation2d", "value": 0.0} for r in old]
-        monkeypatch.setattr(report, "run_table1", lambda args: new)
+        monkeypatch.setattr(report, "run_table1", lambda args: (new, {}))
         main([*ARGV, "--runs", str(tmp_path / "runs")])
         results = json.loads((tmp_path / "docs" / "results.json").read_text())
         assert results["records"] == old + new

@@ -101,8 +101,8 @@ def _records(table: str, config: EncoderDecoderRunConfig, metrics: dict[str, Any
     ]
 
 
-def run_table1(args: argparse.Namespace) -> list[dict]:
-    """Runs (or reuses) every run of Table 1 and the ablations; returns their records."""
+def run_table1(args: argparse.Namespace) -> tuple[list[dict], dict[str, dict]]:
+    """Runs (or reuses) every run of Table 1 and the ablations; returns records and configs."""
     jobs, tables = [], []
     for family in args.families:
         variants = ["metadreamer"]
@@ -123,13 +123,14 @@ def run_table1(args: argparse.Namespace) -> list[dict]:
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
             fresh = iter(pool.map(_run_one, todo))
         results = [result if result is not None else next(fresh) for result in results]
-    records = []
+    records, configs = [], {}
     for (config_dict, run_dir), table, metrics in zip(jobs, tables, results, strict=True):
         config = EncoderDecoderRunConfig.from_dict(config_dict)
         records += _records(table, config, metrics)
+        configs[config.run_name()] = config_dict
         if config.seed == 0:
             _copy_figures(Path(run_dir), config)
-    return records
+    return records, configs
 
 
 def _copy_figures(run_dir: Path, config: EncoderDecoderRunConfig) -> None:
@@ -157,8 +158,29 @@ def _cell(name: str, mean: float, std: float | None = None) -> str:
     return value + ("%" if percent else "")
 
 
-def render_markdown(records: list[dict], commands: dict[str, str]) -> str:
-    """docs/results.md from the records (nothing else goes into it)."""
+def _setup_lines(configs: dict[str, dict]) -> list[str]:
+    """One line per family: the settings of its seed-0 MetaDreamer run, read from its config."""
+    lines = []
+    for name, c in sorted(configs.items()):
+        if not name.endswith("__metadreamer__0"):
+            continue
+        model = EncoderDecoderRunConfig.from_dict(c).model_config()
+        lines.append(
+            f"- {c['family']}: {c['num_train_tasks']} uniform meta-training tasks, "
+            f"{c['rollouts_per_task']} '{c['exploration']}' exploration rollouts of a horizon "
+            f"each; {c['num_steps']} steps; Z = {model.latent_dim}, L = {model.context_length}, "
+            f"encoder {model.encoder}, physics {model.physics}, beta = {model.beta}, "
+            f"alpha_T = {model.alpha_transition}, alpha_R = {model.alpha_reward}, "
+            f"alpha_c1 = {model.alpha_intra}, alpha_c2 = {model.alpha_inter}, "
+            f"sigma = {model.sigma}; evaluation overrides {c['evaluation'] or 'none'}"
+        )
+    return lines
+
+
+def render_markdown(
+    records: list[dict], commands: dict[str, str], configs: dict[str, dict] | None = None
+) -> str:
+    """docs/results.md from the records and run configs (nothing else goes into it)."""
     by_key: dict[tuple, list] = defaultdict(list)
     seeds: dict[tuple, set] = defaultdict(set)
     for r in records:
@@ -180,7 +202,9 @@ def render_markdown(records: list[dict], commands: dict[str, str]) -> str:
             f"Command: `{commands.get('table1', '')}`",
             "",
             "Mean ± std over seeds. Lower is better for every metric but the disentanglement",
-            "score. The paper's numbers are the `paper` rows.",
+            "score. The paper's numbers are the `paper` rows. Settings:",
+            "",
+            *_setup_lines(configs or {}),
             "",
             "| family | seeds | " + " | ".join(METRICS) + " |",
             rule,
@@ -255,7 +279,8 @@ def main(argv: list[str] | None = None) -> None:
         argv if argv is not None else sys.argv[1:]
     )
     results = _load()
-    new = run_table1(args)
+    new, configs = run_table1(args)
+    results.setdefault("configs", {}).update(configs)
     tables = {r["table"] for r in new}
     families = {r["family"] for r in new}
     kept = [r for r in results["records"] if not (r["table"] in tables and r["family"] in families)]
@@ -263,7 +288,9 @@ def main(argv: list[str] | None = None) -> None:
     results["commands"]["table1"] = command
     DOCS.mkdir(exist_ok=True)
     RESULTS_JSON.write_text(json.dumps(results, indent=1))
-    RESULTS_MD.write_text(render_markdown(results["records"], results["commands"]))
+    RESULTS_MD.write_text(
+        render_markdown(results["records"], results["commands"], results["configs"])
+    )
     print(f"wrote {RESULTS_MD} and {RESULTS_JSON}")
 
 
