@@ -26,6 +26,9 @@ LATENT = "latent"
 LATENT_LOC = (LATENT, "loc")
 LATENT_SCALE = (LATENT, "scale")
 LATENT_SAMPLE = (LATENT, "sample")
+# The detached copy of the latent that actors and critics read, kept apart from the encoder's
+# sample so that policy losses never touch the encoder's graph.
+POLICY_LATENT = (LATENT, "policy_input")
 
 # Which data source produced a transition: real (R), imagined-real (IR) or imaginary (I).
 SOURCE = "source"

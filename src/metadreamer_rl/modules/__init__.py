@@ -1,5 +1,11 @@
-"""Networks: context encoders and decoders (plain modules plus tensordict factories)."""
+"""Networks: context encoders, decoders and z-conditioned SAC agents (with factories)."""
 
+from metadreamer_rl.modules.actor_critic import (
+    SACObjective,
+    make_discrete_sac_agent,
+    make_sac_agent,
+    make_sac_loss,
+)
 from metadreamer_rl.modules.decoders import ContextDecoder, decoder_module, make_decoder
 from metadreamer_rl.modules.encoders import (
     ContextEncoder,
@@ -10,8 +16,12 @@ from metadreamer_rl.modules.encoders import (
 __all__ = [
     "ContextDecoder",
     "ContextEncoder",
+    "SACObjective",
     "context_encoder_module",
     "decoder_module",
     "make_context_encoder",
     "make_decoder",
+    "make_discrete_sac_agent",
+    "make_sac_agent",
+    "make_sac_loss",
 ]

@@ -35,9 +35,7 @@ __all__ = [
     "make_sac_loss",
 ]
 
-# Where the actor and critic read their (detached) copy of the latent. Kept apart from the
-# encoder's ("latent", "sample") so the graph of that entry is never touched.
-POLICY_LATENT: NestedKey = (keys.LATENT, "policy_input")
+POLICY_LATENT: NestedKey = keys.POLICY_LATENT  # re-exported; defined with the other keys
 
 # Output keys the TorchRL losses expect of the networks.
 _LOC, _SCALE, _LOGITS = "loc", "scale", "logits"
