@@ -13,6 +13,7 @@ import torch
 
 from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTrainer
 from metadreamer_rl.checkpoint import CheckpointError, load_checkpoint
+from metadreamer_rl.evaluation.report import METRICS
 from metadreamer_rl.experiments import VARIANTS, EncoderDecoderRunConfig, run_encoder_decoder
 from metadreamer_rl.experiments import encoder_decoder as experiment
 from metadreamer_rl.experiments.encoder_decoder import (
@@ -21,13 +22,6 @@ from metadreamer_rl.experiments.encoder_decoder import (
     MODEL_DEFAULTS,
 )
 
-METRICS = (
-    "disentanglement_score",
-    "intra_cluster_variance",
-    "reconstruction_error",
-    "sfi_error",
-    "sci_error",
-)
 TINY_MODEL = {
     "encoder_hidden_dim": 16,
     "decoder_hidden_dim": 16,

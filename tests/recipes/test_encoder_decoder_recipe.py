@@ -13,19 +13,13 @@ import pytest
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 
+from metadreamer_rl.evaluation.report import METRICS
 from metadreamer_rl.experiments import EncoderDecoderRunConfig
 from metadreamer_rl.experiments.encoder_decoder import FAMILY_DEFAULTS
 
 REPO = Path(__file__).resolve().parents[2]
 RECIPE = REPO / "recipes" / "encoder_decoder"
 TIMEOUT = 180
-METRICS = (
-    "disentanglement_score",
-    "intra_cluster_variance",
-    "reconstruction_error",
-    "sfi_error",
-    "sci_error",
-)
 # A tiny run: few tasks and steps, a small model and a short evaluation.
 TINY = [
     "run.num_steps=10",
