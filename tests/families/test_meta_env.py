@@ -9,6 +9,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from tensordict import TensorDict
+from torchrl.collectors import Collector
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from metadreamer_rl import keys
@@ -540,3 +541,19 @@ class TestProperties:
             td = env.rand_step(td)
             _assert_in_specs(env, td)
             td = step_mdp(td)
+
+
+@pytest.mark.parametrize("family", ["navigation2d", "cartpole"])
+def test_a_torchrl_collector_leaves_the_tasks_alone(family):
+    # Regression: Collector.reset() zeroes its buffers in place; the env once handed out its own
+    # factor tensor, so a reset collector overwrote every task (and the TaskSet) with zeros.
+    tasks = get_family(family).grid([2, 2])
+    before = tasks.factors.clone()
+    env = make_meta_env(tasks, seed=0)
+    collector = Collector(env, None, frames_per_batch=4 * 10, total_frames=4 * 30)
+    for batch in collector:
+        torch.testing.assert_close(batch["factors"][:, 0], before)
+        collector.reset()
+    collector.shutdown()
+    torch.testing.assert_close(env.factors, before)
+    torch.testing.assert_close(tasks.factors, before)

@@ -78,8 +78,9 @@ class MetaEnv(EnvBase, abc.ABC):
         factors, ids, allow = self._unpack_tasks(tasks, task_ids, allow_extrapolation)
         super().__init__(device=device or "cpu", batch_size=torch.Size([len(factors)]))
         self.allow_extrapolation = allow
-        self._factors = factors.to(self.device)
-        self._task_ids = ids.to(self.device)
+        # Own copies: a TaskSet's tensors must not change with the env, nor the env with them.
+        self._factors = factors.to(self.device).clone()
+        self._task_ids = ids.to(self.device).clone()
         self._state = torch.zeros(*self.batch_size, self.state_dim, device=self.device)
         self._step_count = torch.zeros(*self.batch_size, 1, dtype=torch.int64, device=self.device)
         self._generator = torch.Generator(device=self.device)
@@ -163,8 +164,8 @@ class MetaEnv(EnvBase, abc.ABC):
                 f"{self.batch_size[0]}; build a new env to change the batch size"
             )
         self.allow_extrapolation = allow
-        self._factors = factors.to(self.device)
-        self._task_ids = ids.to(self.device)
+        self._factors = factors.to(self.device).clone()
+        self._task_ids = ids.to(self.device).clone()
 
     def _unpack_tasks(
         self, tasks: Any, task_ids: torch.Tensor | None, allow_extrapolation: bool
@@ -219,10 +220,12 @@ class MetaEnv(EnvBase, abc.ABC):
     def _outputs(self, **extra: torch.Tensor) -> TensorDict:
         return TensorDict(
             {
-                keys.OBSERVATION: self._observe(self._state),
+                # Copies throughout: TorchRL collectors zero and fill their output buffers in
+                # place, which would otherwise overwrite the env's state and tasks.
+                keys.OBSERVATION: self._observe(self._state).clone(),
                 keys.STEP_COUNT: self._step_count.clone(),
-                keys.FACTORS: self._factors,
-                keys.TASK_ID: self._task_ids,
+                keys.FACTORS: self._factors.clone(),
+                keys.TASK_ID: self._task_ids.clone(),
                 **extra,
             },
             batch_size=self.batch_size,

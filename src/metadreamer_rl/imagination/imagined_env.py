@@ -241,7 +241,7 @@ class ImaginedMetaEnv(ModelBasedEnvBase):
     def _outputs(self, **extra: torch.Tensor) -> TensorDict:
         return TensorDict(
             {
-                keys.OBSERVATION: self._observation,
+                keys.OBSERVATION: self._observation.clone(),
                 keys.STEP_COUNT: self._step_count.clone(),
                 self.latent_key: self._latents.clone(),
                 **extra,
