@@ -1,5 +1,10 @@
-"""Evaluation: the appendix's encoder-generative model metrics."""
+"""Evaluation: the appendix's encoder-generative model metrics and meta-test adaptation."""
 
+from metadreamer_rl.evaluation.adaptation import (
+    AdaptationResult,
+    evaluate_fixed_latents,
+    meta_test,
+)
 from metadreamer_rl.evaluation.metrics import (
     MetricResult,
     disentanglement_score,
@@ -13,10 +18,13 @@ from metadreamer_rl.evaluation.metrics import (
 )
 
 __all__ = [
+    "AdaptationResult",
     "MetricResult",
     "disentanglement_score",
     "evaluate_encoder_decoder",
+    "evaluate_fixed_latents",
     "intra_cluster_variance",
+    "meta_test",
     "posterior_mean",
     "reconstruction_error",
     "sci_error",
