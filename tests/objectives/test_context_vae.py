@@ -360,6 +360,43 @@ class TestContextVAELoss:
         # ... and not, say, the first step.
         assert not torch.allclose(loc, full_loc[..., 0, :])
 
+    @pytest.mark.parametrize("min_context", [1, 4])
+    def test_min_context_trains_the_posterior_of_a_random_prefix(self, min_context):
+        loss = self._create_mock_loss(Navigation2DEnv, "gru")
+        loss.min_context = min_context
+        td = self._create_mock_data(Navigation2DEnv, N=2, M=3, L=7)
+        loc, scale = loss.encoder(
+            td[keys.OBSERVATION],
+            td[keys.ACTION],
+            td[keys.NEXT, keys.REWARD],
+            td[keys.NEXT, keys.OBSERVATION],
+        )  # [N, M, L, Z]
+        torch.manual_seed(5)
+        last = torch.randint(min_context - 1, 7, (2, 3))  # the draw the loss makes first
+        assert last.min() >= min_context - 1
+        pick = last[..., None, None].expand(2, 3, 1, self.LATENT_DIM)
+        expected = latent_prior_kl(loc.gather(-2, pick), scale.gather(-2, pick)).sum(-1).mean()
+        out = self._seeded(loss, td, seed=5)
+        torch.testing.assert_close(out["kl"], expected)
+        # infer still reads the posterior after the whole window.
+        torch.testing.assert_close(loss.infer(td)[0], loc[..., -1, :])
+
+    def test_min_context_of_the_window_length_is_the_whole_window(self):
+        loss = self._create_mock_loss(Navigation2DEnv, "gru")
+        td = self._create_mock_data(Navigation2DEnv, L=5)
+        reference = self._seeded(loss, td)
+        loss.min_context = 5
+        torch.testing.assert_close(self._seeded(loss, td)["kl"], reference["kl"])
+
+    @pytest.mark.parametrize("value", [0, -1, 2.5])
+    def test_bad_min_context_raises(self, value):
+        with pytest.raises(ValueError, match="min_context"):
+            ContextVAELoss(
+                self._create_mock_encoder(Navigation2DEnv),
+                self._create_mock_decoder(Navigation2DEnv),
+                min_context=value,
+            )
+
     def test_loss_uses_the_latent_noise(self):
         """Different noise seeds give different reconstructions, same KL and cluster terms."""
         loss = self._create_mock_loss(Navigation2DEnv)

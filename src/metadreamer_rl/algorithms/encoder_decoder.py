@@ -60,6 +60,9 @@ class EncoderDecoderConfig:
     """M: windows of each task in a batch (the cluster losses compare them)."""
     tasks_per_batch: int = 16
     """Tasks drawn (without replacement) for each batch; all tasks if fewer."""
+    min_context_length: int | None = None
+    """If set, train posteriors after random prefixes of at least this many tuples (for online
+    adaptation); None trains the whole-window posterior only."""
 
     def __post_init__(self) -> None:
         positive = (
@@ -85,6 +88,9 @@ class EncoderDecoderConfig:
         bad += [
             f"{name}={getattr(self, name)}" for name in non_negative if not getattr(self, name) >= 0
         ]
+        m = self.min_context_length
+        if m is not None and not (isinstance(m, int) and 1 <= m <= self.context_length):
+            bad.append(f"min_context_length={m} (need None or 1..context_length)")
         if bad:
             raise ValueError(f"EncoderDecoderConfig: invalid values {', '.join(bad)}")
 
@@ -147,6 +153,7 @@ class EncoderDecoderTrainer:
             alpha_intra=c.alpha_intra,
             alpha_inter=c.alpha_inter,
             sigma=c.sigma,
+            min_context=c.min_context_length,
         )
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=c.lr)
         self.generator = torch.Generator().manual_seed(seed)

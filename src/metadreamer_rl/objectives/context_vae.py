@@ -62,6 +62,9 @@ class ContextVAELoss(LossModule):
     The posterior after the whole window (the last step) gives the latent of that window: its
     sample (reparameterised) conditions the decoder on every transition of the window, its KL to
     the prior is the beta term, and its mean enters the cluster losses, grouped by task id.
+    With ``min_context`` set, each window's posterior is instead taken after a random prefix of
+    ``min_context`` to L tuples, which still has to explain the whole window: this trains the
+    posteriors of short contexts too, which online adaptation at meta-test acts on.
 
     Args:
         encoder: a `ContextEncoder` (plain module; the loss reads its inputs by key).
@@ -74,6 +77,8 @@ class ContextVAELoss(LossModule):
         sigma: minimal inter-cluster distance of the hinge.
         active_kl_threshold: a latent dimension whose mean KL exceeds this (nats) is reported
             active in the diagnostics.
+        min_context: if given, the shortest prefix whose posterior is trained (see above);
+            None trains the whole-window posterior only.
 
     Returns (``forward``): ``loss_transition``, ``loss_reward``, ``loss_kl``, ``loss_intra``,
     ``loss_inter`` (weighted; their sum is Eq. 6), and detached diagnostics: the unweighted
@@ -113,8 +118,11 @@ class ContextVAELoss(LossModule):
         alpha_inter: float = 1.0,
         sigma: float = 1.0,
         active_kl_threshold: float = 0.1,
+        min_context: int | None = None,
     ) -> None:
         super().__init__()
+        if min_context is not None and (int(min_context) != min_context or min_context < 1):
+            raise ValueError(f"min_context must be a positive integer or None, got {min_context}")
         weights = {
             "beta": beta,
             "alpha_transition": alpha_transition,
@@ -135,6 +143,7 @@ class ContextVAELoss(LossModule):
         self.alpha_inter = alpha_inter
         self.sigma = sigma
         self.active_kl_threshold = active_kl_threshold
+        self.min_context = min_context
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -155,15 +164,28 @@ class ContextVAELoss(LossModule):
             )
         return value
 
-    def infer(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        """Posterior ``loc, scale`` ``[..., Z]`` after each whole context window ``[..., L]``."""
-        loc, scale = self.encoder(
+    def _posteriors(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.encoder(
             self._read(tensordict, "observation"),
             self._read(tensordict, "action"),
             self._read(tensordict, "reward"),
             self._read(tensordict, "next_observation"),
         )
+
+    def infer(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posterior ``loc, scale`` ``[..., Z]`` after each whole context window ``[..., L]``."""
+        loc, scale = self._posteriors(tensordict)
         return loc[..., -1, :], scale[..., -1, :]
+
+    def _trained_posterior(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """The posterior the loss trains: after the window, or after a random prefix of it."""
+        loc, scale = self._posteriors(tensordict)  # [..., L, Z]
+        L = loc.shape[-2]
+        if self.min_context is None or self.min_context >= L:
+            return loc[..., -1, :], scale[..., -1, :]
+        last = torch.randint(self.min_context - 1, L, loc.shape[:-2], device=loc.device)
+        index = last[..., None, None].expand(*last.shape, 1, loc.shape[-1])
+        return loc.gather(-2, index).squeeze(-2), scale.gather(-2, index).squeeze(-2)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Loss terms and diagnostics for context windows ``[..., L]`` (at least two dims)."""
@@ -178,7 +200,7 @@ class ContextVAELoss(LossModule):
         next_observation = self._read(tensordict, "next_observation")
         task_id = self._read(tensordict, "task_id")
 
-        loc, scale = self.infer(tensordict)  # [..., Z], posterior after the whole window
+        loc, scale = self._trained_posterior(tensordict)  # [..., Z]
         latent = loc + scale * torch.randn_like(scale)
         L = observation.shape[-2]
         latent_per_step = latent.unsqueeze(-2).expand(*latent.shape[:-1], L, latent.shape[-1])
