@@ -289,3 +289,30 @@ class TestTaskReplay:
         replay = TaskReplay(capacity_per_task=10, context_length=2)
         with pytest.raises(ValueError, match="empty"):
             replay.sample(4)
+
+
+def test_state_dict_round_trip_restores_every_task():
+    tasks = NAVIGATION2D.grid([2, 2])
+    replay = TaskReplay(capacity_per_task=300, context_length=8)
+    replay.extend(collect_transitions(tasks, rollouts_per_task=2, seed=0))
+    restored = TaskReplay(capacity_per_task=300, context_length=8)
+    restored.extend(collect_transitions(tasks[:1], rollouts_per_task=1, seed=1))  # replaced
+    restored.load_state_dict(replay.state_dict())
+    assert restored.task_ids == replay.task_ids
+    for tid in replay.task_ids:
+        n = replay.num_transitions(tid)
+        assert restored.num_transitions(tid) == n
+        torch.testing.assert_close(
+            restored._buffers[tid].storage[:n]["observation"],
+            replay._buffers[tid].storage[:n]["observation"],
+        )
+    torch.manual_seed(0)
+    expected = replay.sample(64)
+    torch.manual_seed(0)
+    torch.testing.assert_close(restored.sample(64)["observation"], expected["observation"])
+
+
+def test_load_state_dict_refuses_other_sizes():
+    replay = TaskReplay(capacity_per_task=300, context_length=8)
+    with pytest.raises(ValueError, match="capacity_per_task"):
+        TaskReplay(capacity_per_task=400, context_length=8).load_state_dict(replay.state_dict())

@@ -8,7 +8,8 @@ the same task.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -119,3 +120,23 @@ class TaskReplay:
             if n > 0
         ]
         return torch.cat(parts).to(self.device)
+
+    def state_dict(self) -> dict[str, Any]:
+        """Every task's stored transitions and buffer state (for checkpoints)."""
+        return {
+            "capacity_per_task": self.capacity_per_task,
+            "context_length": self.context_length,
+            "buffers": {tid: buffer.state_dict() for tid, buffer in self._buffers.items()},
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restores a `state_dict`, replacing what is stored; the sizes must match."""
+        saved = (state["capacity_per_task"], state["context_length"])
+        if saved != (self.capacity_per_task, self.context_length):
+            raise ValueError(
+                f"replay state has (capacity_per_task, context_length) = {saved}, this replay "
+                f"{(self.capacity_per_task, self.context_length)}"
+            )
+        self._buffers = {}
+        for tid, buffer_state in state["buffers"].items():
+            self._buffer(int(tid)).load_state_dict(buffer_state)
