@@ -17,6 +17,16 @@ DEFAULT_OUTPUT = Path("docs/benchmarks.md")
 CARTPOLE_TARGET_BATCH = 4096
 CARTPOLE_TARGET_RATIO = 20.0
 
+# The groups of benchmarks/test_metadreamer_speed.py, and the command that runs them.
+IMAGINATION_GROUP, SAC_GROUP = "imagination_throughput", "sac_update"
+METADREAMER_SPEED_COMMAND = (
+    ".venv/bin/pytest benchmarks/test_metadreamer_speed.py --torch-threads 1 "
+    "--benchmark-json docs/benchmarks/metadreamer_speed.json"
+)
+
+# One z-conditioned SAC update may take at most this multiple of the plain TorchRL update.
+SAC_UPDATE_TARGET_RATIO = 1.25
+
 # CPUs this busy (as a fraction) just before or after the run mean other processes competed.
 BUSY_FRACTION = 0.2
 
@@ -57,25 +67,44 @@ def _median_s(bench: dict) -> float:
     return bench["stats"]["median"]
 
 
+def _ms(seconds: float) -> str:
+    return f"{seconds * 1e3:.3f} ms"
+
+
 def _spread(bench: dict) -> str:
     """Interquartile range of the round times, as a percentage of the median."""
     stats = bench["stats"]
     return f"{100 * stats['iqr'] / stats['median']:.0f}%"
 
 
+def _transition_rate(bench: dict) -> float:
+    return bench["extra_info"]["transitions_per_round"] / _median_s(bench)
+
+
+def _split_reference(run: Run, group: str, benchmarks: list[dict]) -> tuple[dict, list[dict]]:
+    """The one benchmark marked ``reference`` and the others, or an error naming the file."""
+    references = [b for b in benchmarks if b["extra_info"].get("reference")]
+    if len(references) != 1:
+        raise ValueError(
+            f"{run.path}: {group} needs one reference benchmark, got {len(references)}"
+        )
+    return references[0], [b for b in benchmarks if b is not references[0]]
+
+
+def _by_family(benchmarks: list[dict]) -> dict[str, list[dict]]:
+    """The benchmarks of each family, in the order the families first appear."""
+    families: dict[str, list[dict]] = {}
+    for bench in benchmarks:
+        families.setdefault(bench["extra_info"]["family"], []).append(bench)
+    return families
+
+
 # ---- sections ---------------------------------------------------------------------------------
 def env_throughput_section(run: Run, benchmarks: list[dict]) -> list[str]:
     """Steps/s of each batched env and batch size, relative to gymnasium's CartPole-v1."""
-    references = [b for b in benchmarks if b["extra_info"].get("reference")]
-    if len(references) != 1:
-        raise ValueError(f"{run.path}: env_throughput needs one gymnasium reference benchmark")
-    reference = references[0]
-    gym_rate = reference["extra_info"]["transitions_per_round"] / _median_s(reference)
-
-    rows = sorted(
-        (b for b in benchmarks if b is not reference),
-        key=lambda b: (b["extra_info"]["env"], b["extra_info"]["batch_size"]),
-    )
+    reference, others = _split_reference(run, "env_throughput (gymnasium)", benchmarks)
+    gym_rate = _transition_rate(reference)
+    rows = sorted(others, key=lambda b: (b["extra_info"]["env"], b["extra_info"]["batch_size"]))
     lines = [
         "One *transition* is one env-step of one task, so one batched `env.step` at batch size B",
         "yields B transitions. Each timed round runs a fixed number of steps (100 batched",
@@ -93,7 +122,7 @@ def env_throughput_section(run: Run, benchmarks: list[dict]) -> list[str]:
     for bench in [reference, *rows]:
         info = bench["extra_info"]
         median = _median_s(bench)
-        rate = info["transitions_per_round"] / median
+        rate = _transition_rate(bench)
         ratio = rate / gym_rate
         ratios[info["env"], info["batch_size"]] = ratio
         lines.append(
@@ -129,6 +158,78 @@ THREAD_CONTENTION_NOTE = [
 ]
 
 
+def imagination_throughput_section(run: Run, benchmarks: list[dict]) -> list[str]:
+    """Transitions/s of `ImaginedMetaEnv` relative to the real env of the same family."""
+    steps = benchmarks[0]["extra_info"]["env_steps_per_round"]
+    lines = [
+        f"Each timed round runs {steps} batched `env.step_and_maybe_reset` calls (as in the",
+        "environment-throughput section) on one fixed random valid action tensor, the same for",
+        "the real env of the family and for `ImaginedMetaEnv` (an untrained decoder of",
+        "`make_decoder` with `EncoderDecoderConfig`'s sizes, physics-informed, latent_dim 4,",
+        "started from the real env's reset observations). Transitions/s use the median round",
+        "time. There is no target: the ratio imagined / real is the measurement.",
+        "",
+        "| family | env | B | env.step calls/s | transitions/s | imagined / real | rounds "
+        "| spread |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    summary = []
+    for family, family_benchmarks in _by_family(benchmarks).items():
+        real, imagined = _split_reference(run, f"{IMAGINATION_GROUP} ({family})", family_benchmarks)
+        for bench in [real, *imagined]:
+            info = bench["extra_info"]
+            ratio = _transition_rate(bench) / _transition_rate(real)
+            lines.append(
+                f"| {family} | {info['env']} | {info['batch_size']} "
+                f"| {_fmt(info['env_steps_per_round'] / _median_s(bench))} "
+                f"| {_fmt(_transition_rate(bench))} | {ratio:.2f}x | {bench['stats']['rounds']} "
+                f"| {_spread(bench)} |"
+            )
+            if bench is not real:
+                summary.append(f"{family} {ratio:.2f}x")
+    return [*lines, "", f"Imagined / real transitions/s: {', '.join(summary)}."]
+
+
+def sac_update_section(run: Run, benchmarks: list[dict]) -> list[str]:
+    """Time of one z-conditioned SAC update relative to a plain TorchRL SAC update."""
+    lines = [
+        "One *update* is the loss forward on a fixed batch of transitions, backward of",
+        "`loss_actor + loss_qvalue + loss_alpha`, an Adam step and a `SoftUpdate` step; one per",
+        "timed round. The z-conditioned agent is `make_sac_agent` / `make_discrete_sac_agent`",
+        "with `make_sac_loss`, reading `observation` and `(latent, sample)`; the plain reference",
+        "is a `ProbabilisticActor` and `ValueOperator` built directly on `torchrl.modules.MLP`",
+        "with a plain `SACLoss` / `DiscreteSACLoss`, reading one `observation` that already holds",
+        "the latent. Both have the same widths, parameter counts and loss settings. Times are",
+        "median round times.",
+        "",
+        "| family | action space | agent | loss | actor / Q params | B | update time | updates/s "
+        "| vs plain | rounds | spread |",
+        "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    verdicts = []
+    for family, family_benchmarks in _by_family(benchmarks).items():
+        plain, others = _split_reference(run, f"{SAC_GROUP} ({family})", family_benchmarks)
+        for bench in [plain, *others]:
+            info = bench["extra_info"]
+            ratio = _median_s(bench) / _median_s(plain)
+            lines.append(
+                f"| {family} | {info['action_space']} | {info['agent']} | {info['loss']} "
+                f"| {info['actor_params']:,} / {info['qvalue_params']:,} | {info['batch_size']} "
+                f"| {_ms(_median_s(bench))} | {_fmt(1 / _median_s(bench))} | {ratio:.2f}x "
+                f"| {bench['stats']['rounds']} | {_spread(bench)} |"
+            )
+            if bench is not plain:
+                verdict = "PASS" if ratio <= SAC_UPDATE_TARGET_RATIO else "FAIL"
+                verdicts.append(f"{info['action_space']} ({family}) **{verdict}** ({ratio:.2f}x)")
+    return [
+        *lines,
+        "",
+        "**Target:** one z-conditioned SAC update takes at most "
+        f"{SAC_UPDATE_TARGET_RATIO:.2f}x the time of the plain TorchRL update with the same "
+        f"networks and batch, measured in the same run: {'; '.join(verdicts)}.",
+    ]
+
+
 def generic_section(run: Run, benchmarks: list[dict]) -> list[str]:
     """Fallback for a group without its own section: round times and rates."""
     lines = [
@@ -138,7 +239,7 @@ def generic_section(run: Run, benchmarks: list[dict]) -> list[str]:
     for bench in sorted(benchmarks, key=lambda b: b["name"]):
         median = _median_s(bench)
         lines.append(
-            f"| `{bench['name']}` | {median * 1e3:.3f} ms | {_fmt(1 / median)} "
+            f"| `{bench['name']}` | {_ms(median)} | {_fmt(1 / median)} "
             f"| {bench['stats']['rounds']} | {_spread(bench)} |"
         )
     return lines
@@ -151,7 +252,17 @@ SECTIONS: dict[str, Section] = {
         "--benchmark-json docs/benchmarks/env_throughput.json",
         write=env_throughput_section,
     ),
-    # Later suites (imagination throughput, SAC update overhead, highway simulator) add an entry.
+    IMAGINATION_GROUP: Section(
+        title="Imagined against real environment steps",
+        pytest_command=METADREAMER_SPEED_COMMAND,
+        write=imagination_throughput_section,
+    ),
+    SAC_GROUP: Section(
+        title="z-conditioned SAC update against plain TorchRL SAC",
+        pytest_command=METADREAMER_SPEED_COMMAND,
+        write=sac_update_section,
+    ),
+    # Later suites (highway simulator) add an entry.
 }
 
 
@@ -204,8 +315,8 @@ def _pytest_command(run: Run) -> str | None:
     return " ".join([exe.as_posix(), *run.argv[1:]])
 
 
-def render(runs: list[tuple[Run, list[dict]]], report_args: list[str]) -> str:
-    """The markdown document for the given runs."""
+def _groups(runs: list[tuple[Run, list[dict]]]) -> dict[str, tuple[Run, list[dict]]]:
+    """Each benchmark group with the run it comes from; a group must lie in one file."""
     groups: dict[str, tuple[Run, list[dict]]] = {}
     for run, benchmarks in runs:
         for bench in benchmarks:
@@ -213,6 +324,12 @@ def render(runs: list[tuple[Run, list[dict]]], report_args: list[str]) -> str:
             if group in groups and groups[group][0] is not run:
                 raise ValueError(f"group {group!r} appears in more than one JSON file")
             groups.setdefault(group, (run, []))[1].append(bench)
+    return groups
+
+
+def render(runs: list[tuple[Run, list[dict]]], report_args: list[str]) -> str:
+    """The markdown document for the given runs."""
+    groups = _groups(runs)
 
     report_command = " ".join([".venv/bin/python", "benchmarks/report.py", *report_args])
     lines = [
@@ -257,11 +374,11 @@ def main(argv: list[str] | None = None) -> None:
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(render(runs, report_args))
     print(f"wrote {args.output}")
-    for run, benchmarks in runs:  # the verdict, for a terminal or CI log
-        env_benchmarks = [b for b in benchmarks if b.get("group") == "env_throughput"]
-        if env_benchmarks:
-            lines = env_throughput_section(run, env_benchmarks)
-            print(*(line for line in lines if line.startswith("**Target:**")))
+    for group, (run, benchmarks) in _groups(runs).items():  # the verdicts, for a terminal or CI log
+        if group in SECTIONS:
+            for line in SECTIONS[group].write(run, benchmarks):
+                if line.startswith("**Target:**"):
+                    print(line)
 
 
 if __name__ == "__main__":
