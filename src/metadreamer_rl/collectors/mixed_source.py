@@ -482,11 +482,13 @@ class MixedSourceCollector(BaseCollector):
             collector_progress=self._progress_state_dict(),
         )
 
-    def load_state_dict(self, state_dict: Mapping[str, Any]) -> None:
+    def load_state_dict(self, state_dict: Mapping[str, Any], *, reset: bool = True) -> None:
         """Restores a `state_dict`; every source then starts new episodes.
 
         Environment states in mid-episode are not saved, so a resumed collector continues with
-        fresh episodes drawn from the restored generators.
+        fresh episodes drawn from the restored generators. ``reset=False`` leaves starting them
+        to the caller (a `set_latents` or `reset` before the next batch), so that those draws
+        are the first from the restored streams, as they would have been without the pause.
         """
         starts = state_dict["start_observations"]
         self.latent_context.set_latents(state_dict["real_latents"])
@@ -508,7 +510,8 @@ class MixedSourceCollector(BaseCollector):
         for label, gen_state in state_dict["generators"].items():
             if label in generators:
                 generators[label].set_state(gen_state)
-        self.reset()
+        if reset:
+            self.reset()
 
     def __repr__(self) -> str:
         mix = ", ".join(f"{label}={n}" for label, n in self.frames_per_source.items())

@@ -1,0 +1,521 @@
+"""MetaDreamer's meta-training loop: the alternation of the paper's meta-training pseudocode.
+
+Each `MetaDreamerTrainer.iteration` (after a first `pretrain` on random-policy data):
+
+1. collects, through one `MixedSourceCollector`, real episodes of every training task with the
+   policy conditioned on the task's posterior z (R), decoder rollouts conditioned on the same
+   latents (IR) and decoder rollouts of imaginary latents interpolated by Eq. 2 (I), each from
+   real start states; R goes to the per-task replay B, IR and I to the imagined buffer B~;
+2. trains the encoder-decoder on context windows of B (Eq. 6);
+3. trains the z-conditioned SAC agent: each update is ``alpha_PR * L(B) + alpha_PI * L(B~)``
+   (critic, actor and temperature losses of TorchRL's `SACLoss` / `DiscreteSACLoss`). Real
+   transitions get a z sampled from the posterior of a fresh context window of their task (as
+   PEARL does); imagined ones carry the latent they were imagined with. z enters the agent
+   detached: no policy gradient reaches the encoder or decoder.
+
+Imagination uses the latents and decoder of the previous iteration's end, i.e. step 1 of
+iteration k is the imagination step of the pseudocode's iteration k-1; the order of work is the
+same. ``oracle=True`` replaces z by the normalised true factors (no encoder, no imagination),
+the upper bound the paper's policies are compared with. Everything is resumable through
+`state_dict` at iteration boundaries.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import LazyTensorStorage, OneHot, TensorDictReplayBuffer
+
+from metadreamer_rl import keys
+from metadreamer_rl.algorithms.encoder_decoder import EncoderDecoderConfig, EncoderDecoderTrainer
+from metadreamer_rl.collectors.mixed_source import MixedSourceCollector, Source
+from metadreamer_rl.data import TaskReplay, collect_transitions
+from metadreamer_rl.evaluation.adaptation import (
+    AdaptationResult,
+    evaluate_fixed_latents,
+    meta_test,
+)
+from metadreamer_rl.families import get_env_class, make_meta_env
+from metadreamer_rl.imagination import (
+    ImaginedMetaEnv,
+    active_dimensions,
+    interpolate_latents,
+    start_observation_pool,
+)
+from metadreamer_rl.imagination.interpolation import KINDS
+from metadreamer_rl.modules.actor_critic import (
+    make_discrete_sac_agent,
+    make_sac_agent,
+    make_sac_loss,
+)
+from metadreamer_rl.tasks import TaskSet
+
+__all__ = ["MetaDreamerConfig", "MetaDreamerTrainer", "normalised_factors"]
+
+_SAC_TERMS = ("loss_actor", "loss_qvalue", "loss_alpha")
+
+
+@dataclass
+class MetaDreamerConfig:
+    """Hyperparameters of the meta-training loop (the encoder-decoder has its own config)."""
+
+    sources: tuple[str, ...] = ("R",)
+    """Data sources: "R" always, plus "IR" (MDP-imagination of the real tasks) and/or "I"."""
+    oracle: bool = False
+    """Condition on the normalised true factors instead of z (the oracle; R only)."""
+    iterations: int = 30
+    """Meta-training iterations after pretraining."""
+    initial_episodes: int = 4
+    """Random-policy episodes per task collected before training starts."""
+    episodes_per_iteration: int = 1
+    """Real episodes per task collected with the policy in every iteration."""
+    encoder_pretrain_steps: int = 1000
+    """Encoder-decoder updates on the initial data."""
+    encoder_steps_per_iteration: int = 50
+    """Encoder-decoder updates per iteration."""
+    policy_updates_per_iteration: int = 250
+    """SAC updates per iteration."""
+    batch_size: int = 256
+    """Transitions per SAC batch (each source: real and imagined)."""
+    posterior_windows: int = 16
+    """Context windows per task whose posteriors give the real transitions' z."""
+    imagined_rollouts_per_task: int = 4
+    """Parallel decoder rollouts of each imagined task (IR and I)."""
+    num_imaginary_tasks: int = 8
+    """Imaginary tasks drawn from the Eq. 2 set in every iteration."""
+    imaginary_kinds: tuple[str, ...] = ("hybrid", "interpolated")
+    """Which kinds of imaginary task to draw from (see `interpolate_latents`)."""
+    imagination_horizon: int = 20
+    """Steps of each decoder rollout (short: model error compounds)."""
+    interpolation_density: int = 2
+    """D_k of Eq. 2 on every active dimension."""
+    interpolation_noise: float = 0.05
+    """Standard deviation of Eq. 2's noise on lambda."""
+    interpolation_tolerance: float = 0.1
+    """Task latents closer than this on a dimension are one instance of its factor."""
+    active_kl_threshold: float = 0.1
+    """Mean KL (nats) above which a latent dimension counts as active."""
+    imagined_capacity: int = 50_000
+    """Transitions kept in the imagined buffer (oldest dropped first)."""
+    alpha_pr: float = 1.0
+    """Weight alpha_PR of the losses on real data."""
+    alpha_pi: float = 1.0
+    """Weight alpha_PI of the losses on imagined data."""
+    hidden_dim: int = 128
+    """Width of the actor's and critic's hidden layers."""
+    num_layers: int = 2
+    """Hidden layers of each network."""
+    lr: float = 1e-3
+    """Adam learning rate of actor, critic and temperature."""
+    gamma: float = 0.95
+    """Discount."""
+    tau: float = 0.005
+    """Soft-update rate of the target critics."""
+    alpha_init: float = 0.2
+    """Initial entropy temperature."""
+
+    def __post_init__(self) -> None:
+        self.sources = tuple(self.sources)
+        self.imaginary_kinds = tuple(self.imaginary_kinds)
+        labels = {s.label for s in Source}
+        bad = [s for s in self.sources if s not in labels]
+        if bad or "R" not in self.sources or len(set(self.sources)) != len(self.sources):
+            raise ValueError(
+                f"sources must hold 'R' and optionally 'IR' and 'I', each once; got {self.sources}"
+            )
+        if self.oracle and self.sources != ("R",):
+            raise ValueError(f"the oracle learns from real data only; got sources {self.sources}")
+        unknown = sorted(set(self.imaginary_kinds) - set(KINDS))
+        if unknown or not self.imaginary_kinds:
+            raise ValueError(
+                f"imaginary_kinds must be a non-empty subset of {KINDS}, got {self.imaginary_kinds}"
+            )
+        positive = (
+            "iterations",
+            "initial_episodes",
+            "episodes_per_iteration",
+            "policy_updates_per_iteration",
+            "batch_size",
+            "posterior_windows",
+            "imagined_rollouts_per_task",
+            "num_imaginary_tasks",
+            "imagination_horizon",
+            "interpolation_density",
+            "imagined_capacity",
+            "hidden_dim",
+            "num_layers",
+            "lr",
+            "tau",
+            "alpha_init",
+        )
+        problems = [f"{n}={getattr(self, n)}" for n in positive if not getattr(self, n) > 0]
+        non_negative = (
+            "encoder_pretrain_steps",
+            "encoder_steps_per_iteration",
+            "interpolation_noise",
+            "interpolation_tolerance",
+            "active_kl_threshold",
+            "alpha_pr",
+            "alpha_pi",
+        )
+        problems += [f"{n}={getattr(self, n)}" for n in non_negative if not getattr(self, n) >= 0]
+        if not 0 <= self.gamma <= 1:
+            problems.append(f"gamma={self.gamma} (need 0..1)")
+        if problems:
+            raise ValueError(f"MetaDreamerConfig: invalid values {', '.join(problems)}")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> MetaDreamerConfig:
+        """Builds a config, rejecting unknown fields by name."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown MetaDreamer config fields {unknown}; known: {sorted(known)}")
+        return cls(**data)
+
+
+def normalised_factors(tasks: TaskSet) -> torch.Tensor:
+    """The tasks' true factors mapped to [-1, 1] over the family's ranges: the oracle's latent."""
+    family = tasks.family
+    low, high = family.low(), family.high()
+    return (2 * (tasks.factors - low) / (high - low) - 1).float()
+
+
+class MetaDreamerTrainer:
+    """The whole of MetaDreamer's meta-training for one family and one set of real tasks.
+
+    Args:
+        tasks: the real meta-training tasks (one env row each).
+        config: loop hyperparameters.
+        model_config: encoder-decoder hyperparameters.
+        device: where networks and envs live.
+        seed: seeds networks, envs and sampling.
+
+    Example:
+        >>> trainer = MetaDreamerTrainer(splits.train, MetaDreamerConfig(sources=("R", "I")))
+        >>> trainer.pretrain()
+        >>> while trainer.iteration < trainer.config.iterations:
+        ...     metrics = trainer.train_iteration()
+        >>> trainer.evaluate(splits.interpolation).post_adaptation_return
+    """
+
+    def __init__(
+        self,
+        tasks: TaskSet,
+        config: MetaDreamerConfig | None = None,
+        model_config: EncoderDecoderConfig | None = None,
+        *,
+        device: torch.device | str = "cpu",
+        seed: int = 0,
+    ) -> None:
+        self.tasks = tasks
+        self.config = c = config or MetaDreamerConfig()
+        self.model_config = model_config or EncoderDecoderConfig()
+        self.env_class = get_env_class(tasks.family.name)
+        self.device = torch.device(device)
+        self.seed = seed
+        self.encoder_decoder = EncoderDecoderTrainer(
+            self.env_class, self.model_config, device=self.device, seed=seed
+        )
+        horizon = self.env_class.horizon
+        L = self.model_config.context_length
+        per_task = (c.initial_episodes + c.iterations * c.episodes_per_iteration) * horizon
+        self.replay = TaskReplay(
+            capacity_per_task=max(per_task, L), context_length=L, device=self.device
+        )
+        self.imagined = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(c.imagined_capacity), batch_size=c.batch_size
+        )
+        latent_dim = tasks.family.num_factors if c.oracle else self.model_config.latent_dim
+        real_env = make_meta_env(tasks, seed=seed, device=self.device)
+        make_agent = (
+            make_discrete_sac_agent if isinstance(real_env.action_spec, OneHot) else make_sac_agent
+        )
+        self.actor, self.qvalue = make_agent(
+            self.env_class,
+            latent_dim=latent_dim,
+            hidden_dim=c.hidden_dim,
+            num_layers=c.num_layers,
+            device=self.device,
+        )
+        self.objective = make_sac_loss(
+            self.actor,
+            self.qvalue,
+            discrete=make_agent is make_discrete_sac_agent,
+            gamma=c.gamma,
+            tau=c.tau,
+            alpha_init=c.alpha_init,
+        )
+        self.optimizer = torch.optim.Adam(self.objective.loss.parameters(), lr=c.lr)
+        self.collector = self._make_collector(real_env, latent_dim)
+        # Row of each real task id, to look up a sampled transition's posterior.
+        ids = tasks.task_ids.to(self.device)
+        self._row_of = torch.full((int(ids.max()) + 1,), -1, dtype=torch.long, device=self.device)
+        self._row_of[ids] = torch.arange(len(ids), device=self.device)
+        self.generator = torch.Generator().manual_seed(seed)
+        self.pretrained = False
+        self.iteration = 0
+        self.real_frames = 0
+        self.policy_updates = 0
+
+    # ---- construction -------------------------------------------------------------------------
+    def _make_collector(self, real_env, latent_dim: int) -> MixedSourceCollector:
+        c, N, S = self.config, len(self.tasks), self.env_class.state_dim
+        frames = N * self.env_class.horizon * c.episodes_per_iteration
+        imagined_envs: dict[str, ImaginedMetaEnv] = {}
+        ratios = {"R": 1.0}
+        for label, num_tasks in (("IR", N), ("I", c.num_imaginary_tasks)):
+            if label not in c.sources:
+                continue
+            rows = num_tasks * c.imagined_rollouts_per_task
+            imagined_envs[label] = ImaginedMetaEnv(
+                self.env_class,
+                self.encoder_decoder.decoder,
+                torch.zeros(rows, latent_dim),  # placeholders until the first iteration
+                torch.zeros(rows, 1, S),
+                horizon=c.imagination_horizon,
+                device=self.device,
+                seed=self.seed + len(imagined_envs) + 1,
+            )
+            ratios[label] = rows * c.imagination_horizon / frames
+        return MixedSourceCollector(
+            self.actor,
+            real_env,
+            torch.zeros(N, latent_dim),
+            imagined_real_env=imagined_envs.get("IR"),
+            imaginary_env=imagined_envs.get("I"),
+            frames_per_batch=frames,
+            ratios=ratios,
+        )
+
+    # ---- latents ------------------------------------------------------------------------------
+    @torch.no_grad()
+    def task_posteriors(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posteriors of ``posterior_windows`` fresh context windows per task: ``[N, W, Z]``."""
+        if self.config.oracle:
+            z = normalised_factors(self.tasks).to(self.device)[:, None]
+            return z, torch.zeros_like(z)
+        context = self.replay.sample_context(
+            self.config.posterior_windows, self.tasks.task_ids.tolist()
+        )
+        return self.encoder_decoder.infer(context)
+
+    def imaginary_latents(self, task_latents: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        """``num_imaginary_tasks`` latents drawn from the Eq. 2 set of the task latents."""
+        c = self.config
+        active = active_dimensions(
+            task_latents.reshape(-1, task_latents.shape[-1]),
+            scale.reshape(-1, scale.shape[-1]),
+            kl_threshold=c.active_kl_threshold,
+        )
+        candidates = interpolate_latents(
+            task_latents.mean(1),
+            active,
+            density=c.interpolation_density,
+            noise=c.interpolation_noise,
+            tolerance=c.interpolation_tolerance,
+            kinds=c.imaginary_kinds,
+            generator=self.generator,
+        ).latents
+        if len(candidates) == 0:
+            raise RuntimeError(
+                f"Eq. 2 gave no imaginary task of kinds {c.imaginary_kinds}; add kinds or tasks"
+            )
+        pick = torch.randint(len(candidates), (c.num_imaginary_tasks,), generator=self.generator)
+        return candidates[pick]
+
+    # ---- training -----------------------------------------------------------------------------
+    def pretrain(self, *, progress: bool = False) -> None:
+        """Random-policy episodes of every task, then the first encoder-decoder training."""
+        if self.pretrained:
+            return
+        c = self.config
+        data = collect_transitions(
+            self.tasks,
+            rollouts_per_task=c.initial_episodes,
+            policy="random",
+            seed=self.seed,
+            device=self.device,
+        )
+        self.replay.extend(data)
+        self.real_frames += data.numel()
+        if not c.oracle:
+            self.encoder_decoder.train(self.replay, c.encoder_pretrain_steps, progress=progress)
+        self.pretrained = True
+
+    def collect(self) -> dict[str, int]:
+        """Step 1: real, imagined-real and imaginary rollouts into B and B~; frames per source."""
+        c, rows = self.config, self.config.imagined_rollouts_per_task
+        loc, scale = self.task_posteriors()
+        real = loc.mean(1)
+        update: dict[str, torch.Tensor] = {"real": real}
+        if "IR" in c.sources:
+            update["imagined_real_starts"] = self._start_pool().repeat_interleave(rows, 0)
+        if "I" in c.sources:
+            update["imaginary"] = self.imaginary_latents(loc, scale).repeat_interleave(rows, 0)
+            # Each imaginary task starts from the real states of a randomly chosen real task.
+            owner = torch.randint(len(real), (c.num_imaginary_tasks,), generator=self.generator)
+            update["imaginary_starts"] = self._start_pool()[owner].repeat_interleave(rows, 0)
+        self.collector.set_latents(**update)
+        batch = self.collector.next()
+        frames = {}
+        for label in batch.keys():  # noqa: SIM118 (iterating a TensorDict walks its batch dim)
+            data = batch[label].exclude("collector")
+            frames[label] = data.numel()
+            if label == Source.REAL.label:
+                self.replay.extend(data)
+                self.real_frames += data.numel()
+            else:
+                self.imagined.extend(data.reshape(-1).exclude(keys.STEP_COUNT))
+        return frames
+
+    def _start_pool(self) -> torch.Tensor:
+        """``[N, P, S]``: every observation of two fresh windows per task, to imagine from."""
+        return start_observation_pool(
+            self.replay, task_ids=self.tasks.task_ids.tolist(), windows_per_task=2
+        )
+
+    def _sac_loss(self, batch: TensorDictBase) -> tuple[torch.Tensor, TensorDict]:
+        out = self.objective.loss(batch)
+        return sum(out[k] for k in _SAC_TERMS), out
+
+    def policy_update(self, loc: torch.Tensor, scale: torch.Tensor) -> TensorDict:
+        """One SAC step on ``alpha_PR * L(B) + alpha_PI * L(B~)``; returns detached metrics."""
+        c = self.config
+        real = self.replay.sample(c.batch_size)
+        rows = self._row_of[real.get(keys.TASK_ID).reshape(-1).to(self.device)]
+        window = torch.randint(loc.shape[1], rows.shape, device=self.device)
+        noise = torch.randn(len(rows), loc.shape[-1], device=self.device)
+        z = loc[rows, window] + scale[rows, window] * noise
+        real.set(keys.LATENT_SAMPLE, z)
+        real.set((keys.NEXT, *keys.LATENT_SAMPLE), z)
+        real_loss, out = self._sac_loss(real)
+        loss = c.alpha_pr * real_loss
+        metrics = {f"real_{k}": out[k].detach() for k in _SAC_TERMS}
+        if len(self.imagined) > 0 and c.alpha_pi > 0:
+            imagined_loss, out_i = self._sac_loss(self.imagined.sample().to(self.device))
+            loss = loss + c.alpha_pi * imagined_loss
+            metrics.update({f"imagined_{k}": out_i[k].detach() for k in _SAC_TERMS})
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.objective.target_updater.step()
+        self.policy_updates += 1
+        metrics.update(alpha=out["alpha"].detach(), entropy=out["entropy"].detach())
+        return TensorDict(metrics, [])
+
+    def train_iteration(self) -> TensorDict:
+        """One pass of collect, encoder-decoder training and policy training; its metrics."""
+        if not self.pretrained:
+            raise RuntimeError("call pretrain() before train_iteration()")
+        frames = self.collect()
+        ed_metrics = TensorDict({}, [])
+        if not self.config.oracle and self.config.encoder_steps_per_iteration > 0:
+            target = self.encoder_decoder.step + self.config.encoder_steps_per_iteration
+            ed_metrics = self.encoder_decoder.train(self.replay, target, progress=False)
+        loc, scale = self.task_posteriors()
+        sac_metrics = TensorDict({}, [])
+        for _ in range(self.config.policy_updates_per_iteration):
+            sac_metrics = self.policy_update(loc, scale)
+        self.iteration += 1
+        out = {f"frames_{label}": float(n) for label, n in frames.items()}
+        out["real_frames"] = float(self.real_frames)
+        for name in ("loss", "reconstruction_error", "kl"):
+            if name in ed_metrics:
+                out[f"encoder_{name}"] = float(ed_metrics[name])
+        out.update({k: float(v) for k, v in sac_metrics.items()})
+        return TensorDict(out, [])
+
+    # ---- evaluation ---------------------------------------------------------------------------
+    def evaluate(self, tasks: TaskSet, *, num_episodes: int = 2, seed: int = 0) -> AdaptationResult:
+        """Meta-test on held-out tasks: online posterior (or the oracle's true factors)."""
+        env = make_meta_env(tasks, seed=seed, device=self.device)
+        if self.config.oracle:
+            latents = normalised_factors(tasks).to(self.device)
+            return evaluate_fixed_latents(env, self.actor, latents, num_episodes=num_episodes)
+        return meta_test(
+            env,
+            self.encoder_decoder.encoder,
+            self.actor,
+            num_episodes=num_episodes,
+            context_steps=self.model_config.context_length,
+        )
+
+    def evaluate_prior(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:
+        """The same policy with z at the prior mean: what it does knowing nothing of the task."""
+        env = make_meta_env(tasks, seed=seed, device=self.device)
+        latent_dim = self.collector.real_latents.shape[-1]
+        return evaluate_fixed_latents(env, self.actor, torch.zeros(len(tasks), latent_dim))
+
+    # ---- checkpoints --------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Networks, optimisers, replay (B and B~), collector, generators and counters."""
+        return {
+            "config": asdict(self.config),
+            "model_config": asdict(self.model_config),
+            "family": self.tasks.family.name,
+            "encoder_decoder": self.encoder_decoder.state_dict(),
+            "sac": self.objective.loss.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "replay": self.replay.state_dict(),
+            "imagined": self.imagined.state_dict(),
+            "collector": self.collector.state_dict(),
+            "generator": self.generator.get_state(),
+            "pretrained": self.pretrained,
+            "iteration": self.iteration,
+            "real_frames": self.real_frames,
+            "policy_updates": self.policy_updates,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores `state_dict`; refuses a state of another family or config."""
+        missing = sorted(set(self.state_dict_keys()) - set(state))
+        if missing:
+            raise ValueError(f"MetaDreamer checkpoint lacks {missing}")
+        if state["family"] != self.tasks.family.name:
+            raise ValueError(
+                f"checkpoint is for family {state['family']!r}, not {self.tasks.family.name!r}"
+            )
+        for name, current in (("config", self.config), ("model_config", self.model_config)):
+            if state[name] != asdict(current):
+                changed = {
+                    k: (v, asdict(current).get(k))
+                    for k, v in state[name].items()
+                    if asdict(current).get(k) != v
+                }
+                raise ValueError(f"checkpoint has another {name} (saved, now): {changed}")
+        self.encoder_decoder.load_state_dict(state["encoder_decoder"])
+        self.objective.loss.load_state_dict(state["sac"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.replay.load_state_dict(state["replay"])
+        self.imagined.load_state_dict(state["imagined"])
+        # `collect` starts every source's episodes with its first `set_latents`.
+        self.collector.load_state_dict(state["collector"], reset=False)
+        self.generator.set_state(state["generator"])
+        self.pretrained = bool(state["pretrained"])
+        self.iteration = int(state["iteration"])
+        self.real_frames = int(state["real_frames"])
+        self.policy_updates = int(state["policy_updates"])
+
+    @staticmethod
+    def state_dict_keys() -> tuple[str, ...]:
+        """The keys a `state_dict` holds."""
+        return (
+            "config",
+            "model_config",
+            "family",
+            "encoder_decoder",
+            "sac",
+            "optimizer",
+            "replay",
+            "imagined",
+            "collector",
+            "generator",
+            "pretrained",
+            "iteration",
+            "real_frames",
+            "policy_updates",
+        )

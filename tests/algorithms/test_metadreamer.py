@@ -1,0 +1,213 @@
+"""The MetaDreamer loop: config checks, the three data sources, gradient isolation, exact resume."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+
+from metadreamer_rl import keys
+from metadreamer_rl.algorithms import (
+    EncoderDecoderConfig,
+    MetaDreamerConfig,
+    MetaDreamerTrainer,
+    normalised_factors,
+)
+from metadreamer_rl.collectors.mixed_source import Source
+from metadreamer_rl.families.cartpole import CARTPOLE
+from metadreamer_rl.families.navigation2d import NAVIGATION2D
+
+TINY_LOOP = {
+    "iterations": 3,
+    "initial_episodes": 1,
+    "encoder_pretrain_steps": 3,
+    "encoder_steps_per_iteration": 2,
+    "policy_updates_per_iteration": 2,
+    "batch_size": 16,
+    "posterior_windows": 2,
+    "imagined_rollouts_per_task": 2,
+    "num_imaginary_tasks": 3,
+    "imagination_horizon": 5,
+    "hidden_dim": 16,
+    # Every latent dimension active and every task its own instance, so that the close latents
+    # of an untrained encoder still interpolate.
+    "active_kl_threshold": 0.0,
+    "interpolation_tolerance": 0.0,
+}
+TINY_MODEL = EncoderDecoderConfig(
+    encoder_hidden_dim=16,
+    decoder_hidden_dim=16,
+    context_length=8,
+    windows_per_task=2,
+    tasks_per_batch=4,
+    min_context_length=2,
+)
+
+
+def make_trainer(sources=("R",), family=NAVIGATION2D, seed=0, **loop) -> MetaDreamerTrainer:
+    config = MetaDreamerConfig.from_dict({**TINY_LOOP, "sources": sources, **loop})
+    return MetaDreamerTrainer(family.grid([2, 2]), config, TINY_MODEL, seed=seed)
+
+
+class TestConfig:
+    @pytest.mark.parametrize(
+        "sources", [(), ("IR",), ("R", "R"), ("R", "X"), ("I", "IR")], ids=str
+    )
+    def test_sources_must_hold_r_and_known_labels(self, sources):
+        with pytest.raises(ValueError, match="sources"):
+            MetaDreamerConfig(sources=sources)
+
+    def test_oracle_learns_from_real_data_only(self):
+        with pytest.raises(ValueError, match="oracle"):
+            MetaDreamerConfig(sources=("R", "I"), oracle=True)
+
+    @pytest.mark.parametrize(
+        "field, value",
+        [("iterations", 0), ("batch_size", -1), ("alpha_pi", -0.5), ("gamma", 1.5), ("lr", 0.0)],
+    )
+    def test_bad_values_name_the_field(self, field, value):
+        with pytest.raises(ValueError, match=field):
+            MetaDreamerConfig(**{field: value})
+
+    def test_unknown_field_and_kind_are_named(self):
+        with pytest.raises(ValueError, match="polcy_lr"):
+            MetaDreamerConfig.from_dict({"polcy_lr": 1.0})
+        with pytest.raises(ValueError, match="imaginary_kinds"):
+            MetaDreamerConfig(imaginary_kinds=("dreamy",))
+
+
+class TestCollect:
+    def test_each_source_lands_in_its_buffer_tagged_with_its_latent(self):
+        trainer = make_trainer(("R", "IR", "I"))
+        trainer.pretrain()
+        N, T = 4, trainer.env_class.horizon
+        assert trainer.real_frames == N * T  # one random episode per task
+        frames = trainer.collect()
+        assert frames == {"R": N * T, "IR": N * 2 * 5, "I": 3 * 2 * 5}
+        assert trainer.real_frames == 2 * N * T
+        assert len(trainer.replay) == 2 * N * T
+        imagined = trainer.imagined[: len(trainer.imagined)]
+        assert len(imagined) == frames["IR"] + frames["I"]
+        source = imagined[keys.SOURCE]
+        assert (source == Source.IMAGINED_REAL).sum() == frames["IR"]
+        assert (source == Source.IMAGINARY).sum() == frames["I"]
+        # IR rows carry the real tasks' latents (each repeated per rollout); I rows new ones.
+        latents = imagined[keys.LATENT_SAMPLE]
+        real = trainer.collector.real_latents
+        ir = latents[source == Source.IMAGINED_REAL]
+        assert all(bool((ir_row == real).all(-1).any()) for ir_row in ir)
+        i_rows = latents[source == Source.IMAGINARY]
+        assert not any(bool((row == real).all(-1).any()) for row in i_rows)
+        torch.testing.assert_close(imagined[keys.NEXT, *keys.LATENT_SAMPLE], latents)
+
+    def test_r_only_collects_no_imagination(self):
+        trainer = make_trainer(("R",))
+        trainer.pretrain()
+        assert set(trainer.collect()) == {"R"}
+        assert len(trainer.imagined) == 0
+
+
+class TestPolicyUpdate:
+    def test_policy_losses_never_reach_the_encoder_or_decoder(self):
+        trainer = make_trainer(("R", "I"))
+        trainer.pretrain()
+        trainer.collect()
+        world_model = trainer.encoder_decoder.loss
+        for p in world_model.parameters():
+            p.grad = None
+        before = [p.detach().clone() for p in world_model.parameters()]
+        actor_before = [p.detach().clone() for p in trainer.actor.parameters()]
+        loc, scale = trainer.task_posteriors()
+        metrics = trainer.policy_update(loc, scale)
+        assert all(p.grad is None for p in world_model.parameters())
+        for p, q in zip(world_model.parameters(), before, strict=True):
+            assert torch.equal(p, q)
+        assert any(
+            not torch.equal(p, q)
+            for p, q in zip(trainer.actor.parameters(), actor_before, strict=True)
+        )
+        assert {"real_loss_actor", "imagined_loss_qvalue", "alpha"} <= set(metrics.keys())
+
+    def test_real_transitions_get_their_own_tasks_posterior(self, monkeypatch):
+        trainer = make_trainer(("R",))
+        trainer.pretrain()
+        seen = {}
+        loss = trainer.objective.loss
+        original = type(loss).forward
+
+        def spy(self, tensordict):
+            seen["batch"] = tensordict
+            return original(self, tensordict)
+
+        monkeypatch.setattr(type(loss), "forward", spy)
+        # One distinct latent per task, zero spread: each transition's z names its task.
+        loc = torch.arange(4.0)[:, None, None].expand(4, 2, TINY_MODEL.latent_dim).clone()
+        trainer.policy_update(loc, torch.zeros_like(loc))
+        batch = seen["batch"]
+        rows = trainer._row_of[batch[keys.TASK_ID]]
+        torch.testing.assert_close(batch[keys.LATENT_SAMPLE][:, 0], rows.float())
+        torch.testing.assert_close(batch[keys.NEXT, *keys.LATENT_SAMPLE], batch[keys.LATENT_SAMPLE])
+
+
+class TestOracle:
+    def test_oracle_reads_the_normalised_true_factors(self):
+        trainer = make_trainer(("R",), oracle=True)
+        loc, scale = trainer.task_posteriors()
+        expected = normalised_factors(trainer.tasks)
+        torch.testing.assert_close(loc[:, 0], expected)
+        assert expected.min() == -1 and expected.max() == 1
+        assert bool((scale == 0).all())
+        trainer.pretrain()
+        assert trainer.encoder_decoder.step == 0  # no encoder to train
+        trainer.train_iteration()
+        assert trainer.evaluate(NAVIGATION2D.grid([2, 1])).returns.shape == (2, 2)
+
+
+def test_train_iteration_needs_pretraining():
+    with pytest.raises(RuntimeError, match="pretrain"):
+        make_trainer().train_iteration()
+
+
+def test_discrete_actions_use_discrete_sac():
+    trainer = make_trainer(("R", "I"), family=CARTPOLE)
+    assert type(trainer.objective.loss).__name__ == "DiscreteSACLoss"
+    trainer.pretrain()
+    metrics = trainer.train_iteration()
+    assert torch.isfinite(torch.tensor(list(metrics.values()))).all()
+    result = trainer.evaluate(CARTPOLE.grid([2, 1]))
+    assert result.returns.shape == (2, 2)
+
+
+@pytest.mark.parametrize("sources", [("R",), ("R", "IR", "I")], ids=["R", "R+IR+I"])
+def test_resume_from_state_dict_is_exact(sources):
+    reference = make_trainer(sources)
+    reference.pretrain()
+    reference.train_iteration()
+    state = copy.deepcopy(reference.state_dict())  # a state holds live tensors, as torch's do
+    rng = torch.get_rng_state()
+    reference.train_iteration()
+
+    resumed = make_trainer(sources, seed=1)  # other init: everything must come from the state
+    resumed.load_state_dict(state)
+    torch.set_rng_state(rng)
+    assert resumed.iteration == 1 and resumed.real_frames == state["real_frames"]
+    resumed.train_iteration()
+    for p, q in zip(resumed.actor.parameters(), reference.actor.parameters(), strict=True):
+        assert torch.equal(p, q)
+    for p, q in zip(
+        resumed.encoder_decoder.loss.parameters(),
+        reference.encoder_decoder.loss.parameters(),
+        strict=True,
+    ):
+        assert torch.equal(p, q)
+
+
+def test_load_state_dict_refuses_other_configs_and_families():
+    state = make_trainer(("R",)).state_dict()
+    with pytest.raises(ValueError, match="config"):
+        make_trainer(("R", "I")).load_state_dict(state)
+    with pytest.raises(ValueError, match="family"):
+        make_trainer(("R",), family=CARTPOLE).load_state_dict(state)
+    with pytest.raises(ValueError, match="lacks"):
+        make_trainer(("R",)).load_state_dict({"config": state["config"]})
