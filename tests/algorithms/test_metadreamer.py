@@ -51,9 +51,7 @@ def make_trainer(sources=("R",), family=NAVIGATION2D, seed=0, **loop) -> MetaDre
 
 
 class TestConfig:
-    @pytest.mark.parametrize(
-        "sources", [(), ("IR",), ("R", "R"), ("R", "X"), ("I", "IR")], ids=str
-    )
+    @pytest.mark.parametrize("sources", [(), ("IR",), ("R", "R"), ("R", "X"), ("I", "IR")], ids=str)
     def test_sources_must_hold_r_and_known_labels(self, sources):
         with pytest.raises(ValueError, match="sources"):
             MetaDreamerConfig(sources=sources)
@@ -63,7 +61,7 @@ class TestConfig:
             MetaDreamerConfig(sources=("R", "I"), oracle=True)
 
     @pytest.mark.parametrize(
-        "field, value",
+        ("field", "value"),
         [("iterations", 0), ("batch_size", -1), ("alpha_pi", -0.5), ("gamma", 1.5), ("lr", 0.0)],
     )
     def test_bad_values_name_the_field(self, field, value):
@@ -99,7 +97,7 @@ class TestCollect:
         assert all(bool((ir_row == real).all(-1).any()) for ir_row in ir)
         i_rows = latents[source == Source.IMAGINARY]
         assert not any(bool((row == real).all(-1).any()) for row in i_rows)
-        torch.testing.assert_close(imagined[keys.NEXT, *keys.LATENT_SAMPLE], latents)
+        torch.testing.assert_close(imagined[(keys.NEXT, *keys.LATENT_SAMPLE)], latents)
 
     def test_r_only_collects_no_imagination(self):
         trainer = make_trainer(("R",))
@@ -147,7 +145,9 @@ class TestPolicyUpdate:
         batch = seen["batch"]
         rows = trainer._row_of[batch[keys.TASK_ID]]
         torch.testing.assert_close(batch[keys.LATENT_SAMPLE][:, 0], rows.float())
-        torch.testing.assert_close(batch[keys.NEXT, *keys.LATENT_SAMPLE], batch[keys.LATENT_SAMPLE])
+        torch.testing.assert_close(
+            batch[(keys.NEXT, *keys.LATENT_SAMPLE)], batch[keys.LATENT_SAMPLE]
+        )
 
 
 class TestOracle:
@@ -156,7 +156,8 @@ class TestOracle:
         loc, scale = trainer.task_posteriors()
         expected = normalised_factors(trainer.tasks)
         torch.testing.assert_close(loc[:, 0], expected)
-        assert expected.min() == -1 and expected.max() == 1
+        assert expected.min() == -1
+        assert expected.max() == 1
         assert bool((scale == 0).all())
         trainer.pretrain()
         assert trainer.encoder_decoder.step == 0  # no encoder to train
@@ -191,7 +192,8 @@ def test_resume_from_state_dict_is_exact(sources):
     resumed = make_trainer(sources, seed=1)  # other init: everything must come from the state
     resumed.load_state_dict(state)
     torch.set_rng_state(rng)
-    assert resumed.iteration == 1 and resumed.real_frames == state["real_frames"]
+    assert resumed.iteration == 1
+    assert resumed.real_frames == state["real_frames"]
     resumed.train_iteration()
     for p, q in zip(resumed.actor.parameters(), reference.actor.parameters(), strict=True):
         assert torch.equal(p, q)
