@@ -5,6 +5,7 @@ Every function takes data and returns (or saves) a matplotlib figure; none train
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -18,6 +19,7 @@ from metadreamer_rl.tasks import TaskSplits
 
 __all__ = [
     "plot_latents_vs_factors",
+    "plot_learning_curves",
     "plot_navigation_layout",
     "plot_navigation_reward_sweeps",
     "save_figure",
@@ -159,6 +161,44 @@ def plot_navigation_reward_sweeps(
             if d == 0:
                 ax.set_title(f"{value:+.1f}", fontsize=8)
     fig.suptitle("decoder reward as one latent dimension sweeps (low to high)")
+    fig.tight_layout()
+    return fig
+
+
+def plot_learning_curves(
+    curves: Mapping[str, torch.Tensor | Sequence[Sequence[float]]],
+    *,
+    styles: Mapping[str, dict] | None = None,
+    xlabel: str = "real transitions",
+    ylabel: str = "post-adaptation return",
+    title: str = "",
+) -> plt.Figure:
+    """One line per curve against the real data used, with a mean +- std band where given.
+
+    Args:
+        curves: label -> rows ``(x, mean)`` or ``(x, mean, std)``, ``[T, 2]`` or ``[T, 3]`` (e.g.
+            one run's returns, or the mean and std over seeds of one variant).
+        styles: label -> extra `Axes.plot` keywords (e.g. ``{"ls": "--"}`` for a baseline).
+        xlabel: x-axis label.
+        ylabel: y-axis label.
+        title: figure title.
+    """
+    tables = {}
+    for label, rows in curves.items():  # all checked before a figure exists
+        table = torch.as_tensor(rows, dtype=torch.float64).reshape(len(rows), -1)
+        if table.shape[-1] not in (2, 3):
+            raise ValueError(f"curve {label!r}: rows must be (x, mean[, std]), got {table.shape}")
+        tables[label] = table
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for label, table in tables.items():
+        x, mean = table[:, 0], table[:, 1]
+        (line,) = ax.plot(x, mean, marker="o", ms=3, label=label, **(styles or {}).get(label, {}))
+        if table.shape[-1] == 3:
+            std = table[:, 2]
+            ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2, lw=0)
+    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
 

@@ -15,12 +15,12 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict
-from torchrl.record.loggers import get_logger
 
 from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTrainer
 from metadreamer_rl.checkpoint import load_checkpoint, save_checkpoint
 from metadreamer_rl.data import TaskReplay, collect_transitions
 from metadreamer_rl.evaluation.metrics import evaluate_encoder_decoder, posterior_mean
+from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
 from metadreamer_rl.families import get_env_class
 from metadreamer_rl.imagination import active_dimensions
 from metadreamer_rl.plotting import (
@@ -115,7 +115,7 @@ class EncoderDecoderRunConfig:
         unknown = sorted(set(self.evaluation) - settable)
         if unknown:
             raise ValueError(f"unknown evaluation fields {unknown}; known: {sorted(settable)}")
-        if self.logger not in ("csv", "wandb", "none"):
+        if self.logger not in LOGGERS:
             raise ValueError(f"logger must be 'csv', 'wandb' or 'none', got {self.logger!r}")
         for name in (
             "num_train_tasks",
@@ -160,33 +160,6 @@ class EncoderDecoderRunConfig:
     def run_name(self) -> str:
         """``{family}__{variant}__{seed}``."""
         return f"{self.family}__{self.variant}__{self.seed}"
-
-
-def _make_logger(config: EncoderDecoderRunConfig, run_dir: Path, state: dict | None):
-    if config.logger == "none":
-        return None
-    if config.logger == "csv":
-        return get_logger("csv", str(run_dir / "logs"), config.run_name(), state_dict=state)
-    # wandb only ever runs offline here (no network); its files go under run_dir/logs. TorchRL's
-    # own offline flag sets WANDB_MODE=dryrun, which wandb 0.31 no longer treats as offline, so
-    # the mode goes to wandb.init directly. An offline run cannot be resumed by id, so a resumed
-    # training logs into a new offline run (`wandb sync` uploads both).
-    return get_logger(
-        "wandb",
-        str(run_dir / "logs"),
-        config.run_name(),
-        wandb_kwargs={"mode": "offline", "project": "metadreamer_rl"},
-    )
-
-
-def _log(logger, prefix: str, metrics: TensorDict | dict, step: int) -> None:
-    if logger is None:
-        return
-    for name, value in metrics.items():
-        if isinstance(value, torch.Tensor) and value.numel() != 1:
-            continue
-        if value is not None:
-            logger.log_scalar(f"{prefix}/{name}", float(value), step=step)
 
 
 def run_encoder_decoder(
@@ -234,7 +207,7 @@ def run_encoder_decoder(
     # Written only once any checkpoint is known to match, so that a refused run leaves the
     # directory describing the run it holds.
     (run_dir / "config.json").write_text(json.dumps(config_dict, indent=2))
-    logger = _make_logger(config, run_dir, logger_state)
+    logger = make_logger(config.logger, run_dir, config.run_name(), logger_state)
 
     def checkpoint() -> None:
         save_checkpoint(
@@ -250,7 +223,7 @@ def run_encoder_decoder(
 
     def on_step(step: int, metrics: TensorDict) -> None:
         if step % config.log_every == 0:
-            _log(logger, "train", metrics, step)
+            log_scalars(logger, "train", metrics, step)
         if step % config.checkpoint_every == 0:
             checkpoint()
 
@@ -262,7 +235,9 @@ def run_encoder_decoder(
     evaluation = {"policy": config.exploration, "seed": config.seed, **config.evaluation}
     metrics = evaluate_encoder_decoder(trainer, replay, tasks, **evaluation)
     metrics["train_seconds_this_session"] = train_seconds
-    _log(logger, "eval", {k: v for k, v in metrics.items() if isinstance(v, float)}, trainer.step)
+    log_scalars(
+        logger, "eval", {k: v for k, v in metrics.items() if isinstance(v, float)}, trainer.step
+    )
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     _write_figures(trainer, replay, tasks, run_dir)
     return metrics

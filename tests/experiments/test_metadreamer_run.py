@@ -1,0 +1,470 @@
+"""One MetaDreamer run end to end: outputs, exact resumption, refusals, variants, validation."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+
+import pytest
+import torch
+
+from metadreamer_rl.algorithms import MetaDreamerTrainer
+from metadreamer_rl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from metadreamer_rl.experiments import MetaDreamerRunConfig, run_metadreamer
+from metadreamer_rl.experiments import metadreamer as experiment
+from metadreamer_rl.experiments.encoder_decoder import FAMILY_DEFAULTS
+from metadreamer_rl.experiments.metadreamer import (
+    CHECKPOINT_KIND,
+    CURVE_FIELDS,
+    LOOP_DEFAULTS,
+    MODEL_DEFAULTS,
+    VARIANTS,
+    held_out_splits,
+    random_policy_result,
+)
+from metadreamer_rl.families import get_family
+
+TINY_LOOP = {
+    "iterations": 2,
+    "encoder_pretrain_steps": 5,
+    "encoder_steps_per_iteration": 2,
+    "policy_updates_per_iteration": 3,
+    "batch_size": 16,
+    "hidden_dim": 16,
+    "initial_episodes": 1,
+    "posterior_windows": 2,
+    "imagined_rollouts_per_task": 1,
+    "num_imaginary_tasks": 2,
+    "imagination_horizon": 5,
+}
+TINY_MODEL = {
+    "latent_dim": 2,  # Eq. 2's candidates are a product over the active latent dimensions
+    "encoder_hidden_dim": 16,
+    "decoder_hidden_dim": 16,
+    "context_length": 8,
+    "windows_per_task": 2,
+    "min_context_length": 2,
+}
+# Eq. 2 merges task latents closer than its tolerance and skips inactive dimensions, and a few
+# pretraining steps leave the task means close together: these let imaginary tasks exist anyway.
+IMAGINARY_LOOP = {"active_kl_threshold": 0.0, "interpolation_tolerance": 1e-3}
+TEST_KEYS = {
+    "post_adaptation_return",
+    "first_episode_return",
+    "prior_return",
+    "random_return",
+    "per_task",
+}
+# What each variant must be, stated independently of VARIANTS: (real tasks, sources, oracle).
+EXPECTED_VARIANTS = {
+    "R8": (8, ("R",), False),
+    "R16": (16, ("R",), False),
+    "R8IR8": (8, ("R", "IR"), False),
+    "R8I8": (8, ("R", "I"), False),
+    "R16I8": (16, ("R", "I"), False),
+    "oracle": (8, ("R",), True),
+}
+
+
+def _config(family: str = "navigation2d", *, variant: str = "R8", loop=None, **overrides):
+    kwargs = {"eval_every": 1, "checkpoint_every": 1, "logger": "csv", **overrides}
+    return MetaDreamerRunConfig.for_family(
+        family,
+        variant=variant,
+        loop={**TINY_LOOP, **(loop or {})},
+        model=TINY_MODEL,
+        **kwargs,
+    )
+
+
+def _checkpoint(run_dir, config: MetaDreamerRunConfig) -> dict:
+    return load_checkpoint(run_dir / "checkpoint.pt", kind=CHECKPOINT_KIND, config=config.to_dict())
+
+
+def _curve_csv(run_dir) -> list[dict]:
+    with (run_dir / "learning_curve.csv").open() as handle:
+        return list(csv.DictReader(handle))
+
+
+def _logged_steps(run_dir, config: MetaDreamerRunConfig, name: str) -> list[int]:
+    path = run_dir / "logs" / config.run_name() / "scalars" / name
+    with path.with_suffix(".csv").open() as handle:
+        return [int(row[0]) for row in csv.reader(handle)]
+
+
+def _without_timing(metrics: dict) -> dict:
+    return {k: v for k, v in metrics.items() if k != "train_seconds"}
+
+
+def _interrupt_on_call(monkeypatch, call: int) -> None:
+    """Makes the ``call``-th `train_iteration` raise KeyboardInterrupt (earlier ones run)."""
+    original = MetaDreamerTrainer.train_iteration
+    calls = []
+
+    def train_iteration(self):
+        calls.append(None)
+        if len(calls) == call:
+            raise KeyboardInterrupt
+        return original(self)
+
+    monkeypatch.setattr(MetaDreamerTrainer, "train_iteration", train_iteration)
+
+
+def _run(config, run_dir, *, progress: bool = False) -> dict:
+    """`run_metadreamer` on one thread (the module fixture runs outside function fixtures)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return run_metadreamer(config, run_dir, progress=progress)
+    finally:
+        torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """An uninterrupted Navigation-2D R8 run: (config, run_dir, returned metrics)."""
+    config = _config()
+    run_dir = tmp_path_factory.mktemp("finished") / config.run_name()
+    return config, run_dir, _run(config, run_dir)
+
+
+class TestOutputs:
+    def test_writes_config_checkpoint_curve_logs_and_metrics(self, finished):
+        config, run_dir, _ = finished
+        for name in ("config.json", "checkpoint.pt", "metrics.json", "learning_curve.csv"):
+            assert (run_dir / name).is_file(), name
+        assert (run_dir / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert json.loads((run_dir / "config.json").read_text()) == config.to_dict()
+        assert not list(run_dir.glob("*.tmp"))
+
+    def test_metrics_json_schema(self, finished):
+        _, run_dir, metrics = finished
+        assert json.loads((run_dir / "metrics.json").read_text()) == metrics
+        assert metrics["family"] == "navigation2d"
+        assert metrics["variant"] == "R8"
+        assert metrics["seed"] == 0
+        assert metrics["iterations"] == TINY_LOOP["iterations"]
+        # pretraining's random episodes, then one policy episode per task and iteration
+        episodes = TINY_LOOP["initial_episodes"] + TINY_LOOP["iterations"]
+        assert metrics["real_frames"] == 8 * episodes * 100
+        per_iteration = TINY_LOOP["policy_updates_per_iteration"]
+        assert metrics["policy_updates"] == TINY_LOOP["iterations"] * per_iteration
+        assert metrics["train_seconds"] > 0
+        splits = held_out_splits(get_family("navigation2d"), seed=0)
+        for split in ("interpolation", "extrapolation"):
+            result = metrics[split]
+            assert set(result) == TEST_KEYS, split
+            for name in TEST_KEYS - {"per_task"}:
+                assert isinstance(result[name], float), name
+                assert math.isfinite(result[name]), name
+            tasks = getattr(splits, split)
+            assert [row["task_id"] for row in result["per_task"]] == tasks.task_ids.tolist()
+            assert set(result["per_task"][0]["factors"]) == {"x_goal", "y_goal"}
+            finals = [row["post_adaptation_return"] for row in result["per_task"]]
+            assert sum(finals) / len(finals) == pytest.approx(result["post_adaptation_return"])
+
+    def test_random_return_is_a_random_policy_on_the_same_tasks(self, finished):
+        _, _, metrics = finished
+        tasks = held_out_splits(get_family("navigation2d"), seed=0).interpolation
+        rng = torch.get_rng_state()
+        result = random_policy_result(tasks, seed=0, device=torch.device("cpu"))
+        assert torch.equal(torch.get_rng_state(), rng)  # the training's stream is untouched
+        assert result.post_adaptation_return == metrics["interpolation"]["random_return"]
+        again = random_policy_result(tasks, seed=0, device=torch.device("cpu"))
+        assert torch.equal(again.returns, result.returns)
+        other_seed = random_policy_result(tasks, seed=1, device=torch.device("cpu"))
+        assert not torch.equal(other_seed.returns, result.returns)
+
+    def test_learning_curve_has_a_row_after_pretraining_and_after_each_iteration(self, finished):
+        config, run_dir, metrics = finished
+        curve = _checkpoint(run_dir, config)["curve"]
+        assert [row["iteration"] for row in curve] == [0, 1, 2]
+        assert [row["policy_updates"] for row in curve] == [0, 3, 6]
+        assert curve[-1]["real_frames"] == metrics["real_frames"]
+        assert all(set(row) == set(CURVE_FIELDS) for row in curve)
+        rows = _curve_csv(run_dir)
+        assert [int(row["iteration"]) for row in rows] == [0, 1, 2]
+        assert [float(row["interpolation_return"]) for row in rows] == [
+            row["interpolation_return"] for row in curve
+        ]
+
+    def test_csv_logs_every_iteration_and_the_test_returns(self, finished):
+        config, run_dir, _ = finished
+        assert _logged_steps(run_dir, config, "train/real_loss_qvalue") == [1, 2]
+        assert _logged_steps(run_dir, config, "eval/interpolation_return") == [0, 1, 2]
+        for split in ("interpolation", "extrapolation"):
+            assert _logged_steps(run_dir, config, f"test/{split}/random_return") == [2]
+
+    def test_curve_points_every_eval_every_iterations_and_at_the_end(self, tmp_path):
+        config = _config(
+            "cartpole", loop={"iterations": 3}, eval_every=2, checkpoint_every=2, logger="none"
+        )
+        metrics = _run(config, tmp_path)
+        assert [int(row["iteration"]) for row in _curve_csv(tmp_path)] == [0, 2, 3]
+        assert set(metrics["extrapolation"]) == TEST_KEYS
+        assert set(metrics["interpolation"]["per_task"][0]["factors"]) == {"gravity", "force_mag"}
+        assert not (tmp_path / "logs").exists()
+
+
+class TestResume:
+    @pytest.mark.parametrize(
+        ("family", "variant", "loop"),
+        [
+            ("navigation2d", "R8", {}),
+            ("navigation2d", "R8IR8", {}),
+            ("navigation2d", "R8I8", IMAGINARY_LOOP),
+            ("cartpole", "R8", {}),
+        ],
+        ids=["navigation2d-R8", "navigation2d-R8IR8", "navigation2d-R8I8", "cartpole-R8"],
+    )
+    def test_interrupted_run_resumes_and_ends_as_an_uninterrupted_one(
+        self, finished, tmp_path, monkeypatch, capsys, family, variant, loop
+    ):
+        config = _config(family, variant=variant, loop=loop, logger="none")
+        if (family, variant) == ("navigation2d", "R8"):
+            config = finished[0]
+            expected_dir, expected_metrics = finished[1], finished[2]
+        else:
+            expected_dir = tmp_path / "uninterrupted"
+            expected_metrics = _run(config, expected_dir)
+        run_dir = tmp_path / config.run_name()
+        with monkeypatch.context() as patch:
+            _interrupt_on_call(patch, 2)
+            with pytest.raises(KeyboardInterrupt):
+                _run(config, run_dir)
+        state = _checkpoint(run_dir, config)
+        assert state["trainer"]["iteration"] == 1
+        assert [row["iteration"] for row in state["curve"]] == [0, 1]
+        assert not (run_dir / "metrics.json").exists()
+
+        metrics = _run(config, run_dir, progress=True)
+        assert f"resuming {config.run_name()} from iteration 1" in capsys.readouterr().out
+        resumed, expected = _checkpoint(run_dir, config), _checkpoint(expected_dir, config)
+        assert resumed["trainer"]["iteration"] == config.loop_config().iterations
+        assert resumed["curve"] == expected["curve"]  # continued, no row twice
+        assert _curve_csv(run_dir) == _curve_csv(expected_dir)
+        actor = resumed["trainer"]["sac"]
+        for name, tensor in expected["trainer"]["sac"].items():
+            assert torch.equal(actor[name], tensor), name
+        assert torch.equal(resumed["torch_rng"], expected["torch_rng"])
+        assert _without_timing(metrics) == _without_timing(expected_metrics)
+
+    def test_the_logger_resumes_its_files(self, finished, tmp_path, monkeypatch):
+        config = finished[0]
+        run_dir = tmp_path / config.run_name()
+        with monkeypatch.context() as patch:
+            _interrupt_on_call(patch, 2)
+            with pytest.raises(KeyboardInterrupt):
+                _run(config, run_dir)
+        _run(config, run_dir)
+        assert _logged_steps(run_dir, config, "train/real_loss_qvalue") == [1, 2]
+        assert _logged_steps(run_dir, config, "eval/interpolation_return") == [0, 1, 2]
+
+    def test_rerunning_a_finished_run_returns_its_metrics_without_training(
+        self, finished, tmp_path, monkeypatch, capsys
+    ):
+        config, finished_dir, finished_metrics = finished
+        run_dir = tmp_path / config.run_name()
+        shutil.copytree(finished_dir, run_dir)
+        checkpoint = (run_dir / "checkpoint.pt").read_bytes()
+        monkeypatch.setattr(experiment, "MetaDreamerTrainer", None)  # nothing may be built
+        assert _run(config, run_dir, progress=True) == finished_metrics
+        assert "is finished" in capsys.readouterr().out
+        assert (run_dir / "checkpoint.pt").read_bytes() == checkpoint
+
+    def test_a_run_stopped_after_its_last_checkpoint_only_evaluates(self, finished, tmp_path):
+        config, finished_dir, finished_metrics = finished
+        run_dir = tmp_path / config.run_name()
+        shutil.copytree(finished_dir, run_dir)
+        (run_dir / "metrics.json").unlink()
+        metrics = _run(config, run_dir)
+        assert _without_timing(metrics) == _without_timing(finished_metrics)
+        assert _checkpoint(run_dir, config)["curve"] == _checkpoint(finished_dir, config)["curve"]
+
+    def test_metrics_of_another_config_are_not_taken_for_this_runs(
+        self, finished, tmp_path, monkeypatch
+    ):
+        config, finished_dir, _ = finished
+        run_dir = tmp_path / config.run_name()
+        shutil.copytree(finished_dir, run_dir)
+        (run_dir / "checkpoint.pt").unlink()
+        other = _config(seed=1, logger="none")
+        with monkeypatch.context() as patch:
+            _interrupt_on_call(patch, 1)
+            with pytest.raises(KeyboardInterrupt):
+                _run(other, run_dir)
+        assert json.loads((run_dir / "config.json").read_text()) == other.to_dict()
+        assert not (run_dir / "metrics.json").exists()
+
+    def test_a_corrupt_checkpoint_raises_instead_of_restarting(self, tmp_path):
+        (tmp_path / "checkpoint.pt").write_bytes(b"\x00half a checkpoint")
+        with pytest.raises(CheckpointError, match="corrupt") as info:
+            _run(_config(), tmp_path)
+        assert str(tmp_path / "checkpoint.pt") in str(info.value)
+        assert (tmp_path / "checkpoint.pt").read_bytes() == b"\x00half a checkpoint"
+        assert not (tmp_path / "metrics.json").exists()
+        assert not (tmp_path / "config.json").exists()
+
+    def test_a_checkpoint_of_another_kind_raises(self, tmp_path):
+        config = _config()
+        save_checkpoint(
+            tmp_path / "checkpoint.pt", {}, kind="encoder_decoder_run", config=config.to_dict()
+        )
+        with pytest.raises(CheckpointError, match="'encoder_decoder_run' checkpoint"):
+            _run(config, tmp_path)
+
+    def test_a_checkpoint_the_trainer_cannot_load_raises(self, tmp_path):
+        config = _config()
+        save_checkpoint(
+            tmp_path / "checkpoint.pt",
+            {"trainer": {}},
+            kind=CHECKPOINT_KIND,
+            config=config.to_dict(),
+        )
+        with pytest.raises(CheckpointError, match="does not fit this trainer"):
+            _run(config, tmp_path)
+
+    @pytest.mark.parametrize(
+        ("overrides", "field"),
+        [
+            ({"loop": {"iterations": 3}}, "loop"),
+            ({"variant": "R16"}, "variant"),
+            ({"eval_every": 2}, "eval_every"),
+        ],
+        ids=["loop_iterations", "variant", "eval_every"],
+    )
+    def test_a_changed_config_raises_naming_the_field(self, finished, tmp_path, overrides, field):
+        config, finished_dir, _ = finished
+        run_dir = tmp_path / config.run_name()
+        shutil.copytree(finished_dir, run_dir)
+        with pytest.raises(CheckpointError, match=rf"fields \['{field}'\] differ"):
+            _run(_config(**overrides), run_dir)
+        assert json.loads((run_dir / "config.json").read_text()) == config.to_dict()
+        assert (run_dir / "metrics.json").is_file()
+
+
+class TestVariants:
+    def test_the_table_covers_every_variant(self):
+        assert set(EXPECTED_VARIANTS) == set(VARIANTS)
+
+    @pytest.mark.parametrize("family", ["navigation2d", "cartpole"])
+    @pytest.mark.parametrize("variant", sorted(EXPECTED_VARIANTS))
+    def test_a_run_trains_on_the_variants_tasks_and_sources(
+        self, tmp_path, monkeypatch, family, variant
+    ):
+        built = {}
+
+        class BuiltError(Exception):
+            pass
+
+        def record(tasks, config, model_config, **kwargs):
+            built.update(tasks=tasks, config=config, model_config=model_config, **kwargs)
+            raise BuiltError
+
+        monkeypatch.setattr(experiment, "MetaDreamerTrainer", record)
+        config = _config(family, variant=variant, seed=3)
+        with pytest.raises(BuiltError):
+            run_metadreamer(config, tmp_path, progress=False)
+        num_tasks, sources, oracle = EXPECTED_VARIANTS[variant]
+        assert len(built["tasks"]) == num_tasks
+        assert built["tasks"].family.name == family
+        assert built["config"].sources == sources
+        assert built["config"].oracle is oracle
+        assert built["config"].iterations == TINY_LOOP["iterations"]
+        assert built["model_config"] == config.model_config()
+        assert built["seed"] == 3
+
+    @pytest.mark.parametrize("family", ["navigation2d", "cartpole"])
+    def test_training_grids_and_shared_held_out_tasks(self, family):
+        family_ = get_family(family)
+        splits = held_out_splits(family_, seed=2)
+        r8 = VARIANTS["R8"].train_tasks(family_)
+        assert torch.equal(r8.factors, splits.train.factors)  # R8 trains on the split's train set
+        r16 = VARIANTS["R16"].train_tasks(family_)
+        assert torch.equal(r16.factors, family_.grid([4, 4]).factors)
+        # R16's grid holds R8's tasks
+        assert all(bool((r16.factors == task).all(-1).any()) for task in r8.factors)
+        assert len(splits.interpolation) == len(splits.extrapolation) == 16
+
+
+class TestConfig:
+    def test_for_family_defaults(self):
+        nav = MetaDreamerRunConfig.for_family("navigation2d")
+        assert nav.variant == "R8"
+        assert nav.loop == LOOP_DEFAULTS["navigation2d"]
+        assert nav.model == MODEL_DEFAULTS
+        assert nav.model_config().tasks_per_batch == 16
+        assert nav.model_config().min_context_length == 4
+        assert nav.loop_config().iterations == MetaDreamerRunConfig().loop_config().iterations
+        cartpole = MetaDreamerRunConfig.for_family("cartpole")
+        family_model = FAMILY_DEFAULTS["cartpole"]["model"]
+        assert cartpole.model_config().alpha_transition == family_model["alpha_transition"]
+        assert cartpole.run_name() == "cartpole__R8__0"
+
+    def test_for_family_ignores_none_and_applies_overrides(self):
+        config = MetaDreamerRunConfig.for_family(
+            "navigation2d",
+            variant="R16I8",
+            seed=4,
+            eval_every=None,
+            loop={"iterations": 7, "alpha_pi": None},
+            model={"beta": 2.0, "lr": None},
+        )
+        assert config.variant == "R16I8"
+        assert config.eval_every == MetaDreamerRunConfig.eval_every
+        loop = config.loop_config()
+        assert (loop.iterations, loop.sources) == (7, ("R", "I"))
+        assert loop.alpha_pi == MetaDreamerRunConfig().loop_config().alpha_pi
+        assert config.model_config().beta == 2.0
+        assert config.model_config().lr == MODEL_DEFAULTS["lr"]
+        assert config.run_name() == "navigation2d__R16I8__4"
+
+    def test_from_dict_round_trips_to_dict(self):
+        config = _config(loop={"imaginary_kinds": ("hybrid",)})
+        assert MetaDreamerRunConfig.from_dict(config.to_dict()).to_dict() == config.to_dict()
+        assert config.to_dict()["loop"]["imaginary_kinds"] == ["hybrid"]  # as JSON holds it
+
+    def test_unknown_run_fields_are_named(self):
+        with pytest.raises(ValueError, match=r"unknown run config fields \['bogus'\]"):
+            MetaDreamerRunConfig.from_dict({"family": "navigation2d", "bogus": 1})
+        with pytest.raises(ValueError, match=r"\['bogus'\]"):
+            MetaDreamerRunConfig.for_family("navigation2d", bogus=1)
+
+    def test_unknown_loop_and_model_fields_are_named(self):
+        with pytest.raises(ValueError, match=r"unknown MetaDreamer config fields \['bogus'\]"):
+            MetaDreamerRunConfig.for_family("navigation2d", loop={"bogus": 1})
+        with pytest.raises(ValueError, match=r"unknown encoder-decoder config fields \['bogus'\]"):
+            MetaDreamerRunConfig.for_family("navigation2d", model={"bogus": 1})
+
+    @pytest.mark.parametrize("name", ["sources", "oracle"])
+    def test_the_variants_loop_fields_cannot_be_set_directly(self, name):
+        with pytest.raises(ValueError, match=rf"loop fields \['{name}'\] are set by the variant"):
+            MetaDreamerRunConfig.for_family("navigation2d", loop={name: ("R",)})
+
+    def test_invalid_loop_and_model_values_are_refused_before_any_work(self):
+        with pytest.raises(ValueError, match=r"invalid values iterations=0"):
+            MetaDreamerRunConfig.for_family("navigation2d", loop={"iterations": 0})
+        with pytest.raises(ValueError, match=r"invalid values lr=0"):
+            MetaDreamerRunConfig.for_family("navigation2d", model={"lr": 0})
+
+    def test_unknown_variant_family_and_logger_are_named(self):
+        with pytest.raises(ValueError, match=r"unknown variant 'R4'.*'R8'"):
+            MetaDreamerRunConfig(variant="R4")
+        with pytest.raises(KeyError, match=r"unknown task family 'ant'"):
+            MetaDreamerRunConfig(family="ant")
+        with pytest.raises(KeyError, match=r"unknown task family 'ant'"):
+            MetaDreamerRunConfig.for_family("ant")
+        with pytest.raises(ValueError, match=r"logger must be .*got 'tensorboard'"):
+            MetaDreamerRunConfig(logger="tensorboard")
+
+    @pytest.mark.parametrize("name", ["eval_every", "checkpoint_every"])
+    @pytest.mark.parametrize("value", [0, -1, 1.5, True])
+    def test_bad_intervals_are_refused(self, name, value):
+        with pytest.raises(ValueError, match=rf"{name} must be a positive integer, got {value!r}"):
+            MetaDreamerRunConfig(**{name: value})
+
+    def test_a_non_integer_seed_is_refused(self):
+        with pytest.raises(ValueError, match=r"seed must be an integer, got '0'"):
+            MetaDreamerRunConfig(seed="0")

@@ -1,0 +1,157 @@
+"""The hydra recipe recipes/metadreamer: composed run configs, an end-to-end run and its rerun."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from dataclasses import fields
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
+
+from metadreamer_rl.algorithms import EncoderDecoderConfig, MetaDreamerConfig
+from metadreamer_rl.experiments import MetaDreamerRunConfig
+
+REPO = Path(__file__).resolve().parents[2]
+RECIPE = REPO / "recipes" / "metadreamer"
+TIMEOUT = 180
+# A tiny run: two iterations of little work, a small model.
+TINY = [
+    "loop.iterations=2",
+    "loop.encoder_pretrain_steps=5",
+    "loop.encoder_steps_per_iteration=2",
+    "loop.policy_updates_per_iteration=3",
+    "loop.batch_size=16",
+    "loop.hidden_dim=16",
+    "loop.initial_episodes=1",
+    "loop.posterior_windows=2",
+    "model.latent_dim=2",
+    "model.encoder_hidden_dim=16",
+    "model.decoder_hidden_dim=16",
+    "model.context_length=8",
+    "model.windows_per_task=2",
+    "model.min_context_length=2",
+    "logger=none",
+]
+
+
+def _load_recipe_module():
+    spec = importlib.util.spec_from_file_location("metadreamer_recipe", RECIPE / "train.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _compose(*overrides: str):
+    with initialize_config_dir(config_dir=str(RECIPE), version_base="1.3"):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+def _run_recipe(run_dir: Path, *overrides: str) -> subprocess.CompletedProcess:
+    command = [sys.executable, str(RECIPE / "train.py"), *TINY, *overrides, f"run_dir={run_dir}"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
+    result = subprocess.run(
+        command, cwd=REPO, env=env, capture_output=True, text=True, timeout=TIMEOUT
+    )
+    assert result.returncode == 0, f"{command} failed:\n{result.stdout}\n{result.stderr}"
+    return result
+
+
+class TestRunConfig:
+    def test_nulls_mean_the_library_defaults(self):
+        config = _load_recipe_module().run_config(_compose())
+        assert config == MetaDreamerRunConfig.for_family("navigation2d")
+        assert _compose().run_dir == "runs/metadreamer/navigation2d__R8__0"
+
+    def test_overrides_reach_the_run_loop_and_model_configs(self):
+        cfg = _compose(
+            "family=cartpole",
+            "variant=R16I8",
+            "seed=3",
+            "run.eval_every=2",
+            "loop.iterations=7",
+            "loop.alpha_pi=0.5",
+            "loop.imaginary_kinds=[hybrid]",
+            "model.beta=2",
+        )
+        config = _load_recipe_module().run_config(cfg)
+        assert config == MetaDreamerRunConfig.for_family(
+            "cartpole",
+            variant="R16I8",
+            seed=3,
+            eval_every=2,
+            loop={"iterations": 7, "alpha_pi": 0.5, "imaginary_kinds": ["hybrid"]},
+            model={"beta": 2},
+        )
+        loop = config.loop_config()
+        assert (loop.iterations, loop.alpha_pi, loop.imaginary_kinds) == (7, 0.5, ("hybrid",))
+        assert (loop.sources, loop.oracle) == (("R", "I"), False)
+        assert config.model_config().beta == 2.0
+        assert cfg.run_dir == "runs/metadreamer/cartpole__R16I8__3"
+
+    def test_the_oracle_variant_sets_the_oracle_flag(self):
+        config = _load_recipe_module().run_config(_compose("variant=oracle"))
+        assert config.loop_config().oracle is True
+
+    def test_the_recipe_lists_every_loop_and_model_field(self):
+        cfg = _compose()
+        variant_owned = {"sources", "oracle"}
+        loop_fields = {f.name for f in fields(MetaDreamerConfig)} - variant_owned
+        missing, stale = sorted(loop_fields - set(cfg.loop)), sorted(set(cfg.loop) - loop_fields)
+        assert not missing, f"add {missing} to loop: in recipes/metadreamer/config.yaml"
+        assert not stale, f"{stale} in loop: are no MetaDreamerConfig fields"
+        assert set(cfg.model) == {f.name for f in fields(EncoderDecoderConfig)}
+        assert set(cfg.run) == {"eval_every", "checkpoint_every"}
+
+    def test_an_override_of_a_missing_key_is_refused_by_hydra(self):
+        with pytest.raises(ConfigCompositionException, match="bogus"):
+            _compose("loop.bogus=1")
+
+    @pytest.mark.parametrize(
+        ("override", "message"),
+        [
+            ("+run.bogus=1", r"unknown run config fields \['bogus'\]"),
+            ("+loop.bogus=1", r"unknown MetaDreamer config fields \['bogus'\]"),
+            ("+loop.sources=[R,I]", r"loop fields \['sources'\] are set by the variant"),
+            ("+model.bogus=1", r"unknown encoder-decoder config fields \['bogus'\]"),
+            ("variant=R4", r"unknown variant 'R4'"),
+            ("logger=tensorboard", r"got 'tensorboard'"),
+            ("run.eval_every=0", r"eval_every must be a positive integer"),
+            ("loop.gamma=2", r"gamma=2"),
+        ],
+    )
+    def test_invalid_values_are_refused_by_the_library(self, override, message):
+        with pytest.raises(ValueError, match=message):
+            _load_recipe_module().run_config(_compose(override))
+
+
+def test_a_run_writes_its_outputs_and_rerunning_it_trains_no_further(tmp_path):
+    run_dir = tmp_path / "run"
+    result = _run_recipe(run_dir, "progress=false")
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert (metrics["family"], metrics["variant"], metrics["iterations"]) == (
+        "navigation2d",
+        "R8",
+        2,
+    )
+    printed = json.loads(result.stdout[result.stdout.index("{") : result.stdout.rindex("}") + 1])
+    assert (
+        printed["interpolation"]["post_adaptation_return"]
+        == (metrics["interpolation"]["post_adaptation_return"])
+    )
+    assert "per_task" not in printed["interpolation"]
+    assert f"outputs in {run_dir}" in result.stdout
+    for name in ("checkpoint.pt", "learning_curve.csv", "learning_curve.png"):
+        assert (run_dir / name).is_file(), name
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["loop"]["iterations"] == 2
+    assert config["model"]["encoder_hidden_dim"] == 16
+
+    again = _run_recipe(run_dir, "progress=true")
+    assert "navigation2d__R8__0 is finished" in again.stdout
+    assert json.loads((run_dir / "metrics.json").read_text()) == metrics
