@@ -82,6 +82,11 @@ class MetaDreamerConfig:
     """Transitions per SAC batch (each source: real and imagined)."""
     posterior_windows: int = 16
     """Context windows per task whose posteriors give the real transitions' z."""
+    real_latent: str = "task"
+    """z of a real transition: "task", the mean of its task's ``posterior_windows`` posterior
+    means (inference from a large context); "mean", the posterior mean of one random window;
+    or "sample", a sample of it (PEARL's choice, whose noise on the inactive dimensions is as
+    wide as the prior)."""
     imagined_rollouts_per_task: int = 4
     """Parallel decoder rollouts of each imagined task (IR and I)."""
     num_imaginary_tasks: int = 8
@@ -128,6 +133,10 @@ class MetaDreamerConfig:
             )
         if self.oracle and self.sources != ("R",):
             raise ValueError(f"the oracle learns from real data only; got sources {self.sources}")
+        if self.real_latent not in ("task", "mean", "sample"):
+            raise ValueError(
+                f"real_latent must be 'task', 'mean' or 'sample', got {self.real_latent!r}"
+            )
         unknown = sorted(set(self.imaginary_kinds) - set(KINDS))
         if unknown or not self.imaginary_kinds:
             raise ValueError(
@@ -387,9 +396,13 @@ class MetaDreamerTrainer:
         c = self.config
         real = self.replay.sample(c.batch_size)
         rows = self._row_of[real.get(keys.TASK_ID).reshape(-1).to(self.device)]
-        window = torch.randint(loc.shape[1], rows.shape, device=self.device)
-        noise = torch.randn(len(rows), loc.shape[-1], device=self.device)
-        z = loc[rows, window] + scale[rows, window] * noise
+        if c.real_latent == "task":
+            z = loc.mean(1)[rows]
+        else:
+            window = torch.randint(loc.shape[1], rows.shape, device=self.device)
+            z = loc[rows, window]
+        if c.real_latent == "sample":
+            z = z + scale[rows, window] * torch.randn_like(z)
         real.set(keys.LATENT_SAMPLE, z)
         real.set((keys.NEXT, *keys.LATENT_SAMPLE), z)
         real_loss, out = self._sac_loss(real)
