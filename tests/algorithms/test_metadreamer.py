@@ -116,8 +116,8 @@ class TestPolicyUpdate:
             p.grad = None
         before = [p.detach().clone() for p in world_model.parameters()]
         actor_before = [p.detach().clone() for p in trainer.actor.parameters()]
-        loc, scale = trainer.task_posteriors()
-        metrics = trainer.policy_update(loc, scale)
+        trainer.prepare_policy_data()
+        metrics = trainer.policy_update()
         assert all(p.grad is None for p in world_model.parameters())
         for p, q in zip(world_model.parameters(), before, strict=True):
             assert torch.equal(p, q)
@@ -127,27 +127,60 @@ class TestPolicyUpdate:
         )
         assert {"real_loss_actor", "imagined_loss_qvalue", "alpha"} <= set(metrics.keys())
 
-    def test_real_transitions_get_their_own_tasks_posterior(self, monkeypatch):
-        trainer = make_trainer(("R",))
-        trainer.pretrain()
+    @staticmethod
+    def _spy_on_loss(trainer, monkeypatch) -> dict:
         seen = {}
         loss = trainer.objective.loss
         original = type(loss).forward
 
         def spy(self, tensordict):
-            seen["batch"] = tensordict
+            seen.setdefault("batch", tensordict)  # the first call: the real batch
             return original(self, tensordict)
 
         monkeypatch.setattr(type(loss), "forward", spy)
+        return seen
+
+    def test_task_latent_names_the_transitions_task(self, monkeypatch):
+        trainer = make_trainer(("R",), real_latent="task")
+        trainer.pretrain()
+        seen = self._spy_on_loss(trainer, monkeypatch)
         # One distinct latent per task, zero spread: each transition's z names its task.
         loc = torch.arange(4.0)[:, None, None].expand(4, 2, TINY_MODEL.latent_dim).clone()
-        trainer.policy_update(loc, torch.zeros_like(loc))
+        trainer._posteriors = (loc, torch.zeros_like(loc))
+        trainer.policy_update()
         batch = seen["batch"]
         rows = trainer._row_of[batch[keys.TASK_ID]]
         torch.testing.assert_close(batch[keys.LATENT_SAMPLE][:, 0], rows.float())
         torch.testing.assert_close(
             batch[(keys.NEXT, *keys.LATENT_SAMPLE)], batch[keys.LATENT_SAMPLE]
         )
+
+    def test_online_latent_is_the_meta_test_posterior_of_the_episode_so_far(self):
+        trainer = make_trainer(("R",))
+        trainer.pretrain()
+        trainer.collect()  # a second episode per task, so that the table spans episodes
+        table = trainer.online_posteriors()
+        assert len(table) == len(trainer.replay)
+        L = TINY_MODEL.context_length
+        encoder = trainer.encoder_decoder.encoder
+        task = trainer.tasks.task_ids[1].item()
+        stream = trainer.replay.transitions(task)
+        rows = table[table[keys.TASK_ID] == task]
+        for episode_start in (0, trainer.env_class.horizon):
+            episode = stream[episode_start : episode_start + L]
+            with torch.no_grad():
+                loc, _ = encoder(
+                    episode[keys.OBSERVATION],
+                    episode[keys.ACTION],
+                    episode[keys.NEXT, keys.REWARD],
+                    episode[keys.NEXT, keys.OBSERVATION],
+                )
+            z = rows[keys.LATENT_SAMPLE][episode_start:]
+            next_z = rows[(keys.NEXT, *keys.LATENT_SAMPLE)][episode_start:]
+            torch.testing.assert_close(z[0], torch.zeros_like(z[0]))  # the prior at step 0
+            torch.testing.assert_close(z[1 : L + 1], loc)  # after 1..L tuples
+            torch.testing.assert_close(z[L + 5], loc[-1])  # held after L
+            torch.testing.assert_close(next_z[:L], loc)
 
 
 class TestOracle:
@@ -163,6 +196,14 @@ class TestOracle:
         assert trainer.encoder_decoder.step == 0  # no encoder to train
         trainer.train_iteration()
         assert trainer.evaluate(NAVIGATION2D.grid([2, 1])).returns.shape == (2, 2)
+
+
+def test_no_interpolation_yet_falls_back_to_the_mean_latent():
+    trainer = make_trainer(("R", "I"), interpolation_tolerance=1e6)  # every task one instance
+    loc = torch.randn(4, 2, TINY_MODEL.latent_dim)
+    with pytest.warns(RuntimeWarning, match="Eq. 2 gave no imaginary task"):
+        latents = trainer.imaginary_latents(loc, torch.ones_like(loc))
+    torch.testing.assert_close(latents, loc.mean((0, 1)).expand(3, -1))
 
 
 def test_train_iteration_needs_pretraining():

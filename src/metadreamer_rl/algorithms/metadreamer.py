@@ -22,6 +22,7 @@ the upper bound the paper's policies are compared with. Everything is resumable 
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
@@ -56,6 +57,7 @@ from metadreamer_rl.tasks import TaskSet
 __all__ = ["MetaDreamerConfig", "MetaDreamerTrainer", "normalised_factors"]
 
 _SAC_TERMS = ("loss_actor", "loss_qvalue", "loss_alpha")
+REAL_LATENTS = ("online", "task", "mean", "sample")
 
 
 @dataclass
@@ -82,11 +84,12 @@ class MetaDreamerConfig:
     """Transitions per SAC batch (each source: real and imagined)."""
     posterior_windows: int = 16
     """Context windows per task whose posteriors give the real transitions' z."""
-    real_latent: str = "task"
-    """z of a real transition: "task", the mean of its task's ``posterior_windows`` posterior
-    means (inference from a large context); "mean", the posterior mean of one random window;
-    or "sample", a sample of it (PEARL's choice, whose noise on the inactive dimensions is as
-    wide as the prior)."""
+    real_latent: str = "online"
+    """z of a real transition. "online": the posterior the policy acts on at meta-test, i.e.
+    after the transitions that precede it in its episode (at most the context length; zeros,
+    the prior mean, at an episode's first step). Or, from ``posterior_windows`` random context
+    windows of its task: "task", the mean of their posterior means; "mean", one window's
+    posterior mean; "sample", a sample of it (PEARL's choice)."""
     imagined_rollouts_per_task: int = 4
     """Parallel decoder rollouts of each imagined task (IR and I)."""
     num_imaginary_tasks: int = 8
@@ -133,10 +136,8 @@ class MetaDreamerConfig:
             )
         if self.oracle and self.sources != ("R",):
             raise ValueError(f"the oracle learns from real data only; got sources {self.sources}")
-        if self.real_latent not in ("task", "mean", "sample"):
-            raise ValueError(
-                f"real_latent must be 'task', 'mean' or 'sample', got {self.real_latent!r}"
-            )
+        if self.real_latent not in REAL_LATENTS:
+            raise ValueError(f"real_latent must be one of {REAL_LATENTS}, got {self.real_latent!r}")
         unknown = sorted(set(self.imaginary_kinds) - set(KINDS))
         if unknown or not self.imaginary_kinds:
             raise ValueError(
@@ -265,6 +266,9 @@ class MetaDreamerTrainer:
         self._row_of = torch.full((int(ids.max()) + 1,), -1, dtype=torch.long, device=self.device)
         self._row_of[ids] = torch.arange(len(ids), device=self.device)
         self.generator = torch.Generator().manual_seed(seed)
+        self._posteriors: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._online_table: TensorDictBase | None = None
+        self.last_real_return = float("nan")
         self.pretrained = False
         self.iteration = 0
         self.real_frames = 0
@@ -330,9 +334,15 @@ class MetaDreamerTrainer:
             generator=self.generator,
         ).latents
         if len(candidates) == 0:
-            raise RuntimeError(
-                f"Eq. 2 gave no imaginary task of kinds {c.imaginary_kinds}; add kinds or tasks"
+            # The encoder separates no two tasks on any active dimension yet (early training):
+            # imagine around the centre of the real tasks rather than stop the run.
+            warnings.warn(
+                f"Eq. 2 gave no imaginary task of kinds {c.imaginary_kinds} (no active latent "
+                "dimension separates the real tasks yet); imagining the real tasks' mean latent",
+                RuntimeWarning,
+                stacklevel=2,
             )
+            candidates = task_latents.mean((0, 1))[None]
         pick = torch.randint(len(candidates), (c.num_imaginary_tasks,), generator=self.generator)
         return candidates[pick]
 
@@ -377,6 +387,8 @@ class MetaDreamerTrainer:
             if label == Source.REAL.label:
                 self.replay.extend(data)
                 self.real_frames += data.numel()
+                episodes = len(data) * c.episodes_per_iteration  # rows are tasks
+                self.last_real_return = float(data.get((keys.NEXT, keys.REWARD)).sum() / episodes)
             else:
                 self.imagined.extend(data.reshape(-1).exclude(keys.STEP_COUNT))
         return frames
@@ -391,20 +403,78 @@ class MetaDreamerTrainer:
         out = self.objective.loss(batch)
         return sum(out[k] for k in _SAC_TERMS), out
 
-    def policy_update(self, loc: torch.Tensor, scale: torch.Tensor) -> TensorDict:
-        """One SAC step on ``alpha_PR * L(B) + alpha_PI * L(B~)``; returns detached metrics."""
+    @torch.no_grad()
+    def online_posteriors(self) -> TensorDictBase:
+        """Every real transition with z as the policy would have it at meta-test: ``[n]``.
+
+        A transition ``t`` steps into its episode gets the posterior after the episode's first
+        ``min(t, L)`` tuples (zeros at ``t = 0``), its next state the one after ``min(t + 1,
+        L)``; one encoder pass over the first L tuples of every stored episode gives them all.
+        """
+        L = self.model_config.context_length
+        encoder = self.encoder_decoder.encoder
+        parts = []
+        for task_id in self.tasks.task_ids.tolist():
+            data = self.replay.transitions(task_id)
+            steps = data.get(keys.STEP_COUNT).reshape(-1)
+            start = torch.arange(len(steps), device=steps.device) - steps
+            keep = start >= 0  # an episode whose beginning the circular buffer dropped: skip
+            data, steps, start = data[keep], steps[keep], start[keep] - int((~keep).sum())
+            starts = torch.unique(start)
+            # First L tuples of each episode; the encoder is causal, so tuples of a following
+            # episode (CartPole's short ones) never reach an earlier step's posterior.
+            window = (starts[:, None] + torch.arange(L, device=starts.device)).clamp(
+                max=len(steps) - 1
+            )
+            context = data[window]
+            loc, _ = encoder(
+                context.get(keys.OBSERVATION),
+                context.get(keys.ACTION),
+                context.get((keys.NEXT, keys.REWARD)),
+                context.get((keys.NEXT, keys.OBSERVATION)),
+            )  # [episodes, L, Z]
+            episode = torch.searchsorted(starts, start)
+            seen = steps.clamp(max=L)
+            z = torch.where((seen > 0)[:, None], loc[episode, (seen - 1).clamp(min=0)], 0.0)
+            data.set(keys.LATENT_SAMPLE, z)
+            data.set((keys.NEXT, *keys.LATENT_SAMPLE), loc[episode, (steps + 1).clamp(max=L) - 1])
+            parts.append(data)
+        return torch.cat(parts)
+
+    def prepare_policy_data(self) -> None:
+        """Computes the real transitions' latents for the next policy updates."""
+        if self.config.oracle or self.config.real_latent != "online":
+            self._posteriors = self.task_posteriors()
+            self._online_table = None
+        else:
+            self._online_table = self.online_posteriors()
+
+    def _real_batch(self) -> TensorDictBase:
         c = self.config
+        if self._online_table is not None:
+            index = torch.randint(len(self._online_table), (c.batch_size,))
+            return self._online_table[index]
+        loc, scale = self._posteriors
         real = self.replay.sample(c.batch_size)
         rows = self._row_of[real.get(keys.TASK_ID).reshape(-1).to(self.device)]
-        if c.real_latent == "task":
+        if c.real_latent == "task" or c.oracle:
             z = loc.mean(1)[rows]
         else:
             window = torch.randint(loc.shape[1], rows.shape, device=self.device)
             z = loc[rows, window]
-        if c.real_latent == "sample":
-            z = z + scale[rows, window] * torch.randn_like(z)
+            if c.real_latent == "sample":
+                z = z + scale[rows, window] * torch.randn_like(z)
         real.set(keys.LATENT_SAMPLE, z)
         real.set((keys.NEXT, *keys.LATENT_SAMPLE), z)
+        return real
+
+    def policy_update(self) -> TensorDict:
+        """One SAC step on ``alpha_PR * L(B) + alpha_PI * L(B~)``; returns detached metrics.
+
+        Call `prepare_policy_data` first (`train_iteration` does).
+        """
+        c = self.config
+        real = self._real_batch()
         real_loss, out = self._sac_loss(real)
         loss = c.alpha_pr * real_loss
         metrics = {f"real_{k}": out[k].detach() for k in _SAC_TERMS}
@@ -429,13 +499,14 @@ class MetaDreamerTrainer:
         if not self.config.oracle and self.config.encoder_steps_per_iteration > 0:
             target = self.encoder_decoder.step + self.config.encoder_steps_per_iteration
             ed_metrics = self.encoder_decoder.train(self.replay, target, progress=False)
-        loc, scale = self.task_posteriors()
+        self.prepare_policy_data()
         sac_metrics = TensorDict({}, [])
         for _ in range(self.config.policy_updates_per_iteration):
-            sac_metrics = self.policy_update(loc, scale)
+            sac_metrics = self.policy_update()
         self.iteration += 1
         out = {f"frames_{label}": float(n) for label, n in frames.items()}
         out["real_frames"] = float(self.real_frames)
+        out["real_return"] = self.last_real_return  # per task and episode, while collecting
         for name in ("loss", "reconstruction_error", "kl"):
             if name in ed_metrics:
                 out[f"encoder_{name}"] = float(ed_metrics[name])

@@ -105,6 +105,17 @@ class TaskReplay:
         ]
         return torch.stack(windows).to(self.device)
 
+    def transitions(self, task_id: int) -> TensorDictBase:
+        """Every stored transition of ``task_id``, oldest first (a copy), ``[n]``."""
+        n = self.num_transitions(task_id)
+        if n == 0:
+            raise KeyError(f"no transitions stored for task {task_id}")
+        buffer = self._buffers[task_id]
+        # Once full, the circular storage's oldest entry sits at the writer's cursor.
+        start = buffer._writer._cursor % n if n == self.capacity_per_task else 0
+        order = (torch.arange(n) + start) % n
+        return buffer.storage[order].to(self.device)
+
     def sample(self, batch_size: int, task_ids: Sequence[int] | None = None) -> TensorDictBase:
         """``batch_size`` transitions drawn uniformly over the chosen tasks' transitions."""
         task_ids = self.task_ids if task_ids is None else list(task_ids)
