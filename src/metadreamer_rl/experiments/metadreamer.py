@@ -57,6 +57,7 @@ __all__ = [
     "DataVariant",
     "MetaDreamerRunConfig",
     "held_out_splits",
+    "load_trainer",
     "model_defaults",
     "random_policy_result",
     "run_metadreamer",
@@ -312,6 +313,27 @@ def _plot_curve(curve: list[dict[str, Any]], config: MetaDreamerRunConfig, run_d
 
 
 # ---- the run ------------------------------------------------------------------------------------
+def _new_trainer(config: MetaDreamerRunConfig) -> MetaDreamerTrainer:
+    family = get_env_class(config.family).family
+    return MetaDreamerTrainer(
+        VARIANTS[config.variant].train_tasks(family),
+        config.loop_config(),
+        config.model_config(),
+        device=config.device,
+        seed=config.seed,
+    )
+
+
+def load_trainer(config: MetaDreamerRunConfig, run_dir: str | Path) -> MetaDreamerTrainer:
+    """The trainer of a run at its last checkpoint (e.g. to roll out its policy)."""
+    state = load_checkpoint(
+        Path(run_dir) / "checkpoint.pt", kind=CHECKPOINT_KIND, config=config.to_dict()
+    )
+    trainer = _new_trainer(config)
+    trainer.load_state_dict(state["trainer"])
+    return trainer
+
+
 def run_metadreamer(
     config: MetaDreamerRunConfig, run_dir: str | Path, *, progress: bool = True
 ) -> dict[str, Any]:
@@ -342,13 +364,7 @@ def run_metadreamer(
     run_dir.mkdir(parents=True, exist_ok=True)
     env_class = get_env_class(config.family)
     splits = held_out_splits(env_class.family, config.seed)
-    trainer = MetaDreamerTrainer(
-        VARIANTS[config.variant].train_tasks(env_class.family),
-        config.loop_config(),
-        config.model_config(),
-        device=config.device,
-        seed=config.seed,
-    )
+    trainer = _new_trainer(config)
     iterations = trainer.config.iterations
     curve: list[dict[str, Any]] = []
     logger_state, train_seconds = None, 0.0

@@ -1,0 +1,52 @@
+"""Learning test: a short MetaDreamer run on Navigation-2D learns to adapt to its tasks.
+
+A couple of minutes on one core. The test compares the policy acting on the posterior it infers
+online (PEARL's meta-test protocol) with the same policy given the prior mean z = 0 and with a
+random policy, on the 8 meta-training goals; the full-length runs on held-out goals and the
+other variants are in docs/results.md.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from metadreamer_rl.algorithms import MetaDreamerTrainer
+from metadreamer_rl.experiments.metadreamer import (
+    MetaDreamerRunConfig,
+    held_out_splits,
+    random_policy_result,
+)
+from metadreamer_rl.families.navigation2d import NAVIGATION2D
+
+ITERATIONS = 15
+
+
+@pytest.fixture(scope="module")
+def returns():
+    with torch.random.fork_rng():
+        torch.set_num_threads(1)  # reproducible and no slower on 2 cores
+        config = MetaDreamerRunConfig.for_family(
+            "navigation2d", variant="R8", loop={"iterations": ITERATIONS}
+        )
+        tasks = held_out_splits(NAVIGATION2D, seed=0).train
+        trainer = MetaDreamerTrainer(tasks, config.loop_config(), config.model_config(), seed=0)
+        trainer.pretrain()
+        while trainer.iteration < ITERATIONS:
+            trainer.train_iteration()
+        adapted = trainer.evaluate(tasks).post_adaptation_return
+        prior = trainer.evaluate_prior(tasks).post_adaptation_return
+        random = random_policy_result(tasks, seed=0, device=trainer.device)
+    return adapted, prior, random.post_adaptation_return
+
+
+@pytest.mark.slow
+def test_adapted_policy_clearly_beats_the_prior_z_policy(returns):
+    adapted, prior, _ = returns
+    assert adapted > prior + 30, f"adapted {adapted:.1f}, prior z {prior:.1f}"
+
+
+@pytest.mark.slow
+def test_adapted_policy_clearly_beats_a_random_policy(returns):
+    adapted, _, random = returns
+    assert adapted > random + 50, f"adapted {adapted:.1f}, random {random:.1f}"
