@@ -30,6 +30,22 @@ def test_learning_curves_draw_one_line_per_curve_and_bands_where_std_is_given(tm
     assert not plt.get_fignums()  # save_figure closed it
 
 
+def test_learning_curves_draw_dashed_horizontal_lines():
+    fig = plot_learning_curves(
+        {"R8": [(800, -250.0), (1600, -200.0)]},
+        hlines={"oracle": -120.0, "other": -300.0},
+        styles={"other": {"color": "tab:red", "ls": ":"}},
+    )
+    ax = fig.axes[0]
+    assert [line.get_label() for line in ax.get_lines()] == ["R8", "oracle", "other"]
+    oracle, other = ax.get_lines()[1:]
+    assert oracle.get_linestyle() == "--"
+    assert list(oracle.get_ydata()) == [-120.0, -120.0]
+    assert other.get_linestyle() == ":"
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["R8", "oracle", "other"]
+    plt.close(fig)
+
+
 def test_learning_curve_rows_of_another_width_are_refused():
     with pytest.raises(ValueError, match=r"curve 'R8': rows must be \(x, mean\[, std\]\)"):
         plot_learning_curves({"R8": [(1.0, 2.0, 3.0, 4.0)]})

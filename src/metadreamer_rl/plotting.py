@@ -43,7 +43,11 @@ _SPLIT_STYLE = {
 
 
 def plot_navigation_layout(
-    splits: TaskSplits, trajectories: torch.Tensor | None = None, *, title: str = ""
+    splits: TaskSplits,
+    trajectories: torch.Tensor | None = None,
+    *,
+    title: str = "",
+    trajectory_label: str = "random-policy trajectories",
 ) -> plt.Figure:
     """Navigation-2D goals of each split, the meta-training range, and optional trajectories.
 
@@ -51,13 +55,14 @@ def plot_navigation_layout(
         splits: Navigation-2D task splits.
         trajectories: agent positions ``[N, T, 2]`` to draw as lines (e.g. random-policy runs).
         title: figure title.
+        trajectory_label: legend entry of the trajectories.
     """
     family = splits.train.family
     fig, ax = plt.subplots(figsize=(6.5, 5.5))
     if trajectories is not None:
         for path in trajectories:
             ax.plot(path[:, 0], path[:, 1], color="0.6", lw=0.7, alpha=0.7)
-        ax.plot([], [], color="0.6", lw=0.7, label="random-policy trajectories")
+        ax.plot([], [], color="0.6", lw=0.7, label=trajectory_label)
     x, y = family.factors
     ax.add_patch(
         plt.Rectangle(
@@ -169,6 +174,7 @@ def plot_learning_curves(
     curves: Mapping[str, torch.Tensor | Sequence[Sequence[float]]],
     *,
     styles: Mapping[str, dict] | None = None,
+    hlines: Mapping[str, float] | None = None,
     xlabel: str = "real transitions",
     ylabel: str = "post-adaptation return",
     title: str = "",
@@ -179,6 +185,8 @@ def plot_learning_curves(
         curves: label -> rows ``(x, mean)`` or ``(x, mean, std)``, ``[T, 2]`` or ``[T, 3]`` (e.g.
             one run's returns, or the mean and std over seeds of one variant).
         styles: label -> extra `Axes.plot` keywords (e.g. ``{"ls": "--"}`` for a baseline).
+        hlines: label -> y of a dashed horizontal line (e.g. a baseline's final return); its
+            style is updated by ``styles`` too.
         xlabel: x-axis label.
         ylabel: y-axis label.
         title: figure title.
@@ -196,6 +204,8 @@ def plot_learning_curves(
         if table.shape[-1] == 3:
             std = table[:, 2]
             ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2, lw=0)
+    for label, y in (hlines or {}).items():
+        ax.axhline(y, label=label, **{"ls": "--", "color": "k", **(styles or {}).get(label, {})})
     ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)

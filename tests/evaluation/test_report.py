@@ -1,14 +1,18 @@
-"""The report command: markdown from records, and `table1` runs that write docs/results.*."""
+"""The report command: markdown from records; `table1` and `policy` write docs/results.*."""
 
 from __future__ import annotations
 
 import json
 import math
+from dataclasses import asdict
 
+import matplotlib.pyplot as plt
 import pytest
 
 from metadreamer_rl.evaluation import report
 from metadreamer_rl.evaluation.report import METRICS, main, render_markdown
+from metadreamer_rl.experiments import EncoderDecoderRunConfig, MetaDreamerRunConfig
+from metadreamer_rl.experiments.metadreamer import CURVE_FIELDS
 
 COMMAND = "python -m metadreamer_rl.evaluation.report table1 --seeds 2"
 # Synthetic values: (family, variant) -> metric -> one value per seed (0, 1).
@@ -201,3 +205,397 @@ class TestTable1Command:
         assert results["records"] == old + new
         assert results["commands"]["other"] == "x"
         assert "| cartpole | 2 |" in (tmp_path / "docs" / "results.md").read_text()
+
+
+# ---- the policy section ----------------------------------------------------------------------
+POLICY_COMMAND = "python -m metadreamer_rl.evaluation.report policy --seeds 2"
+# Seed s of a metric is mean - 10 (s = 0) or mean + 10 (s = 1): sample std 14.142.
+POLICY_BASE = {
+    ("navigation2d", "R8"): -210.0,
+    ("navigation2d", "R8I8"): -155.0,
+    ("navigation2d", "R8IR8"): -180.0,
+    ("navigation2d", "oracle"): -100.0,
+    ("cartpole", "R8I8"): 150.0,
+}
+POLICY_OFFSET = {
+    "interpolation/post_adaptation_return": 0.0,
+    "interpolation/first_episode_return": -50.0,
+    "interpolation/prior_return": -100.0,
+    "interpolation/random_return": -150.0,
+    "extrapolation/post_adaptation_return": -20.0,
+    "extrapolation/prior_return": -120.0,
+    "extrapolation/random_return": -170.0,
+}
+# Mean over seeds of the interpolation return at iterations 0, 5, 10 (1000, 2000, 3000 real
+# transitions); seed s is mean - 5 (s = 0) or mean + 5 (s = 1).
+POLICY_CURVES = {
+    ("navigation2d", "R8"): (-300.0, -240.0, -200.0),
+    ("navigation2d", "R8I8"): (-290.0, -220.0, -180.0),
+    ("navigation2d", "R8IR8"): (-280.0, -200.0, -190.0),  # reaches R8's final at 2000
+    ("navigation2d", "oracle"): (-150.0, -120.0, -100.0),
+    ("cartpole", "R8I8"): (50.0, 100.0, 140.0),
+}
+
+
+def _policy_value(family: str, variant: str, seed: int, metric: str) -> float:
+    if metric == "real_frames":
+        return 4000
+    if metric == "train_seconds":
+        return 100.0 + 20.0 * seed
+    return POLICY_BASE[(family, variant)] + POLICY_OFFSET[metric] + (20.0 * seed - 10.0)
+
+
+def _curve_rows(means: tuple[float, ...], seed: int) -> list[dict]:
+    return [
+        {
+            "iteration": 5 * i,
+            "real_frames": 1000 * (i + 1),
+            "policy_updates": 250 * 5 * i,
+            "interpolation_return": mean + (10.0 * seed - 5.0),
+            "interpolation_first_episode": mean - 30.0,
+            "prior_return": mean - 60.0,
+        }
+        for i, mean in enumerate(means)
+    ]
+
+
+def _policy_records() -> list[dict]:
+    return [
+        {
+            "table": "policy",
+            "family": family,
+            "variant": variant,
+            "seed": seed,
+            "metric": name,
+            "value": _policy_value(family, variant, seed, name),
+        }
+        for family, variant in POLICY_BASE
+        for seed in (0, 1)
+        for name, _, _ in report.POLICY_METRICS
+    ]
+
+
+def _policy_curves(curves: dict | None = None) -> dict[str, list[dict]]:
+    return {
+        f"{family}__{variant}__{seed}": _curve_rows(means, seed)
+        for (family, variant), means in (curves or POLICY_CURVES).items()
+        for seed in (0, 1)
+    }
+
+
+def _section(markdown: str, family: str) -> str:
+    policy = markdown.split("## Meta-policy")[1]
+    return policy.split(f"### {family}\n")[1].split("### ")[0]
+
+
+@pytest.fixture
+def policy_markdown(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    commands = {"table1": COMMAND, "policy": POLICY_COMMAND}
+    return render_markdown(_records() + _policy_records(), commands, {}, _policy_curves())
+
+
+class TestRenderPolicy:
+    def test_names_the_command_and_keeps_the_table1_sections_unchanged(
+        self, policy_markdown, tmp_path
+    ):
+        assert policy_markdown.count("## Meta-policy: adaptation to held-out tasks") == 1
+        assert policy_markdown.count(f"Command: `{POLICY_COMMAND}`") == 1
+        table1_only = render_markdown(_records(), {"table1": COMMAND})
+        assert policy_markdown.startswith(table1_only)
+        assert policy_markdown.index("### cartpole") < policy_markdown.index("### navigation2d")
+
+    def test_a_row_per_variant_is_mean_and_std_over_seeds(self, policy_markdown):
+        nav = _section(policy_markdown, "navigation2d")
+        header = (
+            "| policy | seeds | interpolation: post-adaptation | interpolation: first episode | "
+            "extrapolation: post-adaptation | real transitions | train time [s] |"
+        )
+        assert header in nav
+        assert _row(nav, "R8") == [
+            "R8",
+            "2",
+            "-210.0 ± 14.1",
+            "-260.0 ± 14.1",
+            "-230.0 ± 14.1",
+            "4000 ± 0",
+            "110 ± 14",
+        ]
+        assert _row(nav, "R8I8")[2:5] == ["-155.0 ± 14.1", "-205.0 ± 14.1", "-175.0 ± 14.1"]
+        assert _row(nav, "oracle SAC (true factors)")[2] == "-100.0 ± 14.1"
+        assert "| oracle |" not in nav
+        variants = [line.split("|")[1].strip() for line in nav.splitlines() if "| 2 |" in line]
+        assert variants[:4] == ["R8", "R8IR8", "R8I8", "oracle SAC (true factors)"]
+
+    def test_baseline_rows_come_from_the_same_runs(self, policy_markdown):
+        nav = _section(policy_markdown, "navigation2d")
+        assert _row(nav, "prior z = 0 (R8I8 runs)") == [
+            "prior z = 0 (R8I8 runs)",
+            "2",
+            "-255.0 ± 14.1",
+            "-",
+            "-275.0 ± 14.1",
+            "-",
+            "-",
+        ]
+        assert _row(nav, "prior z = 0 (R8 runs)")[2:5] == ["-310.0 ± 14.1", "-", "-330.0 ± 14.1"]
+        random = _row(nav, "uniformly random actions (R8I8 runs)")
+        assert random[2:5] == ["-305.0 ± 14.1", "-", "-325.0 ± 14.1"]
+
+    def test_curve_comparisons(self, policy_markdown):
+        nav = _section(policy_markdown, "navigation2d")
+        assert "| R8 final (n = 2) | -200.0 at 3000 real transitions |" in nav
+        assert "| R8I8 final (n = 2) | -180.0 at 3000 real transitions |" in nav
+        assert "| R8I8 final − R8 final | +20.0 |" in nav
+        reach = "to reach R8's final return |"
+        assert f"| real transitions for R8IR8 (n = 2) {reach} 2000 |" in nav
+        assert f"| real transitions for R8 (n = 2) {reach} 3000 |" in nav
+
+    def test_a_variant_that_never_reaches_r8s_final_return(self, tmp_path, monkeypatch):
+        monkeypatch.chdir(tmp_path)
+        curves = {**POLICY_CURVES, ("navigation2d", "R8IR8"): (-280.0, -210.0, -205.0)}
+        text = render_markdown(_policy_records(), {}, {}, _policy_curves(curves))
+        nav = _section(text, "navigation2d")
+        assert (
+            "| real transitions for R8IR8 (n = 2) to reach R8's final return | not reached |" in nav
+        )
+
+    def test_curve_means_use_the_points_every_seed_has(self):
+        curves = _policy_curves()
+        curves["navigation2d__R8__1"] = curves["navigation2d__R8__1"][:2]  # seed 1 stopped early
+        by_variant = report.policy_curves(_policy_records(), curves)["navigation2d"]
+        assert by_variant["R8"][0] == 2
+        assert by_variant["R8"][1] == [
+            (1000.0, -300.0, pytest.approx(math.sqrt(50))),
+            (2000.0, -240.0, pytest.approx(math.sqrt(50))),
+        ]
+
+    def test_a_family_without_r8_has_no_comparisons(self, policy_markdown):
+        cartpole = _section(policy_markdown, "cartpole")
+        assert _row(cartpole, "R8I8")[2] == "150.0 ± 14.1"
+        assert "prior z = 0 (R8I8 runs)" in cartpole
+        assert "R8 runs" not in cartpole
+        assert "| quantity | value |" not in cartpole
+
+    def test_settings_come_from_the_seed0_config_and_curve(self, tmp_path, monkeypatch):
+        monkeypatch.chdir(tmp_path)
+        configs = {"navigation2d__R8__0": {"eval_every": 5, "device": "cpu"}}
+        text = render_markdown(_policy_records(), {}, configs, _policy_curves())
+        nav = _section(text, "navigation2d")
+        assert "Settings (seed 0): 10 meta-training iterations after pretraining, 2500 SAC" in nav
+        assert "a learning-curve point every 5 iterations; device cpu." in nav
+
+    def test_only_sections_with_records_are_rendered(self, tmp_path, monkeypatch):
+        monkeypatch.chdir(tmp_path)
+        text = render_markdown(_policy_records(), {"policy": POLICY_COMMAND}, {}, {})
+        assert "## Encoder-generative model" not in text
+        assert "## Ablations" not in text
+        assert "## Meta-policy" in text
+        assert "| quantity | value |" not in text  # no curves, no comparisons
+        assert "## Meta-policy" not in render_markdown(_records(), {"table1": COMMAND})
+
+    def test_figures_show_each_variant_and_the_oracle_as_a_dashed_line(self, tmp_path, monkeypatch):
+        monkeypatch.chdir(tmp_path)
+        drawn = {}
+        monkeypatch.setattr(report, "save_figure", lambda fig, path: drawn.setdefault(path, fig))
+        report.write_policy_figures(_policy_records(), _policy_curves())
+        for fig in drawn.values():
+            plt.close(fig)  # its artists stay readable
+        nav = drawn[report.FIGURES / "navigation2d__policy_learning_curves.png"].axes[0]
+        labels = [line.get_label() for line in nav.get_lines()]
+        assert labels == ["R8", "R8IR8", "R8I8", "oracle SAC (true factors), final"]
+        assert nav.get_lines()[0].get_xydata().tolist() == [
+            [1000.0, -300.0],
+            [2000.0, -240.0],
+            [3000.0, -200.0],
+        ]
+        assert nav.get_lines()[-1].get_linestyle() == "--"
+        assert list(nav.get_lines()[-1].get_ydata()) == [-100.0, -100.0]
+        assert len(nav.collections) == 3  # the std bands
+        cartpole = drawn[report.FIGURES / "cartpole__policy_learning_curves.png"].axes[0]
+        assert [line.get_label() for line in cartpole.get_lines()] == ["R8I8"]
+
+    def test_the_figures_are_shown_in_the_policy_section(self, tmp_path, monkeypatch):
+        monkeypatch.chdir(tmp_path)
+        paths = report.write_policy_figures(_policy_records(), _policy_curves())
+        assert sorted(p.name for p in paths) == [
+            "cartpole__policy_learning_curves.png",
+            "navigation2d__policy_learning_curves.png",
+        ]
+        assert all(p.read_bytes()[:4] == b"\x89PNG" for p in paths)
+        text = render_markdown(_records() + _policy_records(), {}, {}, _policy_curves())
+        name = "navigation2d__policy_learning_curves"
+        link = f"![{name}](figures/{name}.png)"
+        assert link in _section(text, "navigation2d")
+        assert text.count(link) == 1
+        assert "## Figures (seed 0)" not in text  # the policy figures are in their section
+
+
+def test_run_names_of_the_two_commands_do_not_collide():
+    # results.json keys both commands' configs by run name
+    assert set(report.METADREAMER_VARIANTS).isdisjoint(report.ABLATIONS)
+
+
+class FakeRuns:
+    """Stands in for `run_metadreamer`: writes a finished run's files, trains nothing."""
+
+    def __init__(self):
+        self.calls = []
+
+    def __call__(self, config, run_dir, *, progress=True):
+        self.calls.append(config.run_name())
+        run_dir = report.Path(run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        family, variant, seed = config.family, config.variant, config.seed
+        metrics = {"family": family, "variant": variant, "seed": seed, "iterations": 10}
+        for split in ("interpolation", "extrapolation"):
+            metrics[split] = {
+                key: _policy_value(family, variant, seed, name)
+                for name, part, key in report.POLICY_METRICS
+                if part == split
+            }
+            metrics[split]["per_task"] = []
+        metrics["real_frames"] = _policy_value(family, variant, seed, "real_frames")
+        metrics["train_seconds"] = _policy_value(family, variant, seed, "train_seconds")
+        means = POLICY_CURVES.get((family, variant), (0.0, 1.0, 2.0))
+        with (run_dir / "learning_curve.csv").open("w", newline="") as handle:
+            writer = report.csv.DictWriter(handle, fieldnames=CURVE_FIELDS)
+            writer.writeheader()
+            writer.writerows(_curve_rows(means, seed))
+        (run_dir / "config.json").write_text(json.dumps(config.to_dict()))
+        (run_dir / "metrics.json").write_text(json.dumps(metrics))
+        return metrics
+
+
+@pytest.fixture
+def fake_runs(monkeypatch):
+    fake = FakeRuns()
+    monkeypatch.setattr(report, "run_metadreamer", fake)
+    return fake
+
+
+POLICY_ARGV = ["policy", "--families", "navigation2d", "--seeds", "2"]
+POLICY_ARGV += ["--variants", "R8", "R8IR8", "--jobs", "1"]
+
+
+class TestPolicyCommand:
+    def test_runs_records_and_reuses_finished_runs(self, tmp_path, monkeypatch, fake_runs, capfd):
+        monkeypatch.chdir(tmp_path)
+        argv = [*POLICY_ARGV, "--runs", str(tmp_path / "runs")]
+        main(argv)
+        names = ["navigation2d__R8__0", "navigation2d__R8__1"]
+        names += ["navigation2d__R8IR8__0", "navigation2d__R8IR8__1"]
+        assert fake_runs.calls == names
+        assert "running navigation2d__R8__0" in capfd.readouterr().out
+        for name in names:
+            assert (tmp_path / "runs" / "policy" / name / "metrics.json").is_file()
+        results = json.loads((tmp_path / "docs" / "results.json").read_text())
+        markdown = (tmp_path / "docs" / "results.md").read_text()
+
+        main(argv)  # finished: reused, nothing runs
+        assert fake_runs.calls == names
+        assert "running" not in capfd.readouterr().out
+        assert json.loads((tmp_path / "docs" / "results.json").read_text()) == results
+        assert (tmp_path / "docs" / "results.md").read_text() == markdown
+
+        command = "python -m metadreamer_rl.evaluation.report " + " ".join(argv)
+        assert results["commands"] == {"policy": command}
+        records = results["records"]
+        keys = [(r["table"], r["family"], r["variant"], r["seed"], r["metric"]) for r in records]
+        assert len(keys) == len(set(keys)) == 4 * len(report.POLICY_METRICS)
+        for r in records:
+            assert r["table"] == "policy"
+            assert r["value"] == _policy_value(r["family"], r["variant"], r["seed"], r["metric"])
+        assert {r["metric"] for r in records} == {m for m, _, _ in report.POLICY_METRICS}
+        assert list(results["curves"]) == names
+        rows = results["curves"]["navigation2d__R8__1"]
+        assert rows == _curve_rows(POLICY_CURVES[("navigation2d", "R8")], 1)
+        assert isinstance(rows[0]["real_frames"], int)
+        for name in names:
+            family, variant, seed = name.split("__")
+            config = MetaDreamerRunConfig.for_family(family, variant=variant, seed=int(seed))
+            assert results["configs"][name] == config.to_dict()
+
+        assert f"Command: `{command}`" in markdown
+        nav = _section(markdown, "navigation2d")
+        assert _row(nav, "R8")[2] == "-210.0 ± 14.1"
+        assert "| real transitions for R8IR8 (n = 2) to reach R8's final return | 2000 |" in nav
+        assert "Settings (seed 0): 10 meta-training iterations" in nav
+        assert (
+            tmp_path / "docs" / "figures" / "navigation2d__policy_learning_curves.png"
+        ).is_file()
+
+    def test_default_variants_per_family(self, tmp_path, monkeypatch, fake_runs):
+        monkeypatch.chdir(tmp_path)
+        main(["policy", "--seeds", "1", "--jobs", "1", "--runs", str(tmp_path / "runs")])
+        assert fake_runs.calls == [
+            "navigation2d__R8__0",
+            "navigation2d__R8I8__0",
+            "navigation2d__R8IR8__0",
+            "navigation2d__oracle__0",
+            "cartpole__R8I8__0",
+        ]
+        assert (tmp_path / "runs" / "policy" / "cartpole__R8I8__0" / "config.json").is_file()
+        markdown = (tmp_path / "docs" / "results.md").read_text()
+        assert "oracle SAC (true factors)" in _section(markdown, "navigation2d")
+        assert "### cartpole" in markdown
+
+    def test_the_parser_refuses_unknown_variants(self, tmp_path, monkeypatch, fake_runs):
+        monkeypatch.chdir(tmp_path)
+        with pytest.raises(SystemExit):
+            main(["policy", "--variants", "R99"])
+        assert fake_runs.calls == []
+
+    def test_keeps_table1_records_and_replaces_only_the_variants_it_ran(
+        self, tmp_path, monkeypatch, fake_runs
+    ):
+        monkeypatch.chdir(tmp_path)
+        (tmp_path / "docs").mkdir()
+        config = EncoderDecoderRunConfig.for_family("navigation2d", logger="csv")
+        table1 = {config.run_name(): asdict(config)}
+        (tmp_path / "docs" / "results.json").write_text(
+            json.dumps({"commands": {"table1": COMMAND}, "records": _records(), "configs": table1})
+        )
+        runs = ["--runs", str(tmp_path / "runs")]
+        main([*POLICY_ARGV, *runs])
+        # R8 again with one seed: its seed-1 records and curve go, R8IR8's stay
+        main(["policy", "--families", "navigation2d", "--seeds", "1", "--variants", "R8", *runs])
+        assert len(fake_runs.calls) == 4  # R8 seed 0 was finished
+        results = json.loads((tmp_path / "docs" / "results.json").read_text())
+        assert results["records"][: len(_records())] == _records()
+        policy = {(r["variant"], r["seed"]) for r in results["records"] if r["table"] == "policy"}
+        assert policy == {("R8", 0), ("R8IR8", 0), ("R8IR8", 1)}
+        assert set(results["curves"]) == {
+            "navigation2d__R8__0",
+            "navigation2d__R8IR8__0",
+            "navigation2d__R8IR8__1",
+        }
+        assert set(results["commands"]) == {"table1", "policy"}
+        assert results["commands"]["table1"] == COMMAND
+        assert "navigation2d__metadreamer__0" in results["configs"]
+        assert "navigation2d__R8__1" in results["configs"]  # configs are only ever added
+        markdown = (tmp_path / "docs" / "results.md").read_text()
+        assert "- navigation2d: 32 uniform meta-training tasks" in markdown
+        assert f"Command: `{COMMAND}`" in markdown
+        assert "## Meta-policy" in markdown
+        assert _row(_section(markdown, "navigation2d"), "R8")[1] == "1"
+
+    def test_table1_keeps_the_policy_records_and_curves(self, tmp_path, monkeypatch):
+        monkeypatch.chdir(tmp_path)
+        (tmp_path / "docs").mkdir()
+        before = {
+            "commands": {"policy": POLICY_COMMAND},
+            "records": _policy_records(),
+            "curves": _policy_curves(),
+        }
+        (tmp_path / "docs" / "results.json").write_text(json.dumps(before))
+        new = [r for r in _records() if r["table"] == "table1"]
+        monkeypatch.setattr(report, "run_table1", lambda args: (new, {}))
+        main([*ARGV, "--runs", str(tmp_path / "runs")])
+        results = json.loads((tmp_path / "docs" / "results.json").read_text())
+        assert results["records"] == _policy_records() + new
+        assert results["curves"] == _policy_curves()
+        assert set(results["commands"]) == {"table1", "policy"}
+        markdown = (tmp_path / "docs" / "results.md").read_text()
+        assert "## Encoder-generative model" in markdown
+        assert "| R8I8 final − R8 final | +20.0 |" in markdown

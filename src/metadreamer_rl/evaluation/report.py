@@ -1,15 +1,23 @@
 """The report command: runs the paper's tables and writes docs/results.md and docs/results.json.
 
     python -m metadreamer_rl.evaluation.report table1 --families navigation2d cartpole --seeds 3
+    python -m metadreamer_rl.evaluation.report policy --families navigation2d cartpole --seeds 3
 
 Every number in docs/results.md comes from docs/results.json, one record per (table, family,
 seed, variant, metric), and each section names the command that produced it. Runs are resumable:
 rerunning the command reuses finished runs and resumes interrupted ones.
+
+docs/results.json holds ``commands`` (subcommand -> the command line that last ran it),
+``records`` (the list of records), ``configs`` (run name -> the run's config.json) and
+``curves`` (run name -> the rows of a `policy` run's learning_curve.csv). A command replaces the
+records of what it ran (table1: its tables of the families it ran; policy: the variants of the
+families it ran) and keeps every other record.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import math
 import shutil
@@ -23,9 +31,16 @@ from typing import Any
 
 import torch
 
-from metadreamer_rl.experiments import EncoderDecoderRunConfig, run_encoder_decoder
+from metadreamer_rl.experiments import (
+    METADREAMER_VARIANTS,
+    EncoderDecoderRunConfig,
+    MetaDreamerRunConfig,
+    run_encoder_decoder,
+    run_metadreamer,
+)
+from metadreamer_rl.plotting import plot_learning_curves, save_figure
 
-__all__ = ["main", "render_markdown"]
+__all__ = ["main", "policy_curves", "render_markdown", "run_policy", "write_policy_figures"]
 
 DOCS = Path("docs")
 RESULTS_JSON = DOCS / "results.json"
@@ -68,6 +83,29 @@ METRICS = (
     "sci_error",
 )
 ABLATIONS = tuple(PAPER_ABLATION)
+
+# The `policy` command: MetaDreamer data variants run per family by default.
+POLICY_VARIANTS: dict[str, tuple[str, ...]] = {
+    "navigation2d": ("R8", "R8I8", "R8IR8", "oracle"),
+    "cartpole": ("R8I8",),
+}
+# The metrics.json values it records: (record metric, split or None, key).
+POLICY_METRICS = (
+    ("interpolation/post_adaptation_return", "interpolation", "post_adaptation_return"),
+    ("interpolation/first_episode_return", "interpolation", "first_episode_return"),
+    ("interpolation/prior_return", "interpolation", "prior_return"),
+    ("interpolation/random_return", "interpolation", "random_return"),
+    ("extrapolation/post_adaptation_return", "extrapolation", "post_adaptation_return"),
+    ("extrapolation/prior_return", "extrapolation", "prior_return"),
+    ("extrapolation/random_return", "extrapolation", "random_return"),
+    ("real_frames", None, "real_frames"),
+    ("train_seconds", None, "train_seconds"),
+)
+MAIN_VARIANT = "R8I8"
+"""MetaDreamer's own variant: its runs give the baselines' rows first."""
+ORACLE_LABEL = "oracle SAC (true factors)"
+POLICY_FIGURE = "__policy_learning_curves.png"
+"""Suffix of ``docs/figures/{family}__policy_learning_curves.png``."""
 
 
 def _finished(config_dict: dict[str, Any], run_dir: str) -> dict[str, Any] | None:
@@ -133,6 +171,78 @@ def run_table1(args: argparse.Namespace) -> tuple[list[dict], dict[str, dict]]:
     return records, configs
 
 
+def _map_jobs(function: Any, jobs: list, workers: int) -> list:
+    """``function`` over ``jobs``: in this process for one worker, else one process each."""
+    if workers == 1:
+        return [function(job) for job in jobs]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(function, jobs))
+
+
+def _run_policy_one(job: tuple[dict[str, Any], str]) -> dict[str, Any]:
+    torch.set_num_threads(1)  # one run per core
+    config_dict, run_dir = job
+    config = MetaDreamerRunConfig.from_dict(config_dict)
+    print(f"running {config.run_name()} in {run_dir}", flush=True)
+    return run_metadreamer(config, run_dir, progress=False)
+
+
+def _policy_run_name(family: str, variant: str, seed: int) -> str:
+    """`MetaDreamerRunConfig.run_name` of a record's run."""
+    return f"{family}__{variant}__{seed}"
+
+
+def _read_curve(run_dir: Path) -> list[dict[str, Any]]:
+    """The rows of ``run_dir/learning_curve.csv``, numbers as numbers."""
+
+    def number(text: str) -> int | float | None:
+        if text == "":
+            return None
+        return int(text) if text.lstrip("-").isdigit() else float(text)
+
+    with (run_dir / "learning_curve.csv").open(newline="") as handle:
+        return [{k: number(v) for k, v in row.items()} for row in csv.DictReader(handle)]
+
+
+def run_policy(
+    args: argparse.Namespace,
+) -> tuple[list[dict], dict[str, dict], dict[str, list[dict]]]:
+    """Runs (or reuses) every MetaDreamer run of the policy section.
+
+    Returns its records, configs and learning curves (run name -> the rows of the run's
+    learning_curve.csv).
+    """
+    jobs = []
+    for family in args.families:
+        for variant in args.variants or POLICY_VARIANTS.get(family, (MAIN_VARIANT,)):
+            for seed in range(args.seeds):
+                config = MetaDreamerRunConfig.for_family(family, variant=variant, seed=seed)
+                run_dir = Path(args.runs) / "policy" / config.run_name()
+                jobs.append((config.to_dict(), str(run_dir)))
+    results = [_finished(*job) for job in jobs]
+    todo = [job for job, result in zip(jobs, results, strict=True) if result is None]
+    fresh = iter(_map_jobs(_run_policy_one, todo, args.jobs))
+    results = [result if result is not None else next(fresh) for result in results]
+    records, configs, curves = [], {}, {}
+    for (config_dict, run_dir), metrics in zip(jobs, results, strict=True):
+        config = MetaDreamerRunConfig.from_dict(config_dict)
+        for name, split, key in POLICY_METRICS:
+            value = (metrics[split] if split else metrics)[key]
+            records.append(
+                {
+                    "table": "policy",
+                    "family": config.family,
+                    "variant": config.variant,
+                    "seed": config.seed,
+                    "metric": name,
+                    "value": value,
+                }
+            )
+        configs[config.run_name()] = config_dict
+        curves[config.run_name()] = _read_curve(Path(run_dir))
+    return records, configs, curves
+
+
 def _copy_figures(run_dir: Path, config: EncoderDecoderRunConfig) -> None:
     FIGURES.mkdir(parents=True, exist_ok=True)
     for figure in run_dir.glob("*.png"):
@@ -177,10 +287,226 @@ def _setup_lines(configs: dict[str, dict]) -> list[str]:
     return lines
 
 
-def render_markdown(
-    records: list[dict], commands: dict[str, str], configs: dict[str, dict] | None = None
+# ---- the policy section --------------------------------------------------------------------------
+def _policy_runs(records: list[dict]) -> dict[str, dict[str, list[int]]]:
+    """Maps family -> variant -> seeds of the policy records, variants in `VARIANTS` order."""
+    seeds: dict[str, dict[str, set]] = defaultdict(lambda: defaultdict(set))
+    for r in records:
+        if r["table"] == "policy":
+            seeds[r["family"]][r["variant"]].add(r["seed"])
+    order = {variant: i for i, variant in enumerate(METADREAMER_VARIANTS)}
+    return {
+        family: {
+            variant: sorted(by_variant[variant])
+            for variant in sorted(by_variant, key=lambda v: (order.get(v, len(order)), v))
+        }
+        for family, by_variant in seeds.items()
+    }
+
+
+def _mean_curve(
+    runs: list[list[dict]], column: str = "interpolation_return"
+) -> list[tuple[float, float, float]]:
+    """``(real transitions, mean, std)`` over runs at each iteration that every run's curve has.
+
+    Real transitions are the runs' mean at that point (the same in every run of a variant).
+    """
+    by_iteration = [{row["iteration"]: row for row in rows} for rows in runs if rows]
+    if not by_iteration:
+        return []
+    common = sorted(set.intersection(*(set(rows) for rows in by_iteration)))
+    points = []
+    for iteration in common:
+        rows = [rows[iteration] for rows in by_iteration]
+        frames, _ = _mean_std([row["real_frames"] for row in rows])
+        points.append((frames, *_mean_std([row[column] for row in rows])))
+    return points
+
+
+def policy_curves(
+    records: list[dict], curves: dict[str, list[dict]]
+) -> dict[str, dict[str, tuple[int, list[tuple[float, float, float]]]]]:
+    """Maps family -> variant -> (runs with a curve, `_mean_curve` of their curves)."""
+    out: dict[str, dict[str, tuple[int, list]]] = {}
+    for family, variants in _policy_runs(records).items():
+        out[family] = {}
+        for variant, seeds in variants.items():
+            runs = [curves.get(_policy_run_name(family, variant, s)) for s in seeds]
+            runs = [rows for rows in runs if rows]
+            out[family][variant] = (len(runs), _mean_curve(runs))
+    return out
+
+
+def _first_reaching(points: list[tuple[float, float, float]], target: float) -> float | None:
+    """Real transitions of the first point whose mean is at least ``target``; None if none."""
+    return next((x for x, mean, _ in points if mean >= target), None)
+
+
+def _number(mean: float, std: float | None = None, digits: int = 1) -> str:
+    if math.isnan(mean):
+        return "-"
+    return f"{mean:.{digits}f}" + ("" if std is None else f" ± {std:.{digits}f}")
+
+
+_POLICY_COLUMNS = (  # header, split, key of a policy's row
+    ("interpolation: post-adaptation", "interpolation", "post_adaptation_return"),
+    ("interpolation: first episode", "interpolation", "first_episode_return"),
+    ("extrapolation: post-adaptation", "extrapolation", "post_adaptation_return"),
+)
+_POLICY_TEXT = """\
+One MetaDreamer run per family, data variant and seed, with the library's defaults
+(`MetaDreamerRunConfig.for_family`). Every variant of a seed is tested on the same held-out
+tasks: the interpolation-test and extrapolation-test sets of
+`make_splits(family, train_grid=[4, 2], seed=seed)`. Post-adaptation return: the mean over those
+tasks of the last meta-test episode's undiscounted return, z inferred online from the task's own
+transitions (the oracle is given the normalised true factors instead); first episode: the first
+meta-test episode's. Baselines, on the same tasks: the runs' policy with z fixed at the prior
+mean (z = 0), and one episode of uniformly random actions. Cells are mean ± std over seeds
+(sample std); real transitions and train time are per run.
+"""
+_CURVE_TEXT = """\
+From the learning curves: the interpolation-test post-adaptation return against real
+transitions, mean over seeds at each curve point; final: the last point.
+"""
+
+
+def _policy_row(
+    label: str, seeds: int, returns: Sequence[list | None], costs: Sequence[list] = ()
 ) -> str:
-    """docs/results.md from the records and run configs (nothing else goes into it)."""
+    """A row of a policy table: each return column's and cost column's values over seeds.
+
+    A return column without values (None) is "-", and so are the cost columns (real transitions,
+    train time) of a row without them.
+    """
+    cells = [_number(*_mean_std(v)) if v is not None else "-" for v in returns]
+    cells += [_number(*_mean_std(v), digits=0) for v in costs] or ["-", "-"]
+    return f"| {label} | {seeds} | " + " | ".join(cells) + " |"
+
+
+def _comparison_lines(curve: dict[str, tuple[int, list]]) -> list[str]:
+    """The curve-derived comparisons of one family (none without R8's curve)."""
+    points = {variant: pts for variant, (_, pts) in curve.items() if pts}
+    if "R8" not in points:
+        return []
+    n = {variant: runs for variant, (runs, _) in curve.items()}
+    r8_final = points["R8"][-1][1]
+    lines = [*_CURVE_TEXT.splitlines(), "", "| quantity | value |", "|---|---|"]
+    for variant in ("R8", MAIN_VARIANT):
+        if variant in points:
+            frames, final, _ = points[variant][-1]
+            lines.append(
+                f"| {variant} final (n = {n[variant]}) | {_number(final)} at "
+                f"{_number(frames, digits=0)} real transitions |"
+            )
+    if MAIN_VARIANT in points:
+        difference = points[MAIN_VARIANT][-1][1] - r8_final
+        lines.append(f"| {MAIN_VARIANT} final − R8 final | {difference:+.1f} |")
+    for variant in ("R8IR8", "R8"):
+        if variant in points:
+            reached = _first_reaching(points[variant], r8_final)
+            value = "not reached" if reached is None else _number(reached, digits=0)
+            lines.append(
+                f"| real transitions for {variant} (n = {n[variant]}) to reach R8's final "
+                f"return | {value} |"
+            )
+    return [*lines, ""]
+
+
+def _policy_lines(
+    records: list[dict],
+    commands: dict[str, str],
+    configs: dict[str, dict],
+    curves: dict[str, list[dict]],
+) -> list[str]:
+    values: dict[tuple, list] = defaultdict(list)
+    for r in records:
+        if r["table"] == "policy":
+            values[(r["family"], r["variant"], r["metric"])].append(r["value"])
+    lines = [
+        "## Meta-policy: adaptation to held-out tasks",
+        "",
+        f"Command: `{commands.get('policy', '')}`",
+        "",
+        *_POLICY_TEXT.splitlines(),
+        "",
+    ]
+    mean_curves = policy_curves(records, curves)
+    header = " | ".join(c[0] for c in _POLICY_COLUMNS)
+    for family, variants in sorted(_policy_runs(records).items()):
+        lines += [f"### {family}", ""]
+        names = [_policy_run_name(family, variant, 0) for variant in variants]
+        seed0 = [(configs[n], curves[n][-1]) for n in names if n in configs and curves.get(n)]
+        if seed0:
+            config, final = seed0[0]
+            lines += [
+                f"Settings (seed 0): {final['iteration']} meta-training iterations after "
+                f"pretraining, {final['policy_updates']} SAC updates, a learning-curve point "
+                f"every {config['eval_every']} iterations; device {config['device']}.",
+                "",
+            ]
+        lines += [
+            f"| policy | seeds | {header} | real transitions | train time [s] |",
+            "|---" * (len(_POLICY_COLUMNS) + 4) + "|",
+        ]
+
+        def column(variant: str, metric: str, family: str = family) -> list:
+            return values[(family, variant, metric)]
+
+        for variant, seeds in variants.items():
+            returns = [column(variant, f"{split}/{key}") for _, split, key in _POLICY_COLUMNS]
+            costs = [column(variant, "real_frames"), column(variant, "train_seconds")]
+            label = ORACLE_LABEL if variant == "oracle" else variant
+            lines.append(_policy_row(label, len(seeds), returns, costs))
+        baselines = [(f"prior z = 0 ({v} runs)", v, "prior") for v in (MAIN_VARIANT, "R8")]
+        source = MAIN_VARIANT if MAIN_VARIANT in variants else next(iter(variants))
+        baselines.append((f"uniformly random actions ({source} runs)", source, "random"))
+        for label, variant, kind in baselines:
+            if variant in variants:
+                returns = [
+                    column(variant, f"interpolation/{kind}_return"),
+                    None,  # the baselines record no first-episode return
+                    column(variant, f"extrapolation/{kind}_return"),
+                ]
+                lines.append(_policy_row(label, len(variants[variant]), returns))
+        lines += ["", *_comparison_lines(mean_curves[family])]
+        figure = FIGURES / f"{family}{POLICY_FIGURE}"
+        if figure.exists():
+            lines += [f"![{figure.stem}](figures/{figure.name})", ""]
+    return lines
+
+
+def write_policy_figures(records: list[dict], curves: dict[str, list[dict]]) -> list[Path]:
+    """Writes ``docs/figures/{family}__policy_learning_curves.png`` per family with records.
+
+    Mean ± std over seeds of each variant's curve; the oracle's final mean as a dashed line.
+    """
+    paths = []
+    for family, by_variant in sorted(policy_curves(records, curves).items()):
+        lines = {v: points for v, (_, points) in by_variant.items() if points and v != "oracle"}
+        oracle = by_variant.get("oracle", (0, []))[1]
+        hlines = {f"{ORACLE_LABEL}, final": oracle[-1][1]} if oracle else {}
+        if not lines and not hlines:
+            continue
+        fig = plot_learning_curves(
+            lines,
+            hlines=hlines,
+            ylabel="post-adaptation return, interpolation-test tasks",
+            title=f"{family}: mean ± std over seeds",
+        )
+        paths.append(save_figure(fig, FIGURES / f"{family}{POLICY_FIGURE}"))
+    return paths
+
+
+def render_markdown(
+    records: list[dict],
+    commands: dict[str, str],
+    configs: dict[str, dict] | None = None,
+    curves: dict[str, list[dict]] | None = None,
+) -> str:
+    """docs/results.md from the records, run configs and learning curves.
+
+    Nothing else goes into it but the names of the figures in docs/figures.
+    """
     by_key: dict[tuple, list] = defaultdict(list)
     seeds: dict[tuple, set] = defaultdict(set)
     for r in records:
@@ -248,7 +574,10 @@ def render_markdown(
             cells = [_cell(m, v) for m, v in zip(METRICS, PAPER_ABLATION[variant], strict=True)]
             lines.append(f"| {variant} (paper, mean) | | " + " | ".join(cells) + " |")
         lines.append("")
+    if any(r["table"] == "policy" for r in records):
+        lines += _policy_lines(records, commands, configs or {}, curves or {})
     figures = sorted(FIGURES.glob("*.png")) if FIGURES.exists() else []
+    figures = [f for f in figures if not f.name.endswith(POLICY_FIGURE)]  # in their section
     if figures:
         lines += ["## Figures (seed 0)", ""]
         lines += [f"![{f.stem}](figures/{f.name})" for f in figures]
@@ -257,9 +586,16 @@ def render_markdown(
 
 
 def _load() -> dict[str, Any]:
-    if RESULTS_JSON.exists():
-        return json.loads(RESULTS_JSON.read_text())
-    return {"commands": {}, "records": []}
+    results = json.loads(RESULTS_JSON.read_text()) if RESULTS_JSON.exists() else {}
+    for key, empty in (("commands", {}), ("records", []), ("configs", {}), ("curves", {})):
+        results.setdefault(key, empty)
+    return results
+
+
+def _replace_key(record: dict) -> tuple:
+    """What a command's records replace: table1 a table's family, policy a family's variant."""
+    variant = record["variant"] if record["table"] == "policy" else None
+    return record["table"], record["family"], variant
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -273,23 +609,53 @@ def main(argv: list[str] | None = None) -> None:
     table1.add_argument("--steps", type=int, default=None, help="override num_steps")
     table1.add_argument("--jobs", type=int, default=2, help="runs in parallel (one per core)")
     table1.add_argument("--runs", default="runs/report", help="folder of the run directories")
+    policy = sub.add_parser("policy", help="MetaDreamer's meta-policy per data variant")
+    policy.add_argument("--families", nargs="+", default=["navigation2d", "cartpole"])
+    policy.add_argument("--seeds", type=int, default=3)
+    policy.add_argument(
+        "--variants",
+        nargs="+",
+        choices=list(METADREAMER_VARIANTS),
+        default=None,
+        help="variants of every family (default: POLICY_VARIANTS of each)",
+    )
+    policy.add_argument("--jobs", type=int, default=2, help="runs in parallel (one per core)")
+    policy.add_argument(
+        "--runs", default="runs/report", help="folder of the run directories (under policy/)"
+    )
     args = parser.parse_args(argv)
 
     command = "python -m metadreamer_rl.evaluation.report " + " ".join(
         argv if argv is not None else sys.argv[1:]
     )
-    results = _load()
-    new, configs = run_table1(args)
-    results.setdefault("configs", {}).update(configs)
-    tables = {r["table"] for r in new}
-    families = {r["family"] for r in new}
-    kept = [r for r in results["records"] if not (r["table"] in tables and r["family"] in families)]
-    results["records"] = kept + new
-    results["commands"]["table1"] = command
+    if args.command == "table1":
+        new, configs = run_table1(args)
+        curves: dict[str, list[dict]] = {}
+        tables, families = {r["table"] for r in new}, {r["family"] for r in new}
+        ran = {(table, family, None) for table in tables for family in families}
+    else:
+        new, configs, curves = run_policy(args)
+        ran = {_replace_key(r) for r in new}
+    results = _load()  # after the runs, which take hours: keeps what others wrote meanwhile
+    results["configs"].update(configs)
+    results["records"] = [r for r in results["records"] if _replace_key(r) not in ran] + new
+    results["commands"][args.command] = command
+    # the curves of the policy runs that have records, no others
+    curves = {**results["curves"], **curves}
+    results["curves"] = {
+        name: curves[name]
+        for r in results["records"]
+        if r["table"] == "policy"
+        and (name := _policy_run_name(r["family"], r["variant"], r["seed"])) in curves
+    }
     DOCS.mkdir(exist_ok=True)
     RESULTS_JSON.write_text(json.dumps(results, indent=1))
+    if args.command == "policy":
+        write_policy_figures(results["records"], results["curves"])
     RESULTS_MD.write_text(
-        render_markdown(results["records"], results["commands"], results["configs"])
+        render_markdown(
+            results["records"], results["commands"], results["configs"], results["curves"]
+        )
     )
     print(f"wrote {RESULTS_MD} and {RESULTS_JSON}")
 
