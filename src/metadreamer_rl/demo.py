@@ -1,69 +1,96 @@
-"""The README's main job, for now: what the foundation can do, end to end, in seconds.
+"""The README's main job: MetaDreamer on Navigation-2D, end to end, in a few minutes on a CPU.
 
-Samples meta-train and meta-test tasks of each family, steps them batched under a random
-policy, prints the factors and returns, and saves a figure of the Navigation-2D layout.
-Run: ``python -m metadreamer_rl.demo [--out DIR] [--seed N]``.
+Meta-trains MetaDreamer (variant R8I8: 8 real goals plus 8 imaginary ones per iteration, the
+library's defaults) with a progress bar, meta-tests it on held-out goals (interpolation and
+extrapolation tasks, PEARL's protocol with the GRU posterior updated online), prints its return
+next to the prior-z and random policies, and writes figures: the learning curve and the adapted
+policy's paths to held-out goals. Rerunning resumes (or reuses) the run.
+Run: ``python -m metadreamer_rl.demo [--out DIR] [--seed N] [--variant NAME]``.
 """
 
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 import torch
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from metadreamer_rl import keys
+from metadreamer_rl.collectors import LatentContext
+from metadreamer_rl.experiments.metadreamer import (
+    VARIANTS,
+    MetaDreamerRunConfig,
+    held_out_splits,
+    load_trainer,
+    run_metadreamer,
+)
 from metadreamer_rl.families import make_meta_env
-from metadreamer_rl.families.cartpole import CARTPOLE
 from metadreamer_rl.families.navigation2d import NAVIGATION2D
 from metadreamer_rl.plotting import plot_navigation_layout, save_figure
-from metadreamer_rl.tasks import TaskSet, make_splits
 
-TRAIN_GRIDS = {NAVIGATION2D.name: [4, 2], CARTPOLE.name: [4, 2]}
+ROWS = (
+    ("MetaDreamer, after adaptation", "post_adaptation_return"),
+    ("MetaDreamer, first episode", "first_episode_return"),
+    ("same policy, prior z = 0", "prior_return"),
+    ("uniformly random policy", "random_return"),
+)
 
 
-def random_returns(tasks: TaskSet, *, seed: int) -> tuple[torch.Tensor, torch.Tensor, float]:
-    """Undiscounted random-policy return per task (one episode each), positions, steps/s."""
-    env = make_meta_env(tasks, seed=seed)
-    torch.manual_seed(seed)
-    start = time.perf_counter()
-    rollout = env.rollout(env.horizon, break_when_any_done=False)  # random actions
-    elapsed = time.perf_counter() - start
-    # Count each task's reward up to (and including) its first episode end.
-    done = rollout[keys.NEXT, keys.DONE].squeeze(-1)  # [B, T]
-    first_episode = (done.cumsum(-1) - done.long()) == 0
-    reward = rollout[keys.NEXT, keys.REWARD].squeeze(-1)
-    returns = (reward * first_episode).sum(-1)
-    positions = rollout[keys.NEXT, keys.OBSERVATION]
-    return returns, positions, rollout.numel() / elapsed
+def print_table(metrics: dict) -> None:
+    """Mean episode return per held-out split, one row per policy."""
+    print(f"\n{'return on held-out tasks':32s}{'interpolation':>16s}{'extrapolation':>16s}")
+    for label, name in ROWS:
+        cells = "".join(
+            f"{metrics[split][name]:16.1f}" for split in ("interpolation", "extrapolation")
+        )
+        print(f"{label:32s}{cells}")
+
+
+def adapted_paths(config: MetaDreamerRunConfig, run_dir: Path) -> torch.Tensor:
+    """Positions ``[N, T, 2]`` of the adapted policy on the interpolation tasks.
+
+    The posterior held after meta-test's first episode conditions a second, recorded one.
+    """
+    trainer = load_trainer(config, run_dir)
+    tasks = held_out_splits(NAVIGATION2D, config.seed).interpolation
+    latents = trainer.evaluate(tasks, seed=config.seed).latents
+    env = TransformedEnv(make_meta_env(tasks, seed=config.seed), LatentContext(latents))
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        rollout = env.rollout(env.base_env.horizon, trainer.actor)
+    start = rollout[keys.OBSERVATION][:, :1]
+    return torch.cat([start, rollout[keys.NEXT, keys.OBSERVATION]], dim=1)
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Runs the demo and prints where its figure went."""
+    """Runs (or resumes) the demo run, prints the meta-test table and writes the figures."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("outputs/demo"), help="figure folder")
-    parser.add_argument("--seed", type=int, default=0, help="seed of tasks and policy")
+    parser.add_argument("--out", type=Path, default=Path("outputs/demo"), help="output folder")
+    parser.add_argument("--seed", type=int, default=0, help="seed of tasks and training")
+    parser.add_argument("--variant", default="R8I8", choices=list(VARIANTS), help="data variant")
     args = parser.parse_args(argv)
+    torch.set_num_threads(1)  # small nets: one thread is as fast and leaves a core free
 
-    for family in (NAVIGATION2D, CARTPOLE):
-        splits = make_splits(family, train_grid=TRAIN_GRIDS[family.name], seed=args.seed)
-        print(f"\n=== {family.name}: factors {', '.join(family.factor_names)} ===")
-        for split_name in ("train", "interpolation", "extrapolation"):
-            tasks = getattr(splits, split_name)[:8]
-            returns, positions, speed = random_returns(tasks, seed=args.seed)
-            print(f"\n-- {split_name} tasks (random policy, {speed:,.0f} transitions/s) --")
-            table = tasks.table().splitlines()
-            print(f"{table[0]}  random return")
-            for line, ret in zip(table[1:], returns.tolist(), strict=True):
-                print(f"{line}  {ret:13.2f}")
-            if family is NAVIGATION2D and split_name == "train":
-                nav_splits, nav_paths = splits, positions
-    fig = plot_navigation_layout(
-        nav_splits, nav_paths, title="Navigation-2D: task splits and random-policy trajectories"
+    config = MetaDreamerRunConfig.for_family("navigation2d", variant=args.variant, seed=args.seed)
+    run_dir = args.out / config.run_name()
+    print(f"MetaDreamer {args.variant} on Navigation-2D (seed {args.seed}); outputs in {run_dir}")
+    metrics = run_metadreamer(config, run_dir)
+    print(
+        f"\n{metrics['real_frames']:,} real transitions, {metrics['policy_updates']:,} SAC "
+        f"updates, {metrics['train_seconds'] / 60:.1f} min of training"
     )
-    path = save_figure(fig, args.out / "navigation2d_layout.png")
-    print(f"\nfigure: {path}")
+    print_table(metrics)
+
+    splits = held_out_splits(NAVIGATION2D, args.seed)
+    fig = plot_navigation_layout(
+        splits,
+        adapted_paths(config, run_dir),
+        title=f"MetaDreamer {args.variant}: adapted paths to interpolation-test goals",
+        trajectory_label="adapted policy (second episode)",
+    )
+    paths_figure = save_figure(fig, args.out / "navigation2d_adapted_paths.png")
+    print(f"\nfigures: {run_dir / 'learning_curve.png'}, {paths_figure}")
 
 
 if __name__ == "__main__":
