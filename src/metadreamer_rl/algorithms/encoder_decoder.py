@@ -7,13 +7,14 @@ draws balanced context batches from a `TaskReplay` and is resumable through `sta
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tqdm.auto import tqdm
 
+from metadreamer_rl.config import from_checked_dict
 from metadreamer_rl.data import TaskReplay
 from metadreamer_rl.families.base import MetaEnv
 from metadreamer_rl.modules import make_context_encoder, make_decoder
@@ -97,13 +98,7 @@ class EncoderDecoderConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> EncoderDecoderConfig:
         """Builds a config, rejecting unknown fields by name."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(
-                f"unknown encoder-decoder config fields {unknown}; known: {sorted(known)}"
-            )
-        return cls(**data)
+        return from_checked_dict(cls, data, "encoder-decoder config")
 
 
 class EncoderDecoderTrainer:

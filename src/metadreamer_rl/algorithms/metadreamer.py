@@ -23,7 +23,7 @@ the upper bound the paper's policies are compared with. Everything is resumable 
 from __future__ import annotations
 
 import warnings
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import torch
@@ -33,6 +33,7 @@ from torchrl.data import LazyTensorStorage, OneHot, TensorDictReplayBuffer
 from metadreamer_rl import keys
 from metadreamer_rl.algorithms.encoder_decoder import EncoderDecoderConfig, EncoderDecoderTrainer
 from metadreamer_rl.collectors.mixed_source import MixedSourceCollector, Source
+from metadreamer_rl.config import from_checked_dict
 from metadreamer_rl.data import TaskReplay, collect_transitions
 from metadreamer_rl.evaluation.adaptation import (
     AdaptationResult,
@@ -180,11 +181,7 @@ class MetaDreamerConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> MetaDreamerConfig:
         """Builds a config, rejecting unknown fields by name."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown MetaDreamer config fields {unknown}; known: {sorted(known)}")
-        return cls(**data)
+        return from_checked_dict(cls, data, "MetaDreamer config")
 
 
 def normalised_factors(tasks: TaskSet) -> torch.Tensor:

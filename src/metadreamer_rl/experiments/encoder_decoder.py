@@ -9,7 +9,7 @@ from __future__ import annotations
 import inspect
 import json
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +18,7 @@ from tensordict import TensorDict
 
 from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTrainer
 from metadreamer_rl.checkpoint import load_checkpoint, save_checkpoint
+from metadreamer_rl.config import from_checked_dict
 from metadreamer_rl.data import TaskReplay, collect_transitions
 from metadreamer_rl.evaluation.metrics import evaluate_encoder_decoder, posterior_mean
 from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
@@ -147,11 +148,7 @@ class EncoderDecoderRunConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> EncoderDecoderRunConfig:
         """Builds a config, rejecting unknown fields by name."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown run config fields {unknown}; known: {sorted(known)}")
-        return cls(**data)
+        return from_checked_dict(cls, data, "run config")
 
     def model_config(self) -> EncoderDecoderConfig:
         """The model config with the variant's overrides applied."""

@@ -29,7 +29,7 @@ from __future__ import annotations
 import csv
 import json
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +43,7 @@ from metadreamer_rl.algorithms import (
     MetaDreamerTrainer,
 )
 from metadreamer_rl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from metadreamer_rl.config import from_checked_dict
 from metadreamer_rl.evaluation.adaptation import AdaptationResult, evaluate_fixed_latents
 from metadreamer_rl.experiments import encoder_decoder
 from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
@@ -200,11 +201,7 @@ class MetaDreamerRunConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> MetaDreamerRunConfig:
         """Builds a config, rejecting unknown fields by name."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown run config fields {unknown}; known: {sorted(known)}")
-        return cls(**data)
+        return from_checked_dict(cls, data, "run config")
 
     def to_dict(self) -> dict[str, Any]:
         """The config as JSON holds it (tuples as lists), as config.json and checkpoints do."""
