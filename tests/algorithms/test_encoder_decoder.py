@@ -239,6 +239,8 @@ class TestEncoderDecoderConfig:
             ("alpha_intra", -0.1),
             ("alpha_inter", -0.1),
             ("sigma", -0.5),
+            ("min_context_length", 0),
+            ("min_context_length", 33),  # longer than the default context_length, 32
         ],
     )
     def test_invalid_values_raise(self, field, value):
