@@ -26,7 +26,7 @@ loop:                       # fields of MetaDreamerConfig (sources and oracle co
   policy_updates_per_iteration: null
   batch_size: null
   posterior_windows: null
-  real_latent: null         # mean | sample
+  real_latent: null         # online | task | mean | sample
   imagined_rollouts_per_task: null
   num_imaginary_tasks: null
   imaginary_kinds: null     # e.g. [hybrid, interpolated, recombined]
