@@ -24,6 +24,7 @@ oracle latent (e.g. the normalised true factors).
 
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -99,7 +100,7 @@ class _FixedLatent:
         """Nothing to learn from a transition."""
 
 
-class _Posterior:
+class _Posterior(abc.ABC):
     """The task posterior of each row, updated from its first ``context_steps`` transitions.
 
     Subclasses give the encoder-specific update (`_update`): the posterior ``loc, scale``
@@ -150,6 +151,7 @@ class _Posterior:
         self.latent = torch.where(rows.unsqueeze(-1), z.to(self.latent.dtype), self.latent)
         self.count += rows
 
+    @abc.abstractmethod
     def _update(
         self,
         rows: torch.Tensor,
@@ -158,7 +160,7 @@ class _Posterior:
         reward: torch.Tensor,
         next_observation: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        raise NotImplementedError
+        """Posterior ``loc, scale`` ``[N, Z]`` after adding the transition to ``rows``."""
 
 
 class _RecurrentPosterior(_Posterior):
