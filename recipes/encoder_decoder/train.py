@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 
 import hydra
+import torch
 from omegaconf import DictConfig, OmegaConf
 
 from metadreamer_rl.experiments import EncoderDecoderRunConfig, run_encoder_decoder
@@ -31,6 +32,7 @@ def run_config(cfg: DictConfig) -> EncoderDecoderRunConfig:
 @hydra.main(config_path=".", config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     """Runs (or resumes) the configured encoder-decoder run and prints its metrics."""
+    torch.set_num_threads(cfg.torch_threads)
     metrics = run_encoder_decoder(run_config(cfg), cfg.run_dir, progress=cfg.progress)
     print(json.dumps(metrics, indent=2))
     print(f"outputs in {cfg.run_dir}")

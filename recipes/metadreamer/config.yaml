@@ -11,6 +11,8 @@ seed: 0
 device: cpu
 logger: csv                 # csv | wandb (offline) | none
 progress: true
+# Small networks: one thread is as fast, and two runs side by side on 2 cores do not thrash.
+torch_threads: 1
 run_dir: runs/metadreamer/${family}__${variant}__${seed}
 
 run:                        # fields of MetaDreamerRunConfig

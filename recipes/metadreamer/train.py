@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 
 import hydra
+import torch
 from omegaconf import DictConfig, OmegaConf
 
 from metadreamer_rl.experiments import MetaDreamerRunConfig, run_metadreamer
@@ -32,6 +33,7 @@ def run_config(cfg: DictConfig) -> MetaDreamerRunConfig:
 @hydra.main(config_path=".", config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     """Runs (or resumes) the configured MetaDreamer run and prints its metrics."""
+    torch.set_num_threads(cfg.torch_threads)
     metrics = run_metadreamer(run_config(cfg), cfg.run_dir, progress=cfg.progress)
     summary = {k: v for k, v in metrics.items() if k not in ("interpolation", "extrapolation")}
     for split in ("interpolation", "extrapolation"):
