@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -10,8 +9,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
+from recipe_helpers import compose_recipe, load_recipe
 
 from metadreamer_rl.evaluation.report import METRICS
 from metadreamer_rl.experiments import EncoderDecoderRunConfig
@@ -83,18 +82,6 @@ def runs(tmp_path_factory) -> dict:
     return {"root": root, **results}
 
 
-def _load_recipe_module():
-    spec = importlib.util.spec_from_file_location("encoder_decoder_recipe", RECIPE / "train.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def _compose(*overrides: str):
-    with initialize_config_dir(config_dir=str(RECIPE), version_base="1.3"):
-        return compose(config_name="config", overrides=list(overrides))
-
-
 class TestEndToEnd:
     @pytest.mark.parametrize("family", ["navigation2d", "cartpole"])
     def test_a_run_writes_its_outputs(self, runs, family):
@@ -135,12 +122,14 @@ class TestEndToEnd:
 
 class TestRunConfig:
     def test_nulls_mean_the_library_defaults(self):
-        config = _load_recipe_module().run_config(_compose())
+        config = load_recipe(RECIPE).run_config(compose_recipe(RECIPE))
         assert config == EncoderDecoderRunConfig.for_family("navigation2d")
 
     def test_overrides_reach_the_run_config(self):
-        cfg = _compose("family=cartpole", "variant=no_physics", "seed=3", "run.num_steps=7")
-        config = _load_recipe_module().run_config(cfg)
+        cfg = compose_recipe(
+            RECIPE, "family=cartpole", "variant=no_physics", "seed=3", "run.num_steps=7"
+        )
+        config = load_recipe(RECIPE).run_config(cfg)
         assert config == EncoderDecoderRunConfig.for_family(
             "cartpole", variant="no_physics", seed=3, num_steps=7
         )
@@ -148,7 +137,7 @@ class TestRunConfig:
 
     def test_an_override_of_a_missing_key_is_refused_by_hydra(self):
         with pytest.raises(ConfigCompositionException, match="bogus"):
-            _compose("model.bogus=1")
+            compose_recipe(RECIPE, "model.bogus=1")
 
     @pytest.mark.parametrize(
         ("override", "message"),
@@ -161,6 +150,6 @@ class TestRunConfig:
         ],
     )
     def test_invalid_values_are_refused_by_the_library(self, override, message):
-        cfg = _compose(override)
+        cfg = compose_recipe(RECIPE, override)
         with pytest.raises(ValueError, match=message):
-            _load_recipe_module().run_config(cfg)
+            load_recipe(RECIPE).run_config(cfg)

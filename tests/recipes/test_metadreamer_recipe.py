@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -11,8 +10,8 @@ from dataclasses import fields
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
+from recipe_helpers import compose_recipe, load_recipe
 
 from metadreamer_rl.algorithms import EncoderDecoderConfig, MetaDreamerConfig
 from metadreamer_rl.experiments import MetaDreamerRunConfig
@@ -40,18 +39,6 @@ TINY = [
 ]
 
 
-def _load_recipe_module():
-    spec = importlib.util.spec_from_file_location("metadreamer_recipe", RECIPE / "train.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def _compose(*overrides: str):
-    with initialize_config_dir(config_dir=str(RECIPE), version_base="1.3"):
-        return compose(config_name="config", overrides=list(overrides))
-
-
 def _run_recipe(run_dir: Path, *overrides: str) -> subprocess.CompletedProcess:
     command = [sys.executable, str(RECIPE / "train.py"), *TINY, *overrides, f"run_dir={run_dir}"]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
@@ -64,12 +51,13 @@ def _run_recipe(run_dir: Path, *overrides: str) -> subprocess.CompletedProcess:
 
 class TestRunConfig:
     def test_nulls_mean_the_library_defaults(self):
-        config = _load_recipe_module().run_config(_compose())
+        config = load_recipe(RECIPE).run_config(compose_recipe(RECIPE))
         assert config == MetaDreamerRunConfig.for_family("navigation2d")
-        assert _compose().run_dir == "runs/metadreamer/navigation2d__R8__0"
+        assert compose_recipe(RECIPE).run_dir == "runs/metadreamer/navigation2d__R8__0"
 
     def test_overrides_reach_the_run_loop_and_model_configs(self):
-        cfg = _compose(
+        cfg = compose_recipe(
+            RECIPE,
             "family=cartpole",
             "variant=R16I8",
             "seed=3",
@@ -79,7 +67,7 @@ class TestRunConfig:
             "loop.imaginary_kinds=[hybrid]",
             "model.beta=2",
         )
-        config = _load_recipe_module().run_config(cfg)
+        config = load_recipe(RECIPE).run_config(cfg)
         assert config == MetaDreamerRunConfig.for_family(
             "cartpole",
             variant="R16I8",
@@ -95,11 +83,11 @@ class TestRunConfig:
         assert cfg.run_dir == "runs/metadreamer/cartpole__R16I8__3"
 
     def test_the_oracle_variant_sets_the_oracle_flag(self):
-        config = _load_recipe_module().run_config(_compose("variant=oracle"))
+        config = load_recipe(RECIPE).run_config(compose_recipe(RECIPE, "variant=oracle"))
         assert config.loop_config().oracle is True
 
     def test_the_recipe_lists_every_loop_and_model_field(self):
-        cfg = _compose()
+        cfg = compose_recipe(RECIPE)
         variant_owned = {"sources", "oracle"}
         loop_fields = {f.name for f in fields(MetaDreamerConfig)} - variant_owned
         missing, stale = sorted(loop_fields - set(cfg.loop)), sorted(set(cfg.loop) - loop_fields)
@@ -110,7 +98,7 @@ class TestRunConfig:
 
     def test_an_override_of_a_missing_key_is_refused_by_hydra(self):
         with pytest.raises(ConfigCompositionException, match="bogus"):
-            _compose("loop.bogus=1")
+            compose_recipe(RECIPE, "loop.bogus=1")
 
     @pytest.mark.parametrize(
         ("override", "message"),
@@ -127,7 +115,7 @@ class TestRunConfig:
     )
     def test_invalid_values_are_refused_by_the_library(self, override, message):
         with pytest.raises(ValueError, match=message):
-            _load_recipe_module().run_config(_compose(override))
+            load_recipe(RECIPE).run_config(compose_recipe(RECIPE, override))
 
 
 def test_a_run_writes_its_outputs_and_rerunning_it_trains_no_further(tmp_path):

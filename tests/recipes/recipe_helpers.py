@@ -1,0 +1,24 @@
+"""What both recipe test files need: a recipe's module and its composed hydra config."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+from types import ModuleType
+
+from hydra import compose, initialize_config_dir
+from omegaconf import DictConfig
+
+
+def load_recipe(recipe: Path) -> ModuleType:
+    """The recipe's ``train.py`` as a module (its ``run_config`` and ``main``)."""
+    spec = importlib.util.spec_from_file_location(f"{recipe.name}_recipe", recipe / "train.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def compose_recipe(recipe: Path, *overrides: str) -> DictConfig:
+    """The recipe's ``config.yaml`` with hydra command-line ``overrides`` applied."""
+    with initialize_config_dir(config_dir=str(recipe), version_base="1.3"):
+        return compose(config_name="config", overrides=list(overrides))
