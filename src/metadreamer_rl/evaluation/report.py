@@ -116,12 +116,17 @@ def _finished(config_dict: dict[str, Any], run_dir: str) -> dict[str, Any] | Non
     return None
 
 
-def _run_one(job: tuple[dict[str, Any], str]) -> dict[str, Any]:
+def _run_job(config_class, run, job: tuple[dict[str, Any], str]) -> dict[str, Any]:
+    """One run of a worker: ``run(config_class.from_dict(config), run_dir)``, on one thread."""
     torch.set_num_threads(1)  # one run per core
     config_dict, run_dir = job
-    config = EncoderDecoderRunConfig.from_dict(config_dict)
+    config = config_class.from_dict(config_dict)
     print(f"running {config.run_name()} in {run_dir}", flush=True)
-    return run_encoder_decoder(config, run_dir, progress=False)
+    return run(config, run_dir, progress=False)
+
+
+def _run_one(job: tuple[dict[str, Any], str]) -> dict[str, Any]:
+    return _run_job(EncoderDecoderRunConfig, run_encoder_decoder, job)
 
 
 def _records(table: str, config: EncoderDecoderRunConfig, metrics: dict[str, Any]) -> list[dict]:
@@ -180,11 +185,8 @@ def _map_jobs(function: Any, jobs: list, workers: int) -> list:
 
 
 def _run_policy_one(job: tuple[dict[str, Any], str]) -> dict[str, Any]:
-    torch.set_num_threads(1)  # one run per core
-    config_dict, run_dir = job
-    config = MetaDreamerRunConfig.from_dict(config_dict)
-    print(f"running {config.run_name()} in {run_dir}", flush=True)
-    return run_metadreamer(config, run_dir, progress=False)
+    # run_metadreamer is looked up at call time, so that tests can replace it.
+    return _run_job(MetaDreamerRunConfig, run_metadreamer, job)
 
 
 def _policy_run_name(family: str, variant: str, seed: int) -> str:
