@@ -316,3 +316,33 @@ def test_load_state_dict_refuses_other_sizes():
     replay = TaskReplay(capacity_per_task=300, context_length=8)
     with pytest.raises(ValueError, match="capacity_per_task"):
         TaskReplay(capacity_per_task=400, context_length=8).load_state_dict(replay.state_dict())
+
+
+class TestSamplePerTask:
+    def test_each_row_holds_its_own_tasks_transitions(self):
+        replay = TaskReplay(capacity_per_task=50, context_length=1)
+        replay.extend(torch.cat([_stream(1, 0, 10), _stream(2, 100, 20)]))
+        generator = torch.Generator().manual_seed(0)
+        batch = replay.sample_per_task(7, [2, 1, 2], generator=generator)
+        assert batch.shape == (3, 7)
+        assert batch.get(keys.TASK_ID).tolist() == [[2] * 7, [1] * 7, [2] * 7]
+        assert batch.get(RUNNING)[1].max() < 10
+        assert batch.get(RUNNING)[0].min() >= 100
+        again = replay.sample_per_task(7, [2, 1, 2], generator=torch.Generator().manual_seed(0))
+        assert torch.equal(batch.get(RUNNING), again.get(RUNNING))
+
+    def test_empty_task_is_named(self):
+        replay = TaskReplay(capacity_per_task=50, context_length=1)
+        replay.extend(_stream(1, 0, 10))
+        with pytest.raises(ValueError, match=r"\[3\]"):
+            replay.sample_per_task(4, [1, 3])
+
+    def test_clear_forgets_one_task(self):
+        replay = TaskReplay(capacity_per_task=50, context_length=1)
+        replay.extend(torch.cat([_stream(1, 0, 10), _stream(2, 100, 20)]))
+        replay.clear(1)
+        replay.clear(7)  # unknown: nothing to forget
+        assert replay.task_ids == [2]
+        assert len(replay) == 20
+        replay.extend(_stream(1, 50, 3))
+        assert replay.transitions(1).get(RUNNING).tolist() == [50, 51, 52]

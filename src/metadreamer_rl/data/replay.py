@@ -132,6 +132,34 @@ class TaskReplay:
         ]
         return torch.cat(parts).to(self.device)
 
+    def sample_per_task(
+        self,
+        batch_size: int,
+        task_ids: Sequence[int],
+        *,
+        generator: torch.Generator | None = None,
+    ) -> TensorDictBase:
+        """``batch_size`` transitions drawn uniformly from each task's own: ``[N, batch_size]``.
+
+        Unlike `sample_context`'s windows, the draws are independent, which is what a
+        permutation-invariant encoder's context (PEARL) and a per-task RL batch need.
+        """
+        task_ids = list(task_ids)
+        empty = [t for t in task_ids if self.num_transitions(t) == 0]
+        if empty:
+            raise ValueError(f"tasks {empty} hold no transitions; collect before sampling")
+        parts = [
+            self._buffers[t].storage[
+                torch.randint(self.num_transitions(t), (batch_size,), generator=generator)
+            ]
+            for t in task_ids
+        ]
+        return torch.stack(parts).to(self.device)
+
+    def clear(self, task_id: int) -> None:
+        """Forgets every transition of ``task_id`` (PEARL refreshes its encoder data this way)."""
+        self._buffers.pop(task_id, None)
+
     def state_dict(self) -> dict[str, Any]:
         """Every task's stored transitions and buffer state (for checkpoints)."""
         return {
