@@ -18,6 +18,7 @@ from metadreamer_rl.modules.actor_critic import (
     make_discrete_sac_agent,
     make_sac_agent,
     make_sac_loss,
+    make_value_network,
 )
 
 torch.set_num_threads(1)
@@ -147,3 +148,33 @@ def test_categorical_index_actions():
     assert data[keys.ACTION].shape == (B, T)
     out = make_sac_loss(actor, qvalue, discrete=True).loss(data)
     assert torch.isfinite(out["loss_qvalue"])
+
+
+@pytest.mark.parametrize(("env_class", "discrete"), FAMILIES)
+def test_critic_latent_grad_lets_only_the_critic_reach_the_encoder(env_class, discrete):
+    _, _, data = _batch(env_class, discrete)
+    actor, qvalue = _agent(env_class, discrete, critic_latent_grad=True)
+    encoder = nn.Linear(2, Z)
+    _encoder_latents(data, encoder)
+    with torch.no_grad():
+        actor_out = actor(data.clone())
+    assert not actor_out.get(POLICY_LATENT).requires_grad  # the actor still reads z detached
+    value = qvalue(data.clone()).get("action_value" if discrete else "state_action_value")
+    value.sum().backward()
+    assert encoder.weight.grad is not None
+    assert encoder.weight.grad.abs().sum() > 0
+
+
+def test_value_network_reads_observation_and_detached_latent():
+    value = make_value_network(Navigation2DEnv, latent_dim=Z, hidden_dim=8, num_layers=3)
+    assert set(value.in_keys) == {keys.OBSERVATION, keys.LATENT_SAMPLE}
+    encoder = nn.Linear(2, Z)
+    _, _, data = _batch(Navigation2DEnv, False)
+    _encoder_latents(data, encoder)
+    out = value(data.clone()).get("state_value")
+    assert out.shape == (B, T, 1)
+    assert sum(isinstance(m, nn.Linear) for m in value.modules()) == 4
+    out.sum().backward()
+    assert encoder.weight.grad is None  # z enters detached
+    with pytest.raises(ValueError, match="latent_dim"):
+        make_value_network(Navigation2DEnv, latent_dim=0)

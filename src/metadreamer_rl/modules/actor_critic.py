@@ -33,6 +33,7 @@ __all__ = [
     "make_discrete_sac_agent",
     "make_sac_agent",
     "make_sac_loss",
+    "make_value_network",
 ]
 
 POLICY_LATENT: NestedKey = keys.POLICY_LATENT  # re-exported; defined with the other keys
@@ -41,6 +42,7 @@ POLICY_LATENT: NestedKey = keys.POLICY_LATENT  # re-exported; defined with the o
 _LOC, _SCALE, _LOGITS = "loc", "scale", "logits"
 _STATE_ACTION_VALUE = "state_action_value"
 _ACTION_VALUE = "action_value"
+_STATE_VALUE = "state_value"
 
 
 class DetachLatent(nn.Module):
@@ -122,6 +124,7 @@ def make_sac_agent(
     activation_class: type[nn.Module] = nn.ReLU,
     latent_key: NestedKey = keys.LATENT_SAMPLE,
     detach_latent: bool = True,
+    critic_latent_grad: bool = False,
     env_kwargs: dict[str, Any] | None = None,
     device: torch.device | str = "cpu",
 ) -> tuple[ProbabilisticActor, TensorDictSequential]:
@@ -141,6 +144,8 @@ def make_sac_agent(
         activation_class: nonlinearity of the hidden layers.
         latent_key: where the latent is read.
         detach_latent: detach the latent on entry (keep True for MetaDreamer).
+        critic_latent_grad: let the critic's loss reach the latent's producer while the actor
+            still reads it detached (PEARL trains its encoder through the critic).
         env_kwargs: constructor options of ``env_class`` that change its specs.
         device: where the networks live.
 
@@ -178,7 +183,7 @@ def make_sac_agent(
         return_log_prob=False,
     )
     qvalue = TensorDictSequential(
-        latent_input_module(latent_key, detach=detach_latent),
+        latent_input_module(latent_key, detach=detach_latent and not critic_latent_grad),
         ValueOperator(
             _mlp(observation_dim + A + latent_dim, 1, hidden_dim, num_layers, activation_class),
             in_keys=[keys.OBSERVATION, keys.ACTION, POLICY_LATENT],
@@ -197,6 +202,7 @@ def make_discrete_sac_agent(
     activation_class: type[nn.Module] = nn.ReLU,
     latent_key: NestedKey = keys.LATENT_SAMPLE,
     detach_latent: bool = True,
+    critic_latent_grad: bool = False,
     env_kwargs: dict[str, Any] | None = None,
     device: torch.device | str = "cpu",
 ) -> tuple[ProbabilisticActor, TensorDictSequential]:
@@ -240,7 +246,7 @@ def make_discrete_sac_agent(
         return_log_prob=False,
     )
     qvalue = TensorDictSequential(
-        latent_input_module(latent_key, detach=detach_latent),
+        latent_input_module(latent_key, detach=detach_latent and not critic_latent_grad),
         ValueOperator(
             _mlp(observation_dim + latent_dim, n, hidden_dim, num_layers, activation_class),
             in_keys=[keys.OBSERVATION, POLICY_LATENT],
@@ -248,6 +254,36 @@ def make_discrete_sac_agent(
         ),
     )
     return actor.to(device), qvalue.to(device)
+
+
+def make_value_network(
+    env_class: type[MetaEnv],
+    *,
+    latent_dim: int,
+    hidden_dim: int = 256,
+    num_layers: int = 2,
+    activation_class: type[nn.Module] = nn.ReLU,
+    latent_key: NestedKey = keys.LATENT_SAMPLE,
+    env_kwargs: dict[str, Any] | None = None,
+    device: torch.device | str = "cpu",
+) -> TensorDictSequential:
+    """The state-value network V(s, z) of SAC's first version (``SACLoss(value_network=...)``).
+
+    Writes ``"state_value"`` from ``(observation, z)``, z detached on entry. Arguments as in
+    `make_sac_agent`.
+    """
+    observation_dim, _ = _specs(env_class, env_kwargs)
+    if latent_dim < 1:
+        raise ValueError(f"latent_dim must be positive, got {latent_dim}")
+    value = TensorDictSequential(
+        latent_input_module(latent_key),
+        ValueOperator(
+            _mlp(observation_dim + latent_dim, 1, hidden_dim, num_layers, activation_class),
+            in_keys=[keys.OBSERVATION, POLICY_LATENT],
+            out_keys=[_STATE_VALUE],
+        ),
+    )
+    return value.to(device)
 
 
 class SACObjective(NamedTuple):

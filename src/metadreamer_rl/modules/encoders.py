@@ -165,16 +165,25 @@ class ProductOfGaussiansEncoder(ContextEncoder):
     """PEARL's encoder: a shared MLP gives one Gaussian per tuple; the posterior is their product.
 
     Permutation invariant, so every tuple counts the same however informative it is.
+    ``num_layers`` hidden layers (PEARL's reference uses three of 200 units).
     """
 
     def __init__(
-        self, observation_dim: int, action_dim: int, latent_dim: int, *, hidden_dim: int = 64
+        self,
+        observation_dim: int,
+        action_dim: int,
+        latent_dim: int,
+        *,
+        hidden_dim: int = 64,
+        num_layers: int = 2,
     ) -> None:
         super().__init__(observation_dim, action_dim, latent_dim)
+        if num_layers < 1:
+            raise ValueError(f"num_layers must be positive, got {num_layers}")
         self.net = MLP(
             self.context_dim,
             2 * latent_dim,
-            num_cells=[hidden_dim, hidden_dim],
+            num_cells=[hidden_dim] * num_layers,
             activation_class=nn.ELU,
         )
 
