@@ -250,7 +250,7 @@ def _curve_rows(means: tuple[float, ...], seed: int) -> list[dict]:
         {
             "iteration": 5 * i,
             "real_frames": 1000 * (i + 1),
-            "policy_updates": 250 * 5 * i,
+            "updates": 250 * 5 * i,
             "interpolation_return": mean + (10.0 * seed - 5.0),
             "interpolation_first_episode": mean - 30.0,
             "prior_return": mean - 60.0,

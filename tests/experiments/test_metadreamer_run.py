@@ -181,7 +181,7 @@ class TestOutputs:
         config, run_dir, metrics = finished
         curve = _checkpoint(run_dir, config)["curve"]
         assert [row["iteration"] for row in curve] == [0, 1, 2]
-        assert [row["policy_updates"] for row in curve] == [0, 3, 6]
+        assert [row["updates"] for row in curve] == [0, 3, 6]
         assert curve[-1]["real_frames"] == metrics["real_frames"]
         assert all(set(row) == set(CURVE_FIELDS) for row in curve)
         rows = _curve_csv(run_dir)

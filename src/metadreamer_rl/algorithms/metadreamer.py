@@ -272,6 +272,11 @@ class MetaDreamerTrainer:
         self.real_frames = 0
         self.policy_updates = 0
 
+    @property
+    def updates(self) -> int:
+        """SAC updates so far (the runner's name for `policy_updates`)."""
+        return self.policy_updates
+
     # ---- construction -------------------------------------------------------------------------
     def _make_collector(self, real_env, latent_dim: int) -> MixedSourceCollector:
         c, N, S = self.config, len(self.tasks), self.env_class.state_dim

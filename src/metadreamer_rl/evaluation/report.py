@@ -442,7 +442,7 @@ def _policy_lines(
             config, final = seed0[0]
             lines += [
                 f"Settings (seed 0): {final['iteration']} meta-training iterations after "
-                f"pretraining, {final['policy_updates']} SAC updates, a learning-curve point "
+                f"pretraining, {final['updates']} SAC updates, a learning-curve point "
                 f"every {config['eval_every']} iterations; device {config['device']}.",
                 "",
             ]

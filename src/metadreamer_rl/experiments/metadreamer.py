@@ -26,32 +26,32 @@ interpolation tasks lie close to an R16 training task: the advantage more real t
 
 from __future__ import annotations
 
-import csv
 import json
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
-
-import torch
-from torchrl.envs.utils import RandomPolicy
-from tqdm.auto import tqdm
 
 from metadreamer_rl.algorithms import (
     EncoderDecoderConfig,
     MetaDreamerConfig,
     MetaDreamerTrainer,
 )
-from metadreamer_rl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from metadreamer_rl.checkpoint import load_checkpoint
 from metadreamer_rl.config import from_checked_dict
-from metadreamer_rl.evaluation.adaptation import AdaptationResult, evaluate_fixed_latents
 from metadreamer_rl.experiments import encoder_decoder
-from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
-from metadreamer_rl.families import get_env_class, make_meta_env
-from metadreamer_rl.plotting import plot_learning_curves, save_figure
+from metadreamer_rl.experiments.logging import LOGGERS
+from metadreamer_rl.experiments.runner import (
+    CURVE_FIELDS,
+    MetaTrainer,
+    RunSpec,
+    random_policy_result,
+    run_meta_training,
+)
+from metadreamer_rl.families import get_env_class
 from metadreamer_rl.tasks import TaskFamily, TaskSet, TaskSplits, make_splits
 
 __all__ = [
+    "CURVE_FIELDS",
     "LOOP_DEFAULTS",
     "MODEL_DEFAULTS",
     "VARIANTS",
@@ -67,14 +67,6 @@ __all__ = [
 CHECKPOINT_KIND = "metadreamer_run"
 HELD_OUT_GRID = (4, 2)
 """The training grid whose `make_splits` gives every variant's held-out tasks."""
-CURVE_FIELDS = (
-    "iteration",
-    "real_frames",
-    "policy_updates",
-    "interpolation_return",
-    "interpolation_first_episode",
-    "prior_return",
-)
 
 
 @dataclass(frozen=True)
@@ -220,95 +212,6 @@ class MetaDreamerRunConfig:
         return f"{self.family}__{self.variant}__{self.seed}"
 
 
-# ---- evaluation ---------------------------------------------------------------------------------
-def _curve_row(trainer: MetaDreamerTrainer, tasks: TaskSet, seed: int) -> dict[str, Any]:
-    """A learning-curve point: returns on the interpolation tasks after this much training."""
-    adapted = trainer.evaluate(tasks, seed=seed)
-    prior = trainer.evaluate_prior(tasks, seed=seed)
-    return {
-        "iteration": trainer.iteration,
-        "real_frames": trainer.real_frames,
-        "policy_updates": trainer.policy_updates,
-        "interpolation_return": adapted.post_adaptation_return,
-        "interpolation_first_episode": adapted.first_episode_return,
-        "prior_return": prior.post_adaptation_return,
-    }
-
-
-def random_policy_result(tasks: TaskSet, *, seed: int, device: torch.device) -> AdaptationResult:
-    """One episode per task of uniformly random actions, with `evaluate_fixed_latents`' masking.
-
-    The actions come from torch's global RNG, seeded with ``seed`` inside a fork so that the
-    training's random stream is untouched and the result depends on the seed alone.
-    """
-    env = make_meta_env(tasks, seed=seed, device=device)
-    devices = [] if device.type == "cpu" else [device]
-    with torch.random.fork_rng(devices=devices, device_type=device.type):
-        torch.manual_seed(seed)
-        # RandomPolicy ignores its input, so the latent is a placeholder of any width.
-        return evaluate_fixed_latents(
-            env, RandomPolicy(env.action_spec), torch.zeros(len(tasks), 1, device=device)
-        )
-
-
-def _test_metrics(trainer: MetaDreamerTrainer, tasks: TaskSet, seed: int) -> dict[str, Any]:
-    """Post-adaptation, first-episode, prior-z and random-policy returns on ``tasks``."""
-    adapted = trainer.evaluate(tasks, seed=seed)
-    prior = trainer.evaluate_prior(tasks, seed=seed)
-    random = random_policy_result(tasks, seed=seed, device=trainer.device)
-    names = tasks.family.factor_names
-    per_task = [
-        {
-            "task_id": task_id,
-            "factors": dict(zip(names, factors, strict=True)),
-            "post_adaptation_return": final,
-            "first_episode_return": first,
-            "prior_return": prior_final,
-            "random_return": random_final,
-        }
-        for task_id, factors, final, first, prior_final, random_final in zip(
-            tasks.task_ids.tolist(),
-            tasks.factors.tolist(),
-            adapted.per_task_final.tolist(),
-            adapted.returns[:, 0].tolist(),
-            prior.per_task_final.tolist(),
-            random.per_task_final.tolist(),
-            strict=True,
-        )
-    ]
-    return {
-        "post_adaptation_return": adapted.post_adaptation_return,
-        "first_episode_return": adapted.first_episode_return,
-        "prior_return": prior.post_adaptation_return,
-        "random_return": random.post_adaptation_return,
-        "per_task": per_task,
-    }
-
-
-# ---- outputs ------------------------------------------------------------------------------------
-def _write_curve(curve: list[dict[str, Any]], run_dir: Path) -> None:
-    with (run_dir / "learning_curve.csv").open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=CURVE_FIELDS)
-        writer.writeheader()
-        writer.writerows(curve)
-
-
-def _plot_curve(curve: list[dict[str, Any]], config: MetaDreamerRunConfig, run_dir: Path) -> None:
-    def line(name: str) -> list[tuple[float, float]]:
-        return [(row["real_frames"], row[name]) for row in curve]
-
-    fig = plot_learning_curves(
-        {
-            "post-adaptation (inferred z)": line("interpolation_return"),
-            "prior z": line("prior_return"),
-        },
-        styles={"prior z": {"ls": "--", "color": "0.5"}},
-        ylabel="return on the interpolation tasks",
-        title=config.run_name(),
-    )
-    save_figure(fig, run_dir / "learning_curve.png")
-
-
 # ---- the run ------------------------------------------------------------------------------------
 def _new_trainer(config: MetaDreamerRunConfig) -> MetaDreamerTrainer:
     family = get_env_class(config.family).family
@@ -338,119 +241,35 @@ def run_metadreamer(
 
     Writes into ``run_dir``: ``config.json``, ``checkpoint.pt``, ``logs/`` (training scalars),
     ``learning_curve.csv`` / ``.png`` (interpolation returns against real transitions) and
-    ``metrics.json`` (returns on the interpolation and extrapolation tasks). Returns the metrics
-    dict. A run whose ``config.json`` matches and whose ``metrics.json`` exists is finished: its
-    metrics are returned without loading anything.
+    ``metrics.json`` (returns on the interpolation and extrapolation tasks); see
+    `run_meta_training`. Returns the metrics dict. A run whose ``config.json`` matches and whose
+    ``metrics.json`` exists is finished: its metrics are returned without loading anything.
 
     Raises:
         CheckpointError: ``checkpoint.pt`` is corrupt or was written by another config.
     """
-    run_dir = Path(run_dir)
-    config_dict = config.to_dict()
-    config_path, metrics_path = run_dir / "config.json", run_dir / "metrics.json"
-    checkpoint_path = run_dir / "checkpoint.pt"
-    if (
-        metrics_path.exists()
-        and config_path.exists()
-        and json.loads(config_path.read_text()) == config_dict
-    ):
-        if progress:
-            print(f"{config.run_name()} is finished; metrics in {metrics_path}")
-        return json.loads(metrics_path.read_text())
-
-    run_dir.mkdir(parents=True, exist_ok=True)
-    env_class = get_env_class(config.family)
-    splits = held_out_splits(env_class.family, config.seed)
-    trainer = _new_trainer(config)
-    iterations = trainer.config.iterations
-    curve: list[dict[str, Any]] = []
-    logger_state, train_seconds = None, 0.0
-    if checkpoint_path.exists():
-        state = load_checkpoint(checkpoint_path, kind=CHECKPOINT_KIND, config=config_dict)
-        try:
-            trainer.load_state_dict(state["trainer"])
-            curve, logger_state = list(state["curve"]), state["logger"]
-            train_seconds = float(state["train_seconds"])
-            torch.set_rng_state(state["torch_rng"])
-        except (KeyError, ValueError, RuntimeError) as error:
-            raise CheckpointError(
-                f"{checkpoint_path} does not fit this trainer ({type(error).__name__}: {error}); "
-                "delete it to start the run from scratch"
-            ) from error
-        if progress:
-            print(f"resuming {config.run_name()} from iteration {trainer.iteration}")
-    # Written only once any checkpoint is known to match, so that a refused run leaves the
-    # directory describing the run it holds. A metrics.json left by an earlier config would be
-    # taken as this run's once config.json matches, so it goes.
-    config_path.write_text(json.dumps(config_dict, indent=2))
-    metrics_path.unlink(missing_ok=True)
-    logger = make_logger(config.logger, run_dir, config.run_name(), logger_state)
-
-    def checkpoint() -> None:
-        save_checkpoint(
-            checkpoint_path,
-            {
-                "trainer": trainer.state_dict(),
-                "curve": curve,
-                "logger": logger.state_dict() if logger is not None else None,
-                "torch_rng": torch.get_rng_state(),
-                "train_seconds": train_seconds,
-            },
-            kind=CHECKPOINT_KIND,
-            config=config_dict,
-        )
-
-    def add_curve_row() -> None:
-        row = _curve_row(trainer, splits.interpolation, config.seed)
-        curve.append(row)
-        scalars = {k: v for k, v in row.items() if k != "iteration"}  # the step already
-        log_scalars(logger, "eval", scalars, trainer.iteration)
-        _write_curve(curve, run_dir)
-
-    if curve:  # resumed: the file ends at the checkpoint, as the curve does
-        _write_curve(curve, run_dir)
-    else:  # a fresh run: pretraining, then the curve's first point
-        start = time.perf_counter()
-        trainer.pretrain(progress=progress)
-        train_seconds += time.perf_counter() - start
-        add_curve_row()
-        checkpoint()
-
-    bar = tqdm(
-        total=iterations,
-        initial=trainer.iteration,
-        desc=config.run_name(),
-        disable=not progress,
+    family = get_env_class(config.family).family
+    spec = RunSpec(
+        name=config.run_name(),
+        kind=CHECKPOINT_KIND,
+        config=config.to_dict(),
+        iterations=config.loop_config().iterations,
+        splits=held_out_splits(family, config.seed),
+        seed=config.seed,
+        eval_every=config.eval_every,
+        checkpoint_every=config.checkpoint_every,
+        logger=config.logger,
     )
-    bar.set_postfix(interpolation_return=f"{curve[-1]['interpolation_return']:.1f}")
-    while trainer.iteration < iterations:
-        start = time.perf_counter()
-        train_metrics = trainer.train_iteration()
-        train_seconds += time.perf_counter() - start
-        log_scalars(logger, "train", train_metrics, trainer.iteration)
-        done = trainer.iteration == iterations
-        if done or trainer.iteration % config.eval_every == 0:
-            add_curve_row()
-            bar.set_postfix(interpolation_return=f"{curve[-1]['interpolation_return']:.1f}")
-        if done or trainer.iteration % config.checkpoint_every == 0:
-            checkpoint()
-        bar.update(1)
-    bar.close()
 
-    metrics = {
-        "family": config.family,
-        "variant": config.variant,
-        "seed": config.seed,
-        "iterations": trainer.iteration,
-        "real_frames": trainer.real_frames,
-        "policy_updates": trainer.policy_updates,
-        "train_seconds": train_seconds,
-        "interpolation": _test_metrics(trainer, splits.interpolation, config.seed),
-        "extrapolation": _test_metrics(trainer, splits.extrapolation, config.seed),
-    }
-    for split in ("interpolation", "extrapolation"):
-        scalars = {k: v for k, v in metrics[split].items() if k != "per_task"}
-        log_scalars(logger, f"test/{split}", scalars, trainer.iteration)
-    _plot_curve(curve, config, run_dir)
-    metrics_path.write_text(json.dumps(metrics, indent=2))
-    return metrics
+    def extra(trainer: MetaTrainer) -> dict[str, Any]:
+        return {
+            "family": config.family,
+            "method": "metadreamer",
+            "variant": config.variant,
+            "seed": config.seed,
+            "policy_updates": trainer.policy_updates,
+        }
+
+    return run_meta_training(
+        lambda: _new_trainer(config), spec, run_dir, progress=progress, extra_metrics=extra
+    )

@@ -1,0 +1,318 @@
+"""The run loop every meta-RL method shares: train (checkpointed), learning curve, test, plot.
+
+`run_meta_training` drives any trainer with the `MetaTrainer` interface (MetaDreamer, PEARL,
+MAML) through its iterations on one run directory: it resumes from ``checkpoint.pt`` (an
+interruption loses at most ``checkpoint_every`` iterations), records a learning-curve point
+(post-adaptation return on the held-out interpolation tasks against real transitions) after
+pretraining and every ``eval_every`` iterations, and finally tests on the interpolation and
+extrapolation tasks. A finished run (matching ``config.json`` and a ``metrics.json``) returns
+its metrics without loading anything.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs.utils import RandomPolicy
+from tqdm.auto import tqdm
+
+from metadreamer_rl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from metadreamer_rl.evaluation.adaptation import AdaptationResult, evaluate_fixed_latents
+from metadreamer_rl.experiments.logging import log_scalars, make_logger
+from metadreamer_rl.families import make_meta_env
+from metadreamer_rl.plotting import plot_learning_curves, save_figure
+from metadreamer_rl.tasks import TaskSet, TaskSplits
+
+__all__ = [
+    "CURVE_FIELDS",
+    "MetaTrainer",
+    "RunSpec",
+    "held_out_metrics",
+    "random_policy_result",
+    "read_learning_curve",
+    "run_meta_training",
+]
+
+CURVE_FIELDS = (
+    "iteration",
+    "real_frames",
+    "updates",
+    "interpolation_return",
+    "interpolation_first_episode",
+    "prior_return",
+)
+"""Columns of ``learning_curve.csv``."""
+
+
+class MetaTrainer(Protocol):
+    """What `run_meta_training` needs of a method's trainer."""
+
+    iteration: int
+    """Iterations done."""
+    real_frames: int
+    """Real environment transitions consumed so far."""
+    device: torch.device
+
+    @property
+    def updates(self) -> int:
+        """Gradient updates of the policy (or meta-policy) so far."""
+        ...
+
+    def pretrain(self, *, progress: bool = False) -> None:
+        """Work before the first iteration (initial data, model pretraining); idempotent."""
+
+    def train_iteration(self) -> TensorDictBase:
+        """One iteration; returns scalars to log."""
+        ...
+
+    def evaluate(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:
+        """Meta-test: the last episode of each task is the post-adaptation one."""
+        ...
+
+    def evaluate_prior(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:
+        """The policy before adapting to the task."""
+        ...
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume exactly."""
+        ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores `state_dict`; raises ValueError on a mismatch."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What a run is, beyond its trainer."""
+
+    name: str
+    """Display name, e.g. ``navigation2d__R8I8__0``."""
+    kind: str
+    """Checkpoint kind (refuses another method's checkpoint)."""
+    config: dict[str, Any]
+    """The run's JSON config (written to config.json, checked against checkpoints)."""
+    iterations: int
+    """Iterations to train."""
+    splits: TaskSplits
+    """Held-out interpolation and extrapolation tasks."""
+    seed: int
+    """Seed of evaluation episodes."""
+    eval_every: int = 5
+    checkpoint_every: int = 1
+    logger: str = "csv"
+
+
+def random_policy_result(tasks: TaskSet, *, seed: int, device: torch.device) -> AdaptationResult:
+    """One episode per task of uniformly random actions, with `evaluate_fixed_latents`' masking.
+
+    The actions come from torch's global RNG, seeded with ``seed`` inside a fork so that the
+    training's random stream is untouched and the result depends on the seed alone.
+    """
+    env = make_meta_env(tasks, seed=seed, device=device)
+    devices = [] if device.type == "cpu" else [device]
+    with torch.random.fork_rng(devices=devices, device_type=device.type):
+        torch.manual_seed(seed)
+        # RandomPolicy ignores its input, so the latent is a placeholder of any width.
+        return evaluate_fixed_latents(
+            env, RandomPolicy(env.action_spec), torch.zeros(len(tasks), 1, device=device)
+        )
+
+
+def held_out_metrics(trainer: MetaTrainer, tasks: TaskSet, seed: int) -> dict[str, Any]:
+    """Post-adaptation, first-episode, prior and random-policy returns on ``tasks``."""
+    adapted = trainer.evaluate(tasks, seed=seed)
+    prior = trainer.evaluate_prior(tasks, seed=seed)
+    random = random_policy_result(tasks, seed=seed, device=trainer.device)
+    names = tasks.family.factor_names
+    per_task = [
+        {
+            "task_id": task_id,
+            "factors": dict(zip(names, factors, strict=True)),
+            "post_adaptation_return": final,
+            "first_episode_return": first,
+            "prior_return": prior_final,
+            "random_return": random_final,
+        }
+        for task_id, factors, final, first, prior_final, random_final in zip(
+            tasks.task_ids.tolist(),
+            tasks.factors.tolist(),
+            adapted.per_task_final.tolist(),
+            adapted.returns[:, 0].tolist(),
+            prior.per_task_final.tolist(),
+            random.per_task_final.tolist(),
+            strict=True,
+        )
+    ]
+    return {
+        "post_adaptation_return": adapted.post_adaptation_return,
+        "first_episode_return": adapted.first_episode_return,
+        "prior_return": prior.post_adaptation_return,
+        "random_return": random.post_adaptation_return,
+        "per_task": per_task,
+    }
+
+
+def _curve_row(trainer: MetaTrainer, tasks: TaskSet, seed: int) -> dict[str, Any]:
+    adapted = trainer.evaluate(tasks, seed=seed)
+    prior = trainer.evaluate_prior(tasks, seed=seed)
+    return {
+        "iteration": trainer.iteration,
+        "real_frames": trainer.real_frames,
+        "updates": trainer.updates,
+        "interpolation_return": adapted.post_adaptation_return,
+        "interpolation_first_episode": adapted.first_episode_return,
+        "prior_return": prior.post_adaptation_return,
+    }
+
+
+def _write_curve(curve: list[dict[str, Any]], run_dir: Path) -> None:
+    with (run_dir / "learning_curve.csv").open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=CURVE_FIELDS)
+        writer.writeheader()
+        writer.writerows(curve)
+
+
+def read_learning_curve(run_dir: str | Path) -> list[dict[str, float]]:
+    """The rows of ``run_dir/learning_curve.csv``, numbers as numbers."""
+    with (Path(run_dir) / "learning_curve.csv").open(newline="") as handle:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(handle)]
+
+
+def _plot_curve(curve: list[dict[str, Any]], name: str, run_dir: Path) -> None:
+    def line(column: str) -> list[tuple[float, float]]:
+        return [(row["real_frames"], row[column]) for row in curve]
+
+    fig = plot_learning_curves(
+        {"post-adaptation": line("interpolation_return"), "prior": line("prior_return")},
+        styles={"prior": {"ls": "--", "color": "0.5"}},
+        ylabel="return on the interpolation tasks",
+        title=name,
+    )
+    save_figure(fig, run_dir / "learning_curve.png")
+
+
+def run_meta_training(
+    make_trainer: Callable[[], MetaTrainer],
+    spec: RunSpec,
+    run_dir: str | Path,
+    *,
+    progress: bool = True,
+    extra_metrics: Callable[[MetaTrainer], dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """Trains, evaluates and plots one run in ``run_dir``, resuming from its checkpoint.
+
+    Writes ``config.json``, ``checkpoint.pt``, ``logs/``, ``learning_curve.csv`` / ``.png`` and
+    ``metrics.json``; returns the metrics (``extra_metrics(trainer)`` merged in).
+
+    Raises:
+        CheckpointError: ``checkpoint.pt`` is corrupt or was written by another config.
+    """
+    run_dir = Path(run_dir)
+    config_path, metrics_path = run_dir / "config.json", run_dir / "metrics.json"
+    checkpoint_path = run_dir / "checkpoint.pt"
+    if (
+        metrics_path.exists()
+        and config_path.exists()
+        and json.loads(config_path.read_text()) == spec.config
+    ):
+        if progress:
+            print(f"{spec.name} is finished; metrics in {metrics_path}")
+        return json.loads(metrics_path.read_text())
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    trainer = make_trainer()
+    curve: list[dict[str, Any]] = []
+    logger_state, train_seconds = None, 0.0
+    if checkpoint_path.exists():
+        state = load_checkpoint(checkpoint_path, kind=spec.kind, config=spec.config)
+        try:
+            trainer.load_state_dict(state["trainer"])
+            curve, logger_state = list(state["curve"]), state["logger"]
+            train_seconds = float(state["train_seconds"])
+            torch.set_rng_state(state["torch_rng"])
+        except (KeyError, ValueError, RuntimeError) as error:
+            raise CheckpointError(
+                f"{checkpoint_path} does not fit this trainer ({type(error).__name__}: {error}); "
+                "delete it to start the run from scratch"
+            ) from error
+        if progress:
+            print(f"resuming {spec.name} from iteration {trainer.iteration}")
+    # Written only once any checkpoint is known to match, so that a refused run leaves the
+    # directory describing the run it holds. A metrics.json left by an earlier config would be
+    # taken as this run's once config.json matches, so it goes.
+    config_path.write_text(json.dumps(spec.config, indent=2))
+    metrics_path.unlink(missing_ok=True)
+    logger = make_logger(spec.logger, run_dir, spec.name, logger_state)
+
+    def checkpoint() -> None:
+        save_checkpoint(
+            checkpoint_path,
+            {
+                "trainer": trainer.state_dict(),
+                "curve": curve,
+                "logger": logger.state_dict() if logger is not None else None,
+                "torch_rng": torch.get_rng_state(),
+                "train_seconds": train_seconds,
+            },
+            kind=spec.kind,
+            config=spec.config,
+        )
+
+    def add_curve_row() -> None:
+        row = _curve_row(trainer, spec.splits.interpolation, spec.seed)
+        curve.append(row)
+        scalars = {k: v for k, v in row.items() if k != "iteration"}  # the step already
+        log_scalars(logger, "eval", scalars, trainer.iteration)
+        _write_curve(curve, run_dir)
+
+    if curve:  # resumed: the file ends at the checkpoint, as the curve does
+        _write_curve(curve, run_dir)
+    else:  # a fresh run: pretraining, then the curve's first point
+        start = time.perf_counter()
+        trainer.pretrain(progress=progress)
+        train_seconds += time.perf_counter() - start
+        add_curve_row()
+        checkpoint()
+
+    bar = tqdm(
+        total=spec.iterations, initial=trainer.iteration, desc=spec.name, disable=not progress
+    )
+    bar.set_postfix(interpolation_return=f"{curve[-1]['interpolation_return']:.1f}")
+    while trainer.iteration < spec.iterations:
+        start = time.perf_counter()
+        train_metrics = trainer.train_iteration()
+        train_seconds += time.perf_counter() - start
+        log_scalars(logger, "train", train_metrics, trainer.iteration)
+        done = trainer.iteration == spec.iterations
+        if done or trainer.iteration % spec.eval_every == 0:
+            add_curve_row()
+            bar.set_postfix(interpolation_return=f"{curve[-1]['interpolation_return']:.1f}")
+        if done or trainer.iteration % spec.checkpoint_every == 0:
+            checkpoint()
+        bar.update(1)
+    bar.close()
+
+    metrics = {
+        "name": spec.name,
+        "iterations": trainer.iteration,
+        "real_frames": trainer.real_frames,
+        "updates": trainer.updates,
+        "train_seconds": train_seconds,
+        **(extra_metrics(trainer) if extra_metrics is not None else {}),
+        "interpolation": held_out_metrics(trainer, spec.splits.interpolation, spec.seed),
+        "extrapolation": held_out_metrics(trainer, spec.splits.extrapolation, spec.seed),
+    }
+    for split in ("interpolation", "extrapolation"):
+        scalars = {k: v for k, v in metrics[split].items() if k != "per_task"}
+        log_scalars(logger, f"test/{split}", scalars, trainer.iteration)
+    _plot_curve(curve, spec.name, run_dir)
+    metrics_path.write_text(json.dumps(metrics, indent=2))
+    return metrics
