@@ -1,0 +1,466 @@
+"""PEARL (Rakelly et al. 2019), the context-based baseline, after its reference code (oyster).
+
+The loop of oyster's ``MetaRLAlgorithm.train`` with ``PEARLSoftActorCritic``'s update:
+
+* `pretrain`: ``initial_episodes`` per training task with z drawn from the prior, into both the
+  encoder replay and the RL replay;
+* each `train_iteration`: for ``tasks_per_iteration`` tasks drawn at random, the task's encoder
+  replay is emptied, ``prior_episodes`` are collected with z ~ prior (into both replays),
+  ``posterior_episodes`` with z sampled from the posterior of a context drawn from the encoder
+  replay (into both) and ``extra_posterior_episodes`` likewise (RL replay only), z re-inferred
+  before every episode; then ``train_steps_per_iteration`` updates, each on ``meta_batch``
+  tasks: a context of ``embedding_batch_size`` transitions per task from the encoder replay, an
+  RL batch of ``batch_size_per_task`` per task from the RL replay, and `PEARLLoss` (encoder
+  trained by the critic's loss plus ``kl_lambda`` times the KL; actor and value on a detached z).
+
+Where this differs from oyster, and why:
+
+* ``batch_size_per_task`` defaults to 16 (oyster: 256 per task, 4096 transitions per update
+  with 16 tasks): 16 x 16 = 256 transitions per update, the batch MetaDreamer's SAC uses, and
+  a sixteenth of the CPU time, which makes a Navigation-2D run fit in minutes on two cores.
+  ``train_steps_per_iteration`` is 200 (oyster's point robot: 1000) for the same reason.
+* Episodes, not step counts: oyster's point-robot counts (200 initial, 200 prior, 200 extra
+  posterior steps per task with 20-step paths) become 2 episodes each of this library's
+  100-step Navigation-2D.
+* One Adam over all networks and one backward of the summed terms per update. Each term reaches
+  only its own network (the actor loss sees detached critics, the value loss target critics,
+  the critic loss the target value), so this is oyster's separate optimisers with the same
+  learning rate; oyster steps the critics before computing the value and actor losses, here all
+  three see the critics of the start of the update.
+* TorchRL's ``SACLoss`` trains each of the two critics on its half of the batch (oyster: both
+  on all of it), and uses the target critics in the value target (oyster: the current ones).
+* The context tuple is (s, a, r, s' - s) for every family (oyster drops s' unless the dynamics
+  vary: ``use_next_obs_in_context``); the encoder's hidden layers use ELU (oyster: ReLU).
+* Discrete actions (CartPole): TorchRL's ``DiscreteSACLoss`` (critic with target Q-networks, no
+  value network), temperature fixed at 1 as in PEARL. oyster has no discrete version.
+* Tasks are drawn without replacement within an iteration and for a meta-batch of at most the
+  number of tasks (with replacement beyond it: 16 from 8 training tasks).
+* Meta-test (`evaluate`) is the library's `meta_test`: z starts at the prior mean and is
+  re-inferred from all of the task's transitions after every step for the first
+  ``eval_context_steps`` (default: one episode), then held; the second episode is the
+  post-adaptation one, as oyster's evaluation after its one exploration trajectory.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import OneHot
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from metadreamer_rl import keys
+from metadreamer_rl.collectors.mixed_source import LatentContext
+from metadreamer_rl.config import from_checked_dict
+from metadreamer_rl.data import TaskReplay
+from metadreamer_rl.evaluation.adaptation import (
+    AdaptationResult,
+    evaluate_fixed_latents,
+    meta_test,
+)
+from metadreamer_rl.families import get_env_class, make_meta_env
+from metadreamer_rl.modules.actor_critic import (
+    make_discrete_sac_agent,
+    make_sac_agent,
+    make_sac_loss,
+    make_value_network,
+)
+from metadreamer_rl.modules.encoders import ProductOfGaussiansEncoder
+from metadreamer_rl.objectives.pearl import PEARLLoss, task_posterior
+from metadreamer_rl.tasks import TaskSet
+
+__all__ = ["PEARLConfig", "PEARLTrainer"]
+
+_POSTERIORS = ("mean", "sample")
+_STORED_KEYS = (
+    keys.OBSERVATION,
+    keys.ACTION,
+    keys.TASK_ID,
+    (keys.NEXT, keys.OBSERVATION),
+    (keys.NEXT, keys.REWARD),
+    (keys.NEXT, keys.DONE),
+    (keys.NEXT, keys.TERMINATED),
+)
+_STATE_KEYS = (
+    "config",
+    "family",
+    "loss",
+    "optimizer",
+    "rl_replay",
+    "encoder_replay",
+    "generator",
+    "pretrained",
+    "iteration",
+    "real_frames",
+    "updates",
+)
+
+
+@dataclass
+class PEARLConfig:
+    """PEARL's hyperparameters; defaults from oyster's ``configs/default.py`` unless noted."""
+
+    iterations: int = 50
+    """Data collection / training iterations after `pretrain`."""
+    latent_dim: int = 5
+    """Size of z."""
+    hidden_dim: int = 300
+    """Width of the actor's, critics' and value network's hidden layers."""
+    num_layers: int = 3
+    """Hidden layers of each of those networks."""
+    encoder_hidden_dim: int = 200
+    """Width of the context encoder's hidden layers."""
+    encoder_num_layers: int = 3
+    """Hidden layers of the context encoder."""
+    lr: float = 3e-4
+    """Adam learning rate of every network (oyster's policy, qf, vf and context lr)."""
+    kl_lambda: float = 0.1
+    """Weight of KL(q(z | c) || N(0, I)) in the encoder's loss."""
+    reward_scale: float = 5.0
+    """Factor on rewards in the Bellman target; with the temperature fixed at 1 it sets how
+    much entropy matters (oyster: 5 by default, 100 for its point robot)."""
+    gamma: float = 0.99
+    """Discount."""
+    tau: float = 0.005
+    """Soft-update rate of the target networks."""
+    meta_batch: int = 16
+    """Tasks per update."""
+    batch_size_per_task: int = 16
+    """RL transitions per task and update (oyster: 256; see the module docstring)."""
+    embedding_batch_size: int = 64
+    """Context transitions per task and update, and for inferring z while collecting."""
+    initial_episodes: int = 2
+    """Episodes per training task with z from the prior before training."""
+    tasks_per_iteration: int = 5
+    """Tasks collected in each iteration (oyster's ``num_tasks_sample``)."""
+    prior_episodes: int = 2
+    """Episodes per collected task with z from the prior (encoder and RL replay)."""
+    posterior_episodes: int = 0
+    """Episodes per collected task with z from the posterior (encoder and RL replay)."""
+    extra_posterior_episodes: int = 2
+    """Episodes per collected task with z from the posterior (RL replay only)."""
+    train_steps_per_iteration: int = 200
+    """Updates per iteration (oyster's point robot: 1000)."""
+    policy_mean_reg: float = 1e-3
+    """Weight of the squared pre-squash action mean."""
+    policy_std_reg: float = 1e-3
+    """Weight of the squared log standard deviation."""
+    eval_context_steps: int = 100
+    """Transitions of a held-out task that update its z at meta-test (then z is held)."""
+    eval_posterior: str = "sample"
+    """z at meta-test: a posterior "sample" (oyster) or its "mean"."""
+
+    def __post_init__(self) -> None:
+        counts = (
+            "iterations",
+            "latent_dim",
+            "hidden_dim",
+            "num_layers",
+            "encoder_hidden_dim",
+            "encoder_num_layers",
+            "meta_batch",
+            "batch_size_per_task",
+            "embedding_batch_size",
+            "initial_episodes",
+            "tasks_per_iteration",
+            "train_steps_per_iteration",
+            "eval_context_steps",
+        )
+        problems = [f"{n}={getattr(self, n)!r}" for n in counts if not _count(getattr(self, n))]
+        episodes = ("prior_episodes", "posterior_episodes", "extra_posterior_episodes")
+        problems += [
+            f"{n}={getattr(self, n)!r}" for n in episodes if not _count(getattr(self, n), 0)
+        ]
+        problems += [
+            f"{n}={getattr(self, n)!r}"
+            for n in ("lr", "tau")
+            if not (_number(getattr(self, n)) and getattr(self, n) > 0)
+        ]
+        weights = ("kl_lambda", "reward_scale", "policy_mean_reg", "policy_std_reg")
+        problems += [
+            f"{n}={getattr(self, n)!r}"
+            for n in weights
+            if not (_number(getattr(self, n)) and getattr(self, n) >= 0)
+        ]
+        if not (_number(self.gamma) and 0 <= self.gamma <= 1):
+            problems.append(f"gamma={self.gamma!r} (need 0..1)")
+        if not problems and self.prior_episodes + self.posterior_episodes == 0:
+            problems.append(
+                "prior_episodes + posterior_episodes = 0 (a collected task's encoder replay "
+                "would stay empty)"
+            )
+        if self.eval_posterior not in _POSTERIORS:
+            problems.append(f"eval_posterior={self.eval_posterior!r} (one of {_POSTERIORS})")
+        if problems:
+            raise ValueError(f"PEARLConfig: invalid values {', '.join(problems)}")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PEARLConfig:
+        """Builds a config, rejecting unknown fields by name."""
+        return from_checked_dict(cls, data, "PEARL config")
+
+    @property
+    def episodes_per_iteration(self) -> int:
+        """Episodes collected per collected task and iteration."""
+        return self.prior_episodes + self.posterior_episodes + self.extra_posterior_episodes
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _count(value: Any, minimum: int = 1) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= minimum
+
+
+class PEARLTrainer:
+    """PEARL's meta-training for one family and one set of real training tasks.
+
+    Args:
+        tasks: the meta-training tasks.
+        config: hyperparameters.
+        device: where networks and envs live.
+        seed: seeds network initialisation, envs and sampling.
+
+    Example:
+        >>> trainer = PEARLTrainer(NAVIGATION2D.grid([4, 2]), PEARLConfig(reward_scale=100))
+        >>> trainer.pretrain()
+        >>> while trainer.iteration < trainer.config.iterations:
+        ...     metrics = trainer.train_iteration()
+        >>> trainer.evaluate(held_out_tasks).post_adaptation_return
+    """
+
+    def __init__(
+        self,
+        tasks: TaskSet,
+        config: PEARLConfig | None = None,
+        *,
+        device: torch.device | str = "cpu",
+        seed: int = 0,
+    ) -> None:
+        if not isinstance(tasks, TaskSet) or len(tasks) == 0:
+            raise ValueError(f"tasks must be a non-empty TaskSet, got {tasks!r}")
+        self.tasks = tasks
+        self.config = c = config or PEARLConfig()
+        self.env_class = get_env_class(tasks.family.name)
+        self.device = torch.device(device)
+        self.seed = seed
+        torch.manual_seed(seed)  # network initialisation
+        reference = make_meta_env(tasks[:1], device=self.device)
+        discrete = isinstance(reference.action_spec, OneHot)
+        self.encoder = ProductOfGaussiansEncoder(
+            self.env_class.state_dim,
+            reference.action_dim,
+            c.latent_dim,
+            hidden_dim=c.encoder_hidden_dim,
+            num_layers=c.encoder_num_layers,
+        ).to(self.device)
+        make_agent = make_discrete_sac_agent if discrete else make_sac_agent
+        nets = {"latent_dim": c.latent_dim, "hidden_dim": c.hidden_dim, "num_layers": c.num_layers}
+        self.actor, self.qvalue = make_agent(
+            self.env_class, critic_latent_grad=True, device=self.device, **nets
+        )
+        value = None if discrete else make_value_network(self.env_class, device=self.device, **nets)
+        objective = make_sac_loss(
+            self.actor,
+            self.qvalue,
+            discrete=discrete,
+            gamma=c.gamma,
+            tau=c.tau,
+            alpha_init=1.0,
+            fixed_alpha=True,
+            **({} if value is None else {"value_network": value}),
+        )
+        self.target_updater = objective.target_updater
+        self.loss = PEARLLoss(
+            self.encoder,
+            objective.loss,
+            kl_lambda=c.kl_lambda,
+            reward_scale=c.reward_scale,
+            policy_mean_reg=c.policy_mean_reg,
+            policy_std_reg=c.policy_std_reg,
+        )
+        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=c.lr)
+        horizon = self.env_class.horizon
+        capacity = (c.initial_episodes + c.iterations * c.episodes_per_iteration) * horizon
+        self.rl_replay = TaskReplay(capacity_per_task=capacity, context_length=1, device=device)
+        self.encoder_replay = TaskReplay(
+            capacity_per_task=capacity, context_length=1, device=device
+        )
+        self.generator = torch.Generator().manual_seed(seed)
+        self.pretrained = False
+        self.iteration = 0
+        self.real_frames = 0
+        self.updates = 0
+        """Gradient updates so far."""
+        self.last_real_return = float("nan")
+
+    # ---- data ---------------------------------------------------------------------------------
+    def _seed(self) -> int:
+        return int(torch.randint(2**31, (1,), generator=self.generator))
+
+    def _posterior_latents(self, task_ids: list[int]) -> torch.Tensor:
+        """Latents sampled from each task's posterior of a context from its encoder replay."""
+        context = self.encoder_replay.sample_per_task(
+            self.config.embedding_batch_size, task_ids, generator=self.generator
+        )
+        with torch.no_grad():
+            loc, scale = task_posterior(self.encoder, context)
+        noise = torch.randn(loc.shape, generator=self.generator).to(loc)
+        return loc + scale * noise
+
+    def _collect(
+        self, rows: torch.Tensor, episodes: int, *, posterior: bool, to_encoder: bool
+    ) -> None:
+        """``episodes`` episodes of each task in ``rows``, z re-drawn before each episode."""
+        if episodes == 0:
+            return
+        tasks = self.tasks[rows]
+        task_ids = tasks.task_ids.tolist()
+        latents = torch.zeros(len(rows), self.config.latent_dim, device=self.device)
+        env = TransformedEnv(
+            make_meta_env(tasks, seed=self._seed(), device=self.device), LatentContext(latents)
+        )
+        returns = []
+        for _ in range(episodes):
+            if posterior:
+                latents = self._posterior_latents(task_ids)
+            else:
+                latents = torch.randn(latents.shape, generator=self.generator).to(latents)
+            env.transform.set_latents(latents)
+            with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+                episode = env.rollout(env.horizon, self.actor, break_when_any_done=False)
+            # Only what the losses read: smaller records make per-task sampling faster.
+            episode = episode.select(*_STORED_KEYS)
+            self.rl_replay.extend(episode)
+            if to_encoder:
+                self.encoder_replay.extend(episode)
+            self.real_frames += episode.numel()
+            returns.append(episode.get((keys.NEXT, keys.REWARD)).sum(1).mean())
+        self.last_real_return = float(torch.stack(returns).mean())
+
+    def pretrain(self, *, progress: bool = False) -> None:
+        """Collects the initial prior-z episodes of every training task (once).
+
+        ``progress`` is accepted for the runner's interface; this step takes about a second.
+        """
+        if self.pretrained:
+            return
+        rows = torch.arange(len(self.tasks))
+        self._collect(rows, self.config.initial_episodes, posterior=False, to_encoder=True)
+        self.pretrained = True
+
+    def collect(self) -> None:
+        """One iteration's data collection (see the module docstring)."""
+        c = self.config
+        count = min(c.tasks_per_iteration, len(self.tasks))
+        rows = torch.randperm(len(self.tasks), generator=self.generator)[:count]
+        for task_id in self.tasks[rows].task_ids.tolist():
+            self.encoder_replay.clear(task_id)
+        self._collect(rows, c.prior_episodes, posterior=False, to_encoder=True)
+        self._collect(rows, c.posterior_episodes, posterior=True, to_encoder=True)
+        self._collect(rows, c.extra_posterior_episodes, posterior=True, to_encoder=False)
+
+    # ---- updates ------------------------------------------------------------------------------
+    def _meta_batch(self) -> list[int]:
+        N, M = len(self.tasks), self.config.meta_batch
+        if M <= N:
+            rows = torch.randperm(N, generator=self.generator)[:M]
+        else:
+            rows = torch.randint(N, (M,), generator=self.generator)
+        return self.tasks.task_ids[rows].tolist()
+
+    def update(self) -> TensorDict:
+        """One gradient step of every network on one meta-batch; returns the loss terms."""
+        c = self.config
+        task_ids = self._meta_batch()
+        context = self.encoder_replay.sample_per_task(
+            c.embedding_batch_size, task_ids, generator=self.generator
+        )
+        batch = self.rl_replay.sample_per_task(
+            c.batch_size_per_task, task_ids, generator=self.generator
+        )
+        terms = self.loss(context, batch)
+        total = sum(v for k, v in terms.items() if k.startswith("loss_"))
+        self.optimizer.zero_grad()
+        total.backward()
+        self.optimizer.step()
+        self.target_updater.step()
+        self.updates += 1
+        return terms.detach()
+
+    def train_iteration(self) -> TensorDict:
+        """Collects, then updates; returns the last update's terms and collection stats."""
+        self.pretrain()
+        self.collect()
+        terms = TensorDict({}, [])
+        for _ in range(self.config.train_steps_per_iteration):
+            terms = self.update()
+        self.iteration += 1
+        out = {k: float(v) for k, v in terms.items()}
+        out["real_frames"] = float(self.real_frames)
+        out["real_return"] = self.last_real_return
+        return TensorDict(out, [])
+
+    # ---- evaluation ---------------------------------------------------------------------------
+    def evaluate(self, tasks: TaskSet, *, num_episodes: int = 2, seed: int = 0) -> AdaptationResult:
+        """Meta-test on ``tasks`` (see the module docstring); episode 2 is post-adaptation."""
+        env = make_meta_env(tasks, seed=seed, device=self.device)
+        return meta_test(
+            env,
+            self.encoder,
+            self.actor,
+            num_episodes=num_episodes,
+            context_steps=self.config.eval_context_steps,
+            posterior=self.config.eval_posterior,
+            generator=torch.Generator(device=self.device).manual_seed(seed),
+        )
+
+    def evaluate_prior(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:
+        """The policy with z at the prior mean, knowing nothing of the task."""
+        env = make_meta_env(tasks, seed=seed, device=self.device)
+        latents = torch.zeros(len(tasks), self.config.latent_dim, device=self.device)
+        return evaluate_fixed_latents(env, self.actor, latents)
+
+    # ---- checkpoints --------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Networks (with targets), optimiser, both replays, generator and counters."""
+        return {
+            "config": asdict(self.config),
+            "family": self.tasks.family.name,
+            "loss": self.loss.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "rl_replay": self.rl_replay.state_dict(),
+            "encoder_replay": self.encoder_replay.state_dict(),
+            "generator": self.generator.get_state(),
+            "pretrained": self.pretrained,
+            "iteration": self.iteration,
+            "real_frames": self.real_frames,
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores `state_dict`; refuses a state of another family or config."""
+        missing = sorted(set(_STATE_KEYS) - set(state))
+        if missing:
+            raise ValueError(f"PEARL checkpoint lacks {missing}")
+        if state["family"] != self.tasks.family.name:
+            raise ValueError(
+                f"checkpoint is for family {state['family']!r}, not {self.tasks.family.name!r}"
+            )
+        if state["config"] != asdict(self.config):
+            now = asdict(self.config)
+            changed = {k: (v, now.get(k)) for k, v in state["config"].items() if now.get(k) != v}
+            raise ValueError(f"checkpoint has another PEARL config (saved, now): {changed}")
+        self.loss.load_state_dict(state["loss"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.rl_replay.load_state_dict(state["rl_replay"])
+        self.encoder_replay.load_state_dict(state["encoder_replay"])
+        self.generator.set_state(state["generator"])
+        self.pretrained = bool(state["pretrained"])
+        self.iteration = int(state["iteration"])
+        self.real_frames = int(state["real_frames"])
+        self.updates = int(state["updates"])

@@ -1,0 +1,164 @@
+"""The PEARL loop: config checks, oyster's collection schedule, evaluation, exact resume."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+
+from metadreamer_rl.algorithms.pearl import PEARLConfig, PEARLTrainer
+from metadreamer_rl.families.cartpole import CARTPOLE
+from metadreamer_rl.families.navigation2d import NAVIGATION2D
+
+TINY = {
+    "iterations": 3,
+    "hidden_dim": 16,
+    "num_layers": 2,
+    "encoder_hidden_dim": 16,
+    "encoder_num_layers": 2,
+    "meta_batch": 6,
+    "batch_size_per_task": 4,
+    "embedding_batch_size": 8,
+    "initial_episodes": 1,
+    "tasks_per_iteration": 2,
+    "prior_episodes": 1,
+    "posterior_episodes": 1,
+    "extra_posterior_episodes": 1,
+    "train_steps_per_iteration": 3,
+    "eval_context_steps": 10,
+}
+
+
+def make_trainer(family=NAVIGATION2D, seed=0, **overrides) -> PEARLTrainer:
+    return PEARLTrainer(family.grid([2, 2]), PEARLConfig(**{**TINY, **overrides}), seed=seed)
+
+
+class TestConfig:
+    @pytest.mark.parametrize(
+        ("field", "value"),
+        [
+            ("latent_dim", 0),
+            ("lr", -1.0),
+            ("meta_batch", 0),
+            ("kl_lambda", -0.1),
+            ("gamma", 1.5),
+            ("eval_posterior", "mode"),
+            ("iterations", 2.5),
+            ("hidden_dim", True),
+        ],
+    )
+    def test_bad_values_are_named(self, field, value):
+        with pytest.raises(ValueError, match=field):
+            PEARLConfig(**{field: value})
+
+    def test_unknown_fields_are_named(self):
+        with pytest.raises(ValueError, match="latent_size"):
+            PEARLConfig.from_dict({"latent_size": 5})
+
+    def test_an_iteration_must_refill_the_encoder_replay(self):
+        with pytest.raises(ValueError, match="encoder replay"):
+            PEARLConfig(prior_episodes=0, posterior_episodes=0)
+
+    def test_defaults_are_the_reference_ones(self):
+        config = PEARLConfig()
+        assert (config.latent_dim, config.kl_lambda, config.meta_batch) == (5, 0.1, 16)
+        assert (config.embedding_batch_size, config.hidden_dim, config.num_layers) == (64, 300, 3)
+        assert config.lr == 3e-4
+
+
+class TestCollection:
+    def test_pretraining_fills_both_replays_with_every_task(self):
+        trainer = make_trainer()
+        trainer.pretrain()
+        assert trainer.real_frames == 4 * 100
+        for task_id in range(4):
+            assert trainer.rl_replay.num_transitions(task_id) == 100
+            assert trainer.encoder_replay.num_transitions(task_id) == 100
+
+    def test_iteration_refreshes_the_encoder_replay_of_the_collected_tasks(self):
+        trainer = make_trainer()
+        trainer.pretrain()
+        trainer.train_iteration()
+        # Two tasks collected: 3 episodes each into the RL replay, and their encoder replay
+        # emptied and refilled with the prior and posterior episodes only (not the extra ones).
+        assert trainer.real_frames == 4 * 100 + 2 * 3 * 100
+        rl = sorted(trainer.rl_replay.num_transitions(t) for t in range(4))
+        encoder = sorted(trainer.encoder_replay.num_transitions(t) for t in range(4))
+        assert rl == [100, 100, 400, 400]
+        assert encoder == [100, 100, 200, 200]
+        assert trainer.updates == TINY["train_steps_per_iteration"]
+        assert trainer.iteration == 1
+
+    def test_meta_batch_larger_than_the_task_set_draws_with_replacement(self):
+        trainer = make_trainer(meta_batch=6)
+        ids = trainer._meta_batch()
+        assert len(ids) == 6
+        assert set(ids) <= set(range(4))
+        assert len(set(make_trainer(meta_batch=3)._meta_batch())) == 3
+
+    def test_replays_keep_only_what_the_losses_read(self):
+        trainer = make_trainer()
+        trainer.pretrain()
+        stored = trainer.rl_replay.transitions(0)
+        assert ("latent", "sample") not in stored.keys(True)
+        assert ("next", "reward") in stored.keys(True)
+
+
+class TestTraining:
+    def test_an_update_changes_the_encoder_actor_and_critic(self):
+        trainer = make_trainer()
+        trainer.pretrain()
+        before = copy.deepcopy(trainer.loss.state_dict())
+        terms = trainer.update()
+        after = trainer.loss.state_dict()
+        assert {"loss_kl", "loss_qvalue", "loss_value", "loss_actor"} <= set(terms.keys())
+        for prefix in ("encoder.", "sac_loss.actor_network_params", "sac_loss.qvalue_network"):
+            names = [k for k in before if k.startswith(prefix)]
+            assert names, prefix
+            assert any(not torch.equal(before[k], after[k]) for k in names), prefix
+
+    def test_discrete_actions_run_with_discrete_sac(self):
+        trainer = make_trainer(family=CARTPOLE)
+        metrics = trainer.train_iteration()
+        assert "loss_value" not in metrics
+        result = trainer.evaluate(CARTPOLE.grid([2, 1]))
+        assert result.returns.shape == (2, 2)
+        assert torch.isfinite(result.returns).all()
+
+    def test_evaluation_adapts_from_the_prior_and_is_seeded(self):
+        trainer = make_trainer()
+        trainer.train_iteration()
+        tasks = NAVIGATION2D.grid([3, 1])
+        first = trainer.evaluate(tasks, seed=3)
+        again = trainer.evaluate(tasks, seed=3)
+        assert first.returns.shape == (3, 2)
+        assert torch.equal(first.returns, again.returns)
+        assert trainer.evaluate_prior(tasks).returns.shape == (3, 1)
+
+
+class TestResume:
+    def test_resumed_iteration_is_bit_identical(self):
+        trainer = make_trainer()
+        trainer.train_iteration()
+        state = copy.deepcopy(trainer.state_dict())
+        rng = torch.get_rng_state()
+        trainer.train_iteration()
+        expected = trainer.loss.state_dict()
+
+        resumed = make_trainer(seed=1)  # other initial weights: all must come from the state
+        resumed.load_state_dict(state)
+        torch.set_rng_state(rng)
+        resumed.train_iteration()
+        for name, value in expected.items():
+            assert torch.equal(resumed.loss.state_dict()[name], value), name
+        assert resumed.real_frames == trainer.real_frames
+
+    def test_state_of_another_config_or_family_is_refused(self):
+        state = make_trainer().state_dict()
+        with pytest.raises(ValueError, match="kl_lambda"):
+            make_trainer(kl_lambda=0.5).load_state_dict(state)
+        with pytest.raises(ValueError, match="family"):
+            make_trainer(family=CARTPOLE).load_state_dict(state)
+        with pytest.raises(ValueError, match="lacks"):
+            make_trainer().load_state_dict({"config": state["config"]})
