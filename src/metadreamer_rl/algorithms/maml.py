@@ -1,0 +1,932 @@
+"""MAML for RL (Finn et al. 2017), the gradient-based meta-RL baseline, on the batched meta-envs.
+
+One `MAMLTrainer.train_iteration`, as in MAML-RL's 2D navigation experiment:
+
+1. draw a meta-batch of tasks from the given training `TaskSet` (without replacement when it is
+   large enough, with replacement otherwise) and roll out ``trajectories_per_task`` episodes of
+   each with the shared parameters theta (pre-update);
+2. inner step, per task: ``theta'_i = theta - inner_lr * grad L_i(theta)``, with ``L_i`` the
+   REINFORCE loss of the pre-update episodes and advantages from a linear feature baseline
+   (rllab's ``LinearFeatureBaseline``, fitted by ridge regression on each task's batch);
+   ``create_graph=True`` keeps theta' a differentiable function of theta (``first_order``
+   drops the second-order terms);
+3. roll out the same number of episodes with each adapted theta'_i (post-update);
+4. outer step: TRPO on the post-update surrogate ``mean_i E[pi_theta'_i / pi_old * A]`` under
+   ``mean_i KL(pi_old || pi_theta'_i) <= max_kl``, whose Hessian-vector products are taken through
+   the inner update (conjugate gradient, then a backtracking line search).
+
+Parameters are handled functionally (`torch.func.functional_call`, vmapped over tasks), so one
+forward pass serves every task's own theta'_i. Episodes are batched: a meta-batch of M tasks with
+K episodes each is one env of M * K rows; steps after a row is done are masked out.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, fields
+from typing import Any, NamedTuple
+
+import torch
+from tensordict import TensorDict
+from torch import nn
+from torch.func import functional_call, vmap
+from torchrl.data import OneHot
+from torchrl.modules import MLP
+
+from metadreamer_rl import keys
+from metadreamer_rl.config import from_checked_dict
+from metadreamer_rl.evaluation.adaptation import AdaptationResult
+from metadreamer_rl.families import get_env_class
+from metadreamer_rl.families.base import MetaEnv
+from metadreamer_rl.tasks import TaskSet
+
+__all__ = [
+    "CategoricalMLPPolicy",
+    "GaussianMLPPolicy",
+    "MAMLConfig",
+    "MAMLTrainer",
+    "OuterObjective",
+    "Trajectories",
+    "adapt",
+    "baseline_features",
+    "conjugate_gradient",
+    "discounted_returns",
+    "fit_linear_baseline",
+    "masked_task_mean",
+    "meta_kl_hvp",
+    "task_gradients",
+    "trpo_step",
+]
+
+Params = dict[str, torch.Tensor]
+
+
+@dataclass
+class MAMLConfig:
+    """Hyperparameters of MAML-RL (defaults: Finn et al.'s 2D navigation, sized for one core)."""
+
+    iterations: int = 60
+    """Outer (meta) updates of a full run: 8-11 s each on one core at the defaults, so that a
+    Navigation-2D run stays well inside 15 minutes on a shared 2-core machine."""
+    meta_batch_size: int = 20
+    """Tasks per outer update."""
+    trajectories_per_task: int = 20
+    """Episodes per task for the inner step, and again after it for the outer step."""
+    inner_lr: float = 0.1
+    """Step size alpha of the inner policy-gradient step."""
+    first_order: bool = False
+    """Drop the second-order terms: the outer gradient treats grad L_i(theta) as a constant."""
+    gamma: float = 0.99
+    """Discount of the returns that the advantages are computed from."""
+    normalise_advantages: bool = True
+    """Centre and scale each task's advantages to mean 0, std 1 (rllab's ``center_adv``)."""
+    baseline_reg: float = 1e-5
+    """Ridge coefficient of the linear feature baseline."""
+    max_kl: float = 0.01
+    """TRPO's trust region: the largest mean KL(old || new) of the post-update policies."""
+    cg_iterations: int = 10
+    """Conjugate-gradient iterations that solve for the TRPO direction."""
+    cg_damping: float = 1e-5
+    """Multiple of the identity added to the KL Hessian (rllab's ``reg_coeff``)."""
+    backtrack_ratio: float = 0.8
+    """Factor by which the line search shrinks the TRPO step after each rejection."""
+    max_backtracks: int = 15
+    """Line-search trials before the step is rejected (theta is then left unchanged)."""
+    hidden_dim: int = 100
+    """Width of the policy's hidden layers."""
+    num_layers: int = 2
+    """Hidden layers of the policy (0: a linear policy)."""
+    init_log_std: float = 0.0
+    """Initial state-independent log standard deviation (continuous actions)."""
+
+    def __post_init__(self) -> None:
+        types = {f.name: f.type for f in fields(self)}
+        for name, kind in types.items():
+            value = getattr(self, name)
+            if kind == "bool" and not isinstance(value, bool):
+                raise ValueError(f"MAMLConfig: {name} must be a bool, got {value!r}")
+            if kind == "int" and (isinstance(value, bool) or not isinstance(value, int)):
+                raise ValueError(f"MAMLConfig: {name} must be an integer, got {value!r}")
+            if kind == "float":
+                if isinstance(value, bool) or not isinstance(value, int | float):
+                    raise ValueError(f"MAMLConfig: {name} must be a number, got {value!r}")
+                if not math.isfinite(value):
+                    raise ValueError(f"MAMLConfig: {name} must be finite, got {value!r}")
+        positive = (
+            "iterations",
+            "meta_batch_size",
+            "trajectories_per_task",
+            "inner_lr",
+            "baseline_reg",
+            "max_kl",
+            "cg_iterations",
+            "max_backtracks",
+            "hidden_dim",
+        )
+        problems = [f"{n}={getattr(self, n)} (need > 0)" for n in positive if getattr(self, n) <= 0]
+        if self.cg_damping < 0:
+            problems.append(f"cg_damping={self.cg_damping} (need >= 0)")
+        if self.num_layers < 0:
+            problems.append(f"num_layers={self.num_layers} (need >= 0)")
+        if not 0 < self.gamma <= 1:
+            problems.append(f"gamma={self.gamma} (need 0 < gamma <= 1)")
+        if not 0 < self.backtrack_ratio < 1:
+            problems.append(f"backtrack_ratio={self.backtrack_ratio} (need 0 < ratio < 1)")
+        if problems:
+            raise ValueError(f"MAMLConfig: invalid values {', '.join(problems)}")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> MAMLConfig:
+        """Builds a config, rejecting unknown fields by name."""
+        return from_checked_dict(cls, data, "MAML config")
+
+
+# ---- policies ------------------------------------------------------------------------------------
+def _relu_mlp(in_features: int, out_features: int, hidden_dim: int, num_layers: int) -> MLP:
+    """MAML's policy network; ``num_layers=0`` is a linear map."""
+    return MLP(
+        in_features=in_features,
+        out_features=out_features,
+        num_cells=[hidden_dim] * num_layers,
+        activation_class=nn.ReLU,
+    )
+
+
+class GaussianMLPPolicy(nn.Module):
+    """MAML's continuous policy: an MLP mean and a state-independent log standard deviation.
+
+    ``forward(observation [..., S]) -> (mean [..., A], log_std [..., A])``.
+    """
+
+    def __init__(
+        self,
+        observation_dim: int,
+        action_dim: int,
+        *,
+        hidden_dim: int = 100,
+        num_layers: int = 2,
+        init_log_std: float = 0.0,
+    ) -> None:
+        super().__init__()
+        self.mean = _relu_mlp(observation_dim, action_dim, hidden_dim, num_layers)
+        self.log_std = nn.Parameter(torch.full((action_dim,), float(init_log_std)))
+
+    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and log standard deviation of the action distribution."""
+        mean = self.mean(observation)
+        return mean, self.log_std.expand_as(mean)
+
+    @staticmethod
+    def log_prob(outputs: tuple[torch.Tensor, ...], action: torch.Tensor) -> torch.Tensor:
+        """Log-density ``[...]`` of the (unclipped) action under ``outputs``."""
+        mean, log_std = outputs
+        z = (action - mean) * torch.exp(-log_std)
+        return (-0.5 * z.square() - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+    @staticmethod
+    def kl(old: tuple[torch.Tensor, ...], new: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        """KL(old || new) ``[...]`` of two diagonal Gaussians."""
+        (m0, s0), (m1, s1) = old, new
+        var0, var1 = torch.exp(2 * s0), torch.exp(2 * s1)
+        return (s1 - s0 + (var0 + (m0 - m1).square()) / (2 * var1) - 0.5).sum(-1)
+
+    @staticmethod
+    def sample(outputs: tuple[torch.Tensor, ...], generator: torch.Generator) -> torch.Tensor:
+        """An action ``[..., A]`` drawn with ``generator``."""
+        mean, log_std = outputs
+        noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+        return mean + torch.exp(log_std) * noise
+
+
+class CategoricalMLPPolicy(nn.Module):
+    """A categorical policy over ``num_actions`` discrete actions: ``observation -> logits``."""
+
+    def __init__(
+        self, observation_dim: int, num_actions: int, *, hidden_dim: int = 100, num_layers: int = 2
+    ) -> None:
+        super().__init__()
+        self.logits = _relu_mlp(observation_dim, num_actions, hidden_dim, num_layers)
+
+    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor]:
+        """Action logits, as a 1-tuple so that both policies share one output shape."""
+        return (self.logits(observation),)
+
+    @staticmethod
+    def log_prob(outputs: tuple[torch.Tensor, ...], action: torch.Tensor) -> torch.Tensor:
+        """Log-probability ``[...]`` of the action index ``[...]``."""
+        log_p = torch.log_softmax(outputs[0], -1)
+        return log_p.gather(-1, action.long().unsqueeze(-1)).squeeze(-1)
+
+    @staticmethod
+    def kl(old: tuple[torch.Tensor, ...], new: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        """KL(old || new) ``[...]`` of two categoricals."""
+        log_p0, log_p1 = torch.log_softmax(old[0], -1), torch.log_softmax(new[0], -1)
+        return (log_p0.exp() * (log_p0 - log_p1)).sum(-1)
+
+    @staticmethod
+    def sample(outputs: tuple[torch.Tensor, ...], generator: torch.Generator) -> torch.Tensor:
+        """An action index ``[...]`` drawn with ``generator``."""
+        probs = torch.softmax(outputs[0], -1)
+        flat = probs.reshape(-1, probs.shape[-1])
+        return torch.multinomial(flat, 1, generator=generator).reshape(probs.shape[:-1])
+
+
+Policy = GaussianMLPPolicy | CategoricalMLPPolicy
+
+
+def batched_forward(
+    policy: Policy, params: Params, observation: torch.Tensor
+) -> tuple[torch.Tensor, ...]:
+    """The policy's outputs with task ``i``'s parameters on task ``i``'s observations.
+
+    Args:
+        policy: the module whose forward is used (its own parameters are ignored).
+        params: every parameter with a leading task dimension ``[M, ...]``.
+        observation: ``[M, N, S]``.
+    """
+    return vmap(lambda p, o: functional_call(policy, p, (o,)))(params, observation)
+
+
+# ---- trajectories and advantages ----------------------------------------------------------------
+@dataclass
+class Trajectories:
+    """Episodes of a meta-batch: M tasks, K episodes each, T steps.
+
+    Attributes:
+        observation: ``[M, K, T, S]``, the observation each action was taken in.
+        action: ``[M, K, T, A]`` (continuous: the unclipped sample) or indices ``[M, K, T]``.
+        reward: ``[M, K, T]``.
+        mask: ``[M, K, T]`` bool, False after the step at which the episode ended.
+    """
+
+    observation: torch.Tensor
+    action: torch.Tensor
+    reward: torch.Tensor
+    mask: torch.Tensor
+
+    def episode_returns(self) -> torch.Tensor:
+        """Undiscounted return of each episode, ``[M, K]``."""
+        return torch.where(self.mask, self.reward, 0.0).sum(-1)
+
+    def flat(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Observation ``[M, K*T, S]``, action ``[M, K*T, ...]`` and mask ``[M, K*T]``."""
+        M, K, T = self.mask.shape
+        return (
+            self.observation.reshape(M, K * T, -1),
+            self.action.reshape(M, K * T, *self.action.shape[3:]),
+            self.mask.reshape(M, K * T),
+        )
+
+
+def discounted_returns(reward: torch.Tensor, mask: torch.Tensor, gamma: float) -> torch.Tensor:
+    """Reward-to-go ``sum_{t' >= t} gamma^(t'-t) r_t'`` over the valid steps, ``[..., T]``."""
+    reward = torch.where(mask, reward, 0.0)
+    out = torch.empty_like(reward)
+    running = torch.zeros_like(reward[..., 0])
+    for t in range(reward.shape[-1] - 1, -1, -1):
+        running = reward[..., t] + gamma * running
+        out[..., t] = running
+    return out
+
+
+def baseline_features(observation: torch.Tensor) -> torch.Tensor:
+    """The linear-baseline features (rllab's) of every step: ``[..., T, 2 S + 4]``.
+
+    ``(o, o^2, t/100, (t/100)^2, (t/100)^3, 1)`` with the observation clipped to [-10, 10].
+    """
+    o = observation.clamp(-10, 10)
+    T = observation.shape[-2]
+    t = (torch.arange(T, device=o.device, dtype=o.dtype) / 100).reshape(T, 1)
+    t = t.expand(*o.shape[:-1], 1)
+    return torch.cat([o, o.square(), t, t.square(), t.pow(3), torch.ones_like(t)], -1)
+
+
+def fit_linear_baseline(
+    features: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor, reg: float
+) -> torch.Tensor:
+    """Ridge-regression coefficients ``[M, F]``, one fit per task on its valid steps.
+
+    Solves ``(X^T X + reg I) w = X^T y`` in float64 (rllab fits in float64 too).
+
+    Args:
+        features: ``[M, N, F]``.
+        targets: ``[M, N]``, the discounted returns.
+        mask: ``[M, N]`` bool: only these steps enter the fit.
+        reg: the ridge coefficient.
+    """
+    X = torch.where(mask.unsqueeze(-1), features, 0.0).double()
+    y = torch.where(mask, targets, 0.0).double()
+    eye = torch.eye(X.shape[-1], dtype=X.dtype, device=X.device)
+    gram = X.transpose(-1, -2) @ X + reg * eye
+    return torch.linalg.solve(gram, (X.transpose(-1, -2) @ y.unsqueeze(-1))).squeeze(-1)
+
+
+def masked_task_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean of ``values`` ``[M, N]`` over each task's valid steps: ``[M]``."""
+    return torch.where(mask, values, 0.0).sum(-1) / mask.sum(-1).clamp(min=1)
+
+
+def advantages(batch: Trajectories, *, gamma: float, reg: float, normalise: bool) -> torch.Tensor:
+    """Baseline-subtracted discounted returns ``[M, K*T]``, per task optionally normalised.
+
+    The baseline is fitted on the batch it is subtracted from, as MAML-RL does.
+    """
+    returns = discounted_returns(batch.reward, batch.mask, gamma)  # [M, K, T]
+    features = baseline_features(batch.observation)  # [M, K, T, F]
+    M, K, T = batch.mask.shape
+    features, returns, mask = (
+        features.reshape(M, K * T, -1),
+        returns.reshape(M, -1),
+        batch.flat()[2],
+    )
+    coef = fit_linear_baseline(features, returns, mask, reg)
+    adv = returns - (features.double() @ coef.unsqueeze(-1)).squeeze(-1).to(returns.dtype)
+    if normalise:
+        mean = masked_task_mean(adv, mask).unsqueeze(-1)
+        std = masked_task_mean((adv - mean).square(), mask).sqrt().unsqueeze(-1)
+        adv = (adv - mean) / (std + 1e-8)
+    return torch.where(mask, adv, 0.0)
+
+
+# ---- the inner step ------------------------------------------------------------------------------
+def task_gradients(
+    policy: Policy,
+    expanded: Params,
+    batch: Trajectories,
+    advantage: torch.Tensor,
+    *,
+    create_graph: bool,
+) -> list[torch.Tensor]:
+    """``grad L_i`` of every task's REINFORCE loss at its own parameters ``expanded[i]``.
+
+    ``L_i = -mean_t log pi(a_t | s_t) A_t`` over task i's valid steps.
+
+    Args:
+        policy: the policy module.
+        expanded: parameters ``[M, ...]`` that require grad (graph leaves or not).
+        batch: the episodes, M tasks.
+        advantage: ``[M, K*T]``.
+        create_graph: keep the gradients differentiable (for second-order terms).
+    """
+    observation, action, mask = batch.flat()
+    with torch.enable_grad():
+        log_p = policy.log_prob(batched_forward(policy, expanded, observation), action)
+        loss = -masked_task_mean(log_p * advantage, mask).sum()
+        return list(torch.autograd.grad(loss, list(expanded.values()), create_graph=create_graph))
+
+
+def adapt(
+    policy: Policy,
+    params: Params,
+    batch: Trajectories,
+    advantage: torch.Tensor,
+    *,
+    lr: float,
+    first_order: bool = False,
+) -> Params:
+    """One REINFORCE step per task: ``theta'_i = theta - lr * grad L_i(theta)``, ``[M, ...]``.
+
+    ``L_i = -mean_t log pi_theta(a_t | s_t) A_t`` over task i's valid steps. Where ``params``
+    require grad, theta' is differentiable in them: through the gradient itself
+    (``create_graph=True``) or, with ``first_order``, as ``theta - lr * const``.
+
+    Args:
+        policy: the policy module.
+        params: the shared parameters, unbatched.
+        batch: the pre-update episodes.
+        advantage: ``[M, K*T]``, from `advantages`.
+        lr: the inner step size.
+        first_order: detach the inner gradient.
+    """
+    M = batch.mask.shape[0]
+    tracked = any(p.requires_grad for p in params.values())
+    # Every task gets its own copy of theta, so that one backward pass gives each task's gradient.
+    expanded = {
+        k: v.expand(M, *v.shape) if tracked else v.expand(M, *v.shape).clone().requires_grad_()
+        for k, v in params.items()
+    }
+    grads = task_gradients(
+        policy, expanded, batch, advantage, create_graph=tracked and not first_order
+    )
+    adapted = {
+        k: v - lr * (g if tracked and not first_order else g.detach())
+        for (k, v), g in zip(expanded.items(), grads, strict=True)
+    }
+    return adapted if tracked else {k: v.detach() for k, v in adapted.items()}
+
+
+# ---- TRPO ----------------------------------------------------------------------------------------
+def conjugate_gradient(
+    matvec: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor, iterations: int
+) -> torch.Tensor:
+    """Approximate solution x of ``A x = b`` for a symmetric positive definite ``A``."""
+    x = torch.zeros_like(b)
+    r, p = b.clone(), b.clone()
+    rr = r @ r
+    for _ in range(iterations):
+        if rr < 1e-10:
+            break
+        Ap = matvec(p)
+        step = rr / (p @ Ap)
+        x = x + step * p
+        r = r - step * Ap
+        rr_new = r @ r
+        p = r + (rr_new / rr) * p
+        rr = rr_new
+    return x
+
+
+def _flat(tensors: tuple[torch.Tensor, ...] | list[torch.Tensor]) -> torch.Tensor:
+    return torch.cat([t.reshape(-1) for t in tensors])
+
+
+def _unflat(vector: torch.Tensor, like: Params) -> Params:
+    out, start = {}, 0
+    for k, v in like.items():
+        out[k] = vector[start : start + v.numel()].view_as(v)
+        start += v.numel()
+    return out
+
+
+def _grad_or_zeros(
+    output: torch.Tensor, inputs: list[torch.Tensor], *, create_graph: bool = False
+) -> list[torch.Tensor]:
+    grads = torch.autograd.grad(
+        output, inputs, retain_graph=True, create_graph=create_graph, allow_unused=True
+    )
+    return [torch.zeros_like(x) if g is None else g for g, x in zip(grads, inputs, strict=True)]
+
+
+def _dot(a: list[torch.Tensor], b: list[torch.Tensor]) -> torch.Tensor:
+    return sum((x * y).sum() for x, y in zip(a, b, strict=True))
+
+
+def meta_kl_hvp(
+    policy: Policy,
+    params: Params,
+    pre: Trajectories,
+    pre_advantage: torch.Tensor,
+    post: Trajectories,
+    old: tuple[torch.Tensor, ...],
+    *,
+    lr: float,
+    first_order: bool = False,
+) -> Callable[[torch.Tensor], torch.Tensor]:
+    """``v -> H v`` for H the Hessian in theta of the mean post-update KL, at theta.
+
+    With ``theta'_i = theta - lr grad L_i(theta)`` and ``J_i = I - lr hess L_i`` (symmetric),
+    ``H = mean_i J_i^T F_i J_i`` with ``F_i`` the KL Hessian in theta'_i: the other term of the
+    chain rule multiplies the KL gradient, zero where old and new policies coincide. Two inner
+    Hessian-vector products and one Fisher-vector product replace a third-order backward
+    through the whole graph (the cost of the products dominates a TRPO step).
+
+    Args:
+        policy: the policy module.
+        params: theta, unbatched.
+        pre: the pre-update episodes of the M tasks.
+        pre_advantage: their advantages ``[M, K*T]``.
+        post: the post-update episodes.
+        old: the adapted policy's outputs on ``post`` at theta (detached).
+        lr: the inner step size.
+        first_order: ``J_i = I``.
+    """
+    M = pre.mask.shape[0]
+    expanded = {
+        k: v.detach().expand(M, *v.shape).clone().requires_grad_() for k, v in params.items()
+    }
+    leaves = list(expanded.values())
+    grads = task_gradients(policy, expanded, pre, pre_advantage, create_graph=not first_order)
+    adapted = {
+        k: (v - lr * g).detach().requires_grad_()
+        for (k, v), g in zip(expanded.items(), grads, strict=True)
+    }
+    observation, _, mask = post.flat()
+    with torch.enable_grad():
+        new = batched_forward(policy, adapted, observation)
+        kl = masked_task_mean(policy.kl(old, new), mask).mean()
+        kl_grads = _grad_or_zeros(kl, list(adapted.values()), create_graph=True)
+
+    def jacobian(u: list[torch.Tensor]) -> list[torch.Tensor]:
+        if first_order:
+            return u
+        inner = _grad_or_zeros(_dot(grads, u), leaves)  # H_i u_i of every task
+        return [x - lr * h for x, h in zip(u, inner, strict=True)]
+
+    def product(v: torch.Tensor) -> torch.Tensor:
+        with torch.enable_grad():  # the dot products must join the graphs even under no_grad
+            u = [t.expand(M, *t.shape) for t in _unflat(v, params).values()]
+            fisher = _grad_or_zeros(_dot(kl_grads, jacobian(u)), list(adapted.values()))
+            return _flat([t.sum(0) for t in jacobian(fisher)]).detach()
+
+    return product
+
+
+def trpo_step(
+    params: Params,
+    loss_fn: Callable[[Params], torch.Tensor],
+    kl_fn: Callable[[Params], torch.Tensor],
+    *,
+    max_kl: float,
+    cg_iterations: int = 10,
+    damping: float = 1e-5,
+    backtrack_ratio: float = 0.8,
+    max_backtracks: int = 15,
+    hvp: Callable[[torch.Tensor], torch.Tensor] | None = None,
+) -> tuple[Params, dict[str, float]]:
+    """One TRPO update of ``params``: natural-gradient direction, then a line search.
+
+    The direction solves ``(H + damping I) s = grad loss`` by conjugate gradient, with H the
+    Hessian of ``kl_fn`` at ``params`` (exact Hessian-vector products by double backward). The
+    step is scaled to KL ``max_kl`` under the quadratic model and shrunk by ``backtrack_ratio``
+    until the loss decreases and the KL is within ``max_kl``; if no trial passes, ``params`` are
+    returned unchanged (as rllab's optimiser does).
+
+    Args:
+        params: the current values.
+        loss_fn: the loss to decrease, differentiable in its argument.
+        kl_fn: KL(old || new) of the policy at its argument; zero at ``params``.
+        max_kl: the trust-region size.
+        cg_iterations: conjugate-gradient iterations.
+        damping: multiple of the identity added to H.
+        backtrack_ratio: shrink factor of the line search.
+        max_backtracks: line-search trials.
+        hvp: ``v -> H v`` on flattened parameters, where a cheaper product than double backward
+            through ``kl_fn`` is known (e.g. `meta_kl_hvp`); damping is added here.
+
+    Returns:
+        The new values (detached) and diagnostics: ``loss_before``, ``loss_after``, ``kl``
+        (of the accepted step; 0 when rejected) and ``backtracks`` (-1 when rejected).
+    """
+    leaves = {k: v.detach().requires_grad_() for k, v in params.items()}
+    loss = loss_fn(leaves)
+    grad = _flat(torch.autograd.grad(loss, list(leaves.values())))
+    if hvp is None:
+        kl_grad = _flat(_grad_or_zeros(kl_fn(leaves), list(leaves.values()), create_graph=True))
+
+        def hvp(v: torch.Tensor) -> torch.Tensor:
+            return _flat(_grad_or_zeros(kl_grad @ v, list(leaves.values())))
+
+    def damped(v: torch.Tensor) -> torch.Tensor:
+        return hvp(v) + damping * v
+
+    direction = conjugate_gradient(damped, grad, cg_iterations)
+    curvature = direction @ damped(direction)
+    scale = torch.sqrt(2 * max_kl / curvature.clamp(min=1e-12))
+    step = _unflat(scale * direction, leaves)
+    old = {k: v.detach() for k, v in leaves.items()}
+    loss_before = loss.item()
+    for trial in range(max_backtracks):
+        ratio = backtrack_ratio**trial
+        candidate = {k: old[k] - ratio * step[k] for k in old}
+        trial_loss, trial_kl = float(loss_fn(candidate)), float(kl_fn(candidate))
+        if trial_loss < loss_before and trial_kl <= max_kl:
+            info = {"loss_before": loss_before, "loss_after": trial_loss, "kl": trial_kl}
+            return candidate, {**info, "backtracks": float(trial)}
+    return old, {
+        "loss_before": loss_before,
+        "loss_after": loss_before,
+        "kl": 0.0,
+        "backtracks": -1.0,
+    }
+
+
+# ---- the trainer ---------------------------------------------------------------------------------
+class OuterObjective(NamedTuple):
+    """The outer problem of one iteration, as functions of theta (see `outer_objective`)."""
+
+    loss: Callable[[Params], torch.Tensor]
+    """Negative post-update surrogate ``-mean_i E[pi_theta'_i / pi_old * A]``."""
+    kl: Callable[[Params], torch.Tensor]
+    """Mean over tasks of KL(pi_old || pi_theta'_i) on the post-update states."""
+    hvp: Callable[[torch.Tensor], torch.Tensor]
+    """Hessian-vector product of ``kl`` at the current theta (`meta_kl_hvp`)."""
+
+
+class MAMLTrainer:
+    """MAML-RL meta-training on a given set of training tasks, resumable through `state_dict`.
+
+    Args:
+        tasks: the meta-training tasks; meta-batches are drawn from them.
+        config: hyperparameters.
+        device: where the policy and envs live.
+        seed: seeds the policy initialisation, task draws, action noise and env starts.
+
+    Example:
+        >>> trainer = MAMLTrainer(NAVIGATION2D.grid([4, 2]), MAMLConfig(iterations=2))
+        >>> while trainer.iteration < trainer.config.iterations:
+        ...     metrics = trainer.train_iteration()
+        >>> result = trainer.evaluate(splits.interpolation, seed=0)
+        >>> result.first_episode_return, result.post_adaptation_return  # pre- and post-update
+    """
+
+    def __init__(
+        self,
+        tasks: TaskSet,
+        config: MAMLConfig | None = None,
+        *,
+        device: torch.device | str = "cpu",
+        seed: int = 0,
+    ) -> None:
+        if not isinstance(tasks, TaskSet):
+            raise TypeError(f"tasks must be a TaskSet, got {type(tasks).__name__}")
+        if len(tasks) == 0:
+            raise ValueError("tasks must hold at least one task, got an empty TaskSet")
+        if config is not None and not isinstance(config, MAMLConfig):
+            raise TypeError(f"config must be a MAMLConfig, got {type(config).__name__}")
+        self.tasks = tasks
+        self.config = c = config or MAMLConfig()
+        self.env_class = get_env_class(tasks.family.name)
+        self.device = torch.device(device)
+        self.seed = seed
+        reference = self._make_env(tasks, torch.zeros(1, dtype=torch.long), repeats=1, seed=0)
+        self.discrete = isinstance(reference.action_spec, OneHot)
+        if not self.discrete and not hasattr(reference.action_spec.space, "low"):
+            raise TypeError(
+                f"{self.env_class.__name__}: MAML needs a one-hot or a bounded continuous action "
+                f"spec, got {type(reference.action_spec).__name__}"
+            )
+        observation_dim = reference.observation_spec[keys.OBSERVATION].shape[-1]
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            if self.discrete:
+                self.policy: Policy = CategoricalMLPPolicy(
+                    observation_dim,
+                    self.env_class.action_dim,
+                    hidden_dim=c.hidden_dim,
+                    num_layers=c.num_layers,
+                )
+            else:
+                self.policy = GaussianMLPPolicy(
+                    observation_dim,
+                    self.env_class.action_dim,
+                    hidden_dim=c.hidden_dim,
+                    num_layers=c.num_layers,
+                    init_log_std=c.init_log_std,
+                )
+        self.policy.to(self.device)
+        if not self.discrete:
+            space = reference.action_spec.space
+            self._action_low, self._action_high = space.low[0], space.high[0]
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
+        self.iteration = 0
+        self.real_transitions = 0
+
+    # ---- the runner's interface (`metadreamer_rl.experiments.runner.MetaTrainer`) -----------
+    @property
+    def real_frames(self) -> int:
+        """Real transitions consumed by training (`real_transitions`)."""
+        return self.real_transitions
+
+    @property
+    def updates(self) -> int:
+        """Outer (meta-policy) updates: one per iteration."""
+        return self.iteration
+
+    def pretrain(self, *, progress: bool = False) -> None:
+        """MAML has no work before its first iteration."""
+
+    def evaluate_prior(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:
+        """The pre-update policy's returns (the same episodes as `evaluate`'s first column)."""
+        result = self.evaluate(tasks, seed=seed)
+        return AdaptationResult(result.returns[:, :1], result.task_ids)
+
+    # ---- environments and rollouts ------------------------------------------------------------
+    def _make_env(self, tasks: TaskSet, index: torch.Tensor, *, repeats: int, seed: int) -> MetaEnv:
+        """One env row per episode: task ``index[i]`` in rows ``i * repeats ...``, in order."""
+        # A TaskSet cannot repeat a task id, so the env gets the raw factors and ids.
+        rows = index.repeat_interleave(repeats, 0)
+        return self.env_class(
+            tasks.factors[rows],
+            task_ids=tasks.task_ids[rows],
+            allow_extrapolation=tasks.allow_extrapolation,
+            device=self.device,
+            seed=seed,
+        )
+
+    def params(self) -> Params:
+        """The policy's parameters theta, by name (the tensors themselves)."""
+        return dict(self.policy.named_parameters())
+
+    @torch.no_grad()
+    def rollout(
+        self, tasks: TaskSet, index: torch.Tensor, params: Params, generator: torch.Generator
+    ) -> Trajectories:
+        """``trajectories_per_task`` episodes of each task ``tasks[index[i]]`` with ``params[i]``.
+
+        Args:
+            tasks: the task set.
+            index: ``[M]`` rows of ``tasks`` (repeats allowed).
+            params: parameters with a leading task dimension ``[M, ...]``.
+            generator: draws the env's start states and the action noise.
+        """
+        M, K = len(index), self.config.trajectories_per_task
+        seed = int(torch.randint(2**31, (), generator=generator, device=generator.device))
+        env = self._make_env(tasks, index, repeats=K, seed=seed)
+        params = {k: v.detach() for k, v in params.items()}
+        td = env.reset()
+        observations, actions, rewards, masks = [], [], [], []
+        counting = torch.ones(M * K, dtype=torch.bool, device=self.device)
+        for _ in range(env.horizon):
+            observation = td.get(keys.OBSERVATION)
+            outputs = batched_forward(self.policy, params, observation.reshape(M, K, -1))
+            action = self.policy.sample(outputs, generator)
+            if self.discrete:
+                env_action = torch.nn.functional.one_hot(action.reshape(M * K), env.action_dim)
+            else:
+                # The env rejects out-of-bound actions; the log-prob uses the unclipped sample.
+                low, high = self._action_low, self._action_high
+                env_action = action.reshape(M * K, -1).clamp(low, high)
+            stepped = env.step(
+                TensorDict({keys.ACTION: env_action}, batch_size=env.batch_size, device=self.device)
+            )
+            observations.append(observation)
+            actions.append(action.reshape(M * K, *action.shape[2:]))
+            rewards.append(stepped.get((keys.NEXT, keys.REWARD)).squeeze(-1))
+            masks.append(counting)
+            counting = counting & ~stepped.get((keys.NEXT, keys.DONE)).squeeze(-1)
+            if not bool(counting.any()):
+                break
+            td = stepped.get(keys.NEXT)
+
+        def stack(values: list[torch.Tensor]) -> torch.Tensor:
+            out = torch.stack(values, 1)  # [M*K, T, ...]
+            return out.reshape(M, K, *out.shape[1:])
+
+        return Trajectories(stack(observations), stack(actions), stack(rewards), stack(masks))
+
+    def _expanded(self, num_tasks: int) -> Params:
+        return {k: v.expand(num_tasks, *v.shape) for k, v in self.params().items()}
+
+    def _advantages(self, batch: Trajectories) -> torch.Tensor:
+        c = self.config
+        return advantages(
+            batch, gamma=c.gamma, reg=c.baseline_reg, normalise=c.normalise_advantages
+        )
+
+    def adapt_and_collect(
+        self, tasks: TaskSet, index: torch.Tensor, generator: torch.Generator
+    ) -> tuple[Trajectories, torch.Tensor, Params, Trajectories]:
+        """Pre-update episodes, their advantages, the adapted parameters, post-update episodes.
+
+        Args:
+            tasks: the task set.
+            index: ``[M]`` rows of ``tasks`` that form the meta-batch (repeats allowed).
+            generator: draws start states and action noise.
+        """
+        pre = self.rollout(tasks, index, self._expanded(len(index)), generator)
+        pre_advantage = self._advantages(pre)
+        # Detached: the episodes need theta' only; `outer_objective` rebuilds its graph.
+        theta = {k: v.detach() for k, v in self.params().items()}
+        adapted = adapt(self.policy, theta, pre, pre_advantage, lr=self.config.inner_lr)
+        post = self.rollout(tasks, index, adapted, generator)
+        return pre, pre_advantage, adapted, post
+
+    # ---- training -----------------------------------------------------------------------------
+    def sample_tasks(self) -> torch.Tensor:
+        """Rows ``[M]`` of the meta-batch: distinct tasks if there are enough, else with repeats."""
+        M, N = self.config.meta_batch_size, len(self.tasks)
+        if M <= N:
+            index = torch.randperm(N, generator=self.generator, device=self.device)[:M]
+        else:
+            index = torch.randint(N, (M,), generator=self.generator, device=self.device)
+        return index.cpu()
+
+    def outer_objective(
+        self,
+        pre: Trajectories,
+        pre_advantage: torch.Tensor,
+        post: Trajectories,
+        *,
+        first_order: bool | None = None,
+    ) -> OuterObjective:
+        """The post-update surrogate loss and mean KL as functions of theta, and the KL's HVP.
+
+        Both functions re-run the inner step from theta on ``pre``, so their gradients reach
+        theta through it. The "old" policy is the adapted policy at the current theta.
+        """
+        c = self.config
+        first_order = c.first_order if first_order is None else first_order
+        observation, action, mask = post.flat()
+        post_advantage = self._advantages(post)
+
+        def adapted_outputs(params: Params) -> tuple[torch.Tensor, ...]:
+            theta = adapt(
+                self.policy, params, pre, pre_advantage, lr=c.inner_lr, first_order=first_order
+            )
+            return batched_forward(self.policy, theta, observation)
+
+        current = {k: v.detach() for k, v in self.params().items()}
+        old = tuple(o.detach() for o in adapted_outputs(current))
+        old_log_p = self.policy.log_prob(old, action)
+
+        def loss_fn(params: Params) -> torch.Tensor:
+            ratio = torch.exp(self.policy.log_prob(adapted_outputs(params), action) - old_log_p)
+            return -masked_task_mean(ratio * post_advantage, mask).mean()
+
+        def kl_fn(params: Params) -> torch.Tensor:
+            return masked_task_mean(self.policy.kl(old, adapted_outputs(params)), mask).mean()
+
+        hvp = meta_kl_hvp(
+            self.policy,
+            current,
+            pre,
+            pre_advantage,
+            post,
+            old,
+            lr=c.inner_lr,
+            first_order=first_order,
+        )
+        return OuterObjective(loss_fn, kl_fn, hvp)
+
+    def train_iteration(self) -> dict[str, float]:
+        """One outer update: meta-batch, pre-update episodes, inner step, post-update, TRPO."""
+        c = self.config
+        start = time.perf_counter()
+        index = self.sample_tasks()
+        pre, pre_advantage, _, post = self.adapt_and_collect(self.tasks, index, self.generator)
+        objective = self.outer_objective(pre, pre_advantage, post)
+        new_params, info = trpo_step(
+            self.params(),
+            objective.loss,
+            objective.kl,
+            hvp=objective.hvp,
+            max_kl=c.max_kl,
+            cg_iterations=c.cg_iterations,
+            damping=c.cg_damping,
+            backtrack_ratio=c.backtrack_ratio,
+            max_backtracks=c.max_backtracks,
+        )
+        with torch.no_grad():
+            for name, value in self.params().items():
+                value.copy_(new_params[name])
+        self.iteration += 1
+        self.real_transitions += int(pre.mask.sum()) + int(post.mask.sum())
+        return {
+            "iteration": float(self.iteration),
+            "real_transitions": float(self.real_transitions),
+            "pre_update_return": float(pre.episode_returns().mean()),
+            "post_update_return": float(post.episode_returns().mean()),
+            **{f"trpo_{k}": v for k, v in info.items()},
+            "seconds": time.perf_counter() - start,
+        }
+
+    # ---- evaluation ---------------------------------------------------------------------------
+    def evaluate(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:
+        """Pre- and post-update returns on (held-out) tasks, as an `AdaptationResult`.
+
+        Every task gets ``trajectories_per_task`` episodes of theta, one inner step from them and
+        as many episodes of its adapted theta'. ``returns[:, 0]`` is the mean pre-update and
+        ``returns[:, 1]`` the mean post-update return of each task, so ``first_episode_return``
+        is the pre-update and ``post_adaptation_return`` the post-update mean. Actions are
+        sampled (MAML's protocol); no training counter or generator is touched.
+        """
+        if not isinstance(tasks, TaskSet):
+            raise TypeError(f"evaluate needs a TaskSet, got {type(tasks).__name__}")
+        if tasks.family.name != self.tasks.family.name:
+            raise ValueError(
+                f"evaluate needs {self.tasks.family.name!r} tasks, got {tasks.family.name!r} tasks"
+            )
+        generator = torch.Generator(device=self.device).manual_seed(seed)
+        index = torch.arange(len(tasks))
+        pre, _, _, post = self.adapt_and_collect(tasks, index, generator)
+        returns = torch.stack([pre.episode_returns().mean(1), post.episode_returns().mean(1)], 1)
+        return AdaptationResult(returns, tasks.task_ids.clone())
+
+    # ---- checkpoints --------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Policy, generator and counters: everything the next iteration depends on.
+
+        The linear baseline is refitted on every batch, and TRPO keeps no state, so neither
+        adds anything.
+        """
+        return {
+            "config": asdict(self.config),
+            "family": self.tasks.family.name,
+            "policy": {k: v.clone() for k, v in self.policy.state_dict().items()},
+            "generator": self.generator.get_state(),
+            "iteration": self.iteration,
+            "real_transitions": self.real_transitions,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores `state_dict`; refuses a state of another family or config."""
+        missing = sorted(
+            {"config", "family", "policy", "generator", "iteration", "real_transitions"}
+            - set(state)
+        )
+        if missing:
+            raise ValueError(f"MAML checkpoint lacks {missing}")
+        if state["family"] != self.tasks.family.name:
+            raise ValueError(
+                f"checkpoint is for family {state['family']!r}, not {self.tasks.family.name!r}"
+            )
+        if state["config"] != asdict(self.config):
+            now = asdict(self.config)
+            changed = {k: (v, now.get(k)) for k, v in state["config"].items() if now.get(k) != v}
+            raise ValueError(f"checkpoint has another config (saved, now): {changed}")
+        self.policy.load_state_dict(state["policy"])
+        self.generator.set_state(state["generator"])
+        self.iteration = int(state["iteration"])
+        self.real_transitions = int(state["real_transitions"])
