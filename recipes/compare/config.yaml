@@ -1,0 +1,33 @@
+# MetaDreamer against PEARL and MAML on the same real tasks, seeds and held-out tasks
+# (paper section 5.3): learning curves on one plot and the real transitions each method needs
+# to reach a threshold return, with its ratio to PEARL.
+#   python recipes/compare/train.py                                  # Navigation-2D, 3 seeds
+#   python recipes/compare/train.py families=[cartpole] seeds=[0] jobs=2
+#   python recipes/compare/train.py overrides.pearl.algo.iterations=10   # a shorter PEARL
+# Rerunning the same command reuses finished runs and resumes interrupted ones (each run
+# checkpoints every iteration). Methods: "{MetaDreamer|PEARL|MAML}-{variant}", variants as in
+# metadreamer_rl.experiments.metadreamer.VARIANTS (baselines: R8, R16).
+
+families: [navigation2d]    # navigation2d | cartpole
+methods: [PEARL-R8, PEARL-R16, MetaDreamer-R8IR8, MetaDreamer-R8I8, MetaDreamer-R16I8, MAML-R8]
+seeds: [0, 1, 2]
+# threshold = random + fraction x (best baseline's final return - random); see
+# metadreamer_rl.evaluation.comparison
+threshold_fraction: 0.8
+reference: PEARL-R8         # the method ratios are relative to
+jobs: 1                     # runs in parallel, one process and one thread each
+torch_threads: 1
+runs_dir: runs/compare      # the runs (policy/ for MetaDreamer, baselines/ for PEARL and MAML)
+output_dir: outputs/compare # {family}__comparison.{json,md,png}
+
+overrides:                  # per-method run-config fields; empty = the library's defaults
+  metadreamer: {}           # e.g. {loop: {iterations: 10}} (MetaDreamerRunConfig)
+  pearl: {}                 # e.g. {algo: {iterations: 10}} (BaselineRunConfig, PEARLConfig)
+  maml: {}                  # e.g. {algo: {iterations: 10}} (BaselineRunConfig, MAMLConfig)
+
+hydra:
+  run:
+    dir: ${output_dir}/hydra
+  output_subdir: null
+  job:
+    chdir: false

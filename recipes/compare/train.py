@@ -1,0 +1,54 @@
+"""Hydra recipe: MetaDreamer variants, PEARL and MAML side by side; the data-efficiency table.
+
+    python recipes/compare/train.py families=[navigation2d] seeds=[0,1,2]
+
+Writes ``{family}__comparison.{json,md,png}`` into ``output_dir``; rerun to resume.
+"""
+
+from __future__ import annotations
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from metadreamer_rl.evaluation.comparison import render_data_efficiency
+from metadreamer_rl.experiments.comparison import comparison_runs, run_comparison, save_comparison
+
+
+def comparison_arguments(cfg: DictConfig) -> dict:
+    """`run_comparison`'s arguments from the hydra config, every run config checked first."""
+    arguments = {
+        "methods": list(cfg.methods),
+        "seeds": [int(seed) for seed in cfg.seeds],
+        "runs_dir": cfg.runs_dir,
+        "jobs": int(cfg.jobs),
+        "fraction": float(cfg.threshold_fraction),
+        "reference": cfg.reference,
+        "overrides": OmegaConf.to_container(cfg.overrides, resolve=True),
+    }
+    # Builds (and so validates) every run's config before the first run starts.
+    comparison_runs(
+        list(cfg.families),
+        arguments["methods"],
+        arguments["seeds"],
+        arguments["runs_dir"],
+        arguments["overrides"],
+    )
+    if arguments["reference"] not in arguments["methods"]:
+        raise ValueError(f"reference {cfg.reference!r} is not among methods {list(cfg.methods)}")
+    return arguments
+
+
+@hydra.main(config_path=".", config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    """Runs (or reuses) every run, then writes and prints each family's comparison."""
+    torch.set_num_threads(cfg.torch_threads)
+    results = run_comparison(list(cfg.families), **comparison_arguments(cfg))
+    for family, comparison in results.items():
+        paths = save_comparison(family, comparison, cfg.output_dir)
+        print(f"\n{family}\n" + "\n".join(render_data_efficiency(comparison["efficiency"])))
+        print("outputs: " + ", ".join(str(p) for p in paths))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,185 @@
+"""Data efficiency: the real transitions each method needs to reach a threshold return.
+
+The paper's dashed-line metric. Every method's learning curve is its post-adaptation return on
+the held-out interpolation tasks against the real transitions it has consumed; a run reaches
+the threshold at the first curve point at or above it. The threshold is a fixed fraction of
+the best baseline's final return, read for returns of either sign as the fraction of the way
+from the random policy's return to that final return:
+``threshold = random + fraction * (best_baseline_final - random)``. With a random return of 0
+this is ``fraction * best_baseline_final``; for the negative returns of Navigation-2D it is the
+point that fraction of the baseline's improvement over random away. Each method's transitions
+are the mean over the seeds that reached the threshold, and its ratio is that over the
+reference method's (PEARL on 8 real tasks by default).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import matplotlib.pyplot as plt
+
+from metadreamer_rl.plotting import plot_learning_curves
+
+__all__ = [
+    "data_efficiency",
+    "first_crossing",
+    "mean_curve",
+    "plot_comparison",
+    "render_data_efficiency",
+    "threshold_return",
+]
+
+Curve = Sequence[Mapping[str, float]]
+
+
+def first_crossing(curve: Curve, threshold: float) -> float | None:
+    """Real transitions at the first point whose post-adaptation return is >= ``threshold``."""
+    for row in curve:
+        if row["interpolation_return"] >= threshold:
+            return float(row["real_frames"])
+    return None
+
+
+def _mean_std(values: Sequence[float]) -> tuple[float, float]:
+    if not values:
+        return math.nan, math.nan
+    mean = sum(values) / len(values)
+    var = sum((v - mean) ** 2 for v in values) / max(len(values) - 1, 1)
+    return mean, math.sqrt(var)
+
+
+def _final_returns(runs: Mapping[int, Curve]) -> list[float]:
+    return [float(curve[-1]["interpolation_return"]) for curve in runs.values() if curve]
+
+
+def threshold_return(
+    curves: Mapping[str, Mapping[int, Curve]],
+    random_return: float,
+    *,
+    fraction: float,
+    baselines: Sequence[str],
+) -> tuple[float, str]:
+    """The threshold and the baseline it comes from (the one with the best mean final return)."""
+    if not 0 < fraction <= 1:
+        raise ValueError(f"threshold fraction must lie in (0, 1], got {fraction}")
+    finals = {
+        name: _mean_std(_final_returns(curves[name]))[0]
+        for name in baselines
+        if name in curves and _final_returns(curves[name])
+    }
+    if not finals:
+        raise ValueError(f"no baseline among {list(baselines)} has a learning curve")
+    best = max(finals, key=finals.get)
+    return random_return + fraction * (finals[best] - random_return), best
+
+
+def data_efficiency(
+    curves: Mapping[str, Mapping[int, Curve]],
+    random_return: float,
+    *,
+    fraction: float = 0.8,
+    reference: str = "PEARL-R8",
+    baselines: Sequence[str] = ("PEARL-R8", "PEARL-R16", "MAML-R8"),
+) -> dict[str, Any]:
+    """The data-efficiency table of methods ``curves`` (method -> seed -> learning curve).
+
+    Returns a JSON-ready dict: ``threshold``, ``threshold_from`` (the baseline), ``fraction``,
+    ``random_return``, ``reference`` and ``rows``, one per method, with ``seeds``, ``reached``
+    (seeds that reached the threshold), ``transitions`` / ``transitions_std`` (mean and std
+    over the seeds that reached it; None if none did), ``ratio_to_reference``,
+    ``final_return`` / ``final_return_std`` and ``final_transitions``.
+    """
+    threshold, best = threshold_return(
+        curves, random_return, fraction=fraction, baselines=baselines
+    )
+    rows = []
+    for name, runs in curves.items():
+        crossings = [first_crossing(curve, threshold) for curve in runs.values()]
+        reached = [c for c in crossings if c is not None]
+        transitions, spread = _mean_std(reached)
+        final, final_std = _mean_std(_final_returns(runs))
+        last = [float(curve[-1]["real_frames"]) for curve in runs.values() if curve]
+        rows.append(
+            {
+                "method": name,
+                "seeds": len(runs),
+                "reached": len(reached),
+                "transitions": transitions if reached else None,
+                "transitions_std": spread if len(reached) > 1 else None,
+                "final_return": final,
+                "final_return_std": final_std,
+                "final_transitions": _mean_std(last)[0],
+            }
+        )
+    by_name = {row["method"]: row for row in rows}
+    reference_transitions = by_name.get(reference, {}).get("transitions")
+    for row in rows:
+        ratio = None
+        if row["transitions"] is not None and reference_transitions:
+            ratio = row["transitions"] / reference_transitions
+        row["ratio_to_reference"] = ratio
+    return {
+        "threshold": threshold,
+        "threshold_from": best,
+        "fraction": fraction,
+        "random_return": random_return,
+        "reference": reference,
+        "rows": rows,
+    }
+
+
+def _number(value: float | None, spec: str = ",.0f") -> str:
+    return "not reached" if value is None or math.isnan(value) else format(value, spec)
+
+
+def render_data_efficiency(result: Mapping[str, Any]) -> list[str]:
+    """The markdown table of a `data_efficiency` result."""
+    reference = result["reference"]
+    lines = [
+        f"Threshold: {result['threshold']:.1f} = random {result['random_return']:.1f} + "
+        f"{result['fraction']:g} x ({result['threshold_from']} final - random).",
+        "",
+        f"| method | seeds reaching / run | real transitions to threshold | ratio to {reference} "
+        "| final return | real transitions at the end |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in result["rows"]:
+        transitions = _number(row["transitions"])
+        if row["transitions_std"] is not None:
+            transitions += f" ± {row['transitions_std']:,.0f}"
+        ratio = "-" if row["ratio_to_reference"] is None else f"{row['ratio_to_reference']:.3g}"
+        final = f"{row['final_return']:.1f} ± {row['final_return_std']:.1f}"
+        lines.append(
+            f"| {row['method']} | {row['reached']} / {row['seeds']} | {transitions} | {ratio} "
+            f"| {final} | {_number(row['final_transitions'])} |"
+        )
+    return lines
+
+
+def mean_curve(runs: Mapping[int, Curve]) -> list[tuple[float, float, float]]:
+    """``(real transitions, mean, std)`` at every curve index all seeds have."""
+    curves = [list(curve) for curve in runs.values() if curve]
+    if not curves:
+        return []
+    points = []
+    for index in range(min(len(curve) for curve in curves)):
+        rows = [curve[index] for curve in curves]
+        frames = _mean_std([float(row["real_frames"]) for row in rows])[0]
+        points.append((frames, *_mean_std([float(row["interpolation_return"]) for row in rows])))
+    return points
+
+
+def plot_comparison(
+    curves: Mapping[str, Mapping[int, Curve]], threshold: float, *, title: str
+) -> plt.Figure:
+    """Mean ± std learning curves of every method on one log-x plot, threshold dashed."""
+    fig = plot_learning_curves(
+        {name: mean_curve(runs) for name, runs in curves.items()},
+        hlines={"threshold": threshold},
+        ylabel="post-adaptation return, interpolation-test tasks",
+        title=title,
+    )
+    fig.axes[0].set_xscale("log")
+    return fig

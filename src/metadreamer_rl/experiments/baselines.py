@@ -1,0 +1,146 @@
+"""One PEARL or MAML meta-training run, end to end, on the tasks MetaDreamer's runs use.
+
+`run_baseline` trains with `run_meta_training` (checkpointed, resumable, learning curve) and
+tests on the same held-out interpolation and extrapolation tasks as every MetaDreamer variant
+(`held_out_splits`). The variant names the real training tasks only: ``R8`` is
+``family.grid([4, 2])`` (MetaDreamer's R8 tasks), ``R16`` is ``family.grid([4, 4])``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from metadreamer_rl.algorithms.maml import MAMLConfig, MAMLTrainer
+from metadreamer_rl.algorithms.pearl import PEARLConfig, PEARLTrainer
+from metadreamer_rl.config import from_checked_dict
+from metadreamer_rl.experiments.logging import LOGGERS
+from metadreamer_rl.experiments.metadreamer import VARIANTS, held_out_splits
+from metadreamer_rl.experiments.runner import MetaTrainer, RunSpec, run_meta_training
+from metadreamer_rl.families import get_env_class
+
+__all__ = ["ALGO_DEFAULTS", "BASELINE_VARIANTS", "METHODS", "BaselineRunConfig", "run_baseline"]
+
+METHODS: dict[str, tuple[type, type]] = {
+    "pearl": (PEARLConfig, PEARLTrainer),
+    "maml": (MAMLConfig, MAMLTrainer),
+}
+BASELINE_VARIANTS = ("R8", "R16")
+"""Real training task sets (MetaDreamer's variants of the same names, real data only)."""
+
+# Per-method and per-family overrides of the algorithm configs' defaults, with the reason.
+ALGO_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
+    "pearl": {
+        # The discount MetaDreamer's SAC uses on this family (the reference's 0.99 is for its
+        # 20-step point robot; over 100-step episodes it learnt no faster).
+        "navigation2d": {"gamma": 0.95},
+        "cartpole": {"gamma": 0.95},
+    },
+    "maml": {"navigation2d": {}, "cartpole": {}},
+}
+
+
+@dataclass
+class BaselineRunConfig:
+    """Everything one baseline run depends on."""
+
+    method: str = "pearl"
+    """"pearl" or "maml"."""
+    family: str = "navigation2d"
+    """Task family name."""
+    variant: str = "R8"
+    """Real training tasks: "R8" or "R16"."""
+    seed: int = 0
+    """Seeds the held-out tasks, training and evaluation."""
+    eval_every: int = 5
+    """Iterations between learning-curve points (also after pretraining and at the end)."""
+    checkpoint_every: int = 1
+    """Iterations between checkpoints (an interruption loses at most this many)."""
+    logger: str = "csv"
+    """"csv" (default), "wandb" (offline mode) or "none"."""
+    device: str = "cpu"
+    """Torch device."""
+    algo: dict[str, Any] = field(default_factory=dict)
+    """Fields of the method's config (`PEARLConfig` or `MAMLConfig`)."""
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"unknown method {self.method!r}; choose one of {sorted(METHODS)}")
+        get_env_class(self.family)  # raises on an unknown family
+        if self.variant not in BASELINE_VARIANTS:
+            raise ValueError(f"variant must be one of {BASELINE_VARIANTS}, got {self.variant!r}")
+        if self.logger not in LOGGERS:
+            raise ValueError(f"logger must be one of {LOGGERS}, got {self.logger!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+            raise ValueError(f"seed must be an integer, got {self.seed!r}")
+        for name in ("eval_every", "checkpoint_every"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        self.algo_config()  # validates the algorithm's fields before any work
+
+    @classmethod
+    def for_family(
+        cls, method: str, family: str, *, algo: dict[str, Any] | None = None, **overrides: Any
+    ) -> BaselineRunConfig:
+        """The library's defaults for ``method`` on ``family``, updated by the arguments."""
+        defaults = ALGO_DEFAULTS.get(method, {}).get(family, {})
+        return cls.from_dict(
+            {"method": method, "family": family, **overrides, "algo": {**defaults, **(algo or {})}}
+        )
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> BaselineRunConfig:
+        """Builds a config, rejecting unknown fields by name."""
+        return from_checked_dict(cls, data, "baseline run config")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as JSON holds it, as config.json and checkpoints do."""
+        return json.loads(json.dumps(asdict(self)))
+
+    def algo_config(self) -> PEARLConfig | MAMLConfig:
+        """The method's config."""
+        config_class, _ = METHODS[self.method]
+        return config_class.from_dict(dict(self.algo))
+
+    def run_name(self) -> str:
+        """``{family}__{method}-{variant}__{seed}``."""
+        return f"{self.family}__{self.method}-{self.variant}__{self.seed}"
+
+    def make_trainer(self) -> MetaTrainer:
+        """A fresh trainer on the variant's real tasks."""
+        _, trainer_class = METHODS[self.method]
+        family = get_env_class(self.family).family
+        tasks = VARIANTS[self.variant].train_tasks(family)
+        return trainer_class(tasks, self.algo_config(), device=self.device, seed=self.seed)
+
+
+def run_baseline(
+    config: BaselineRunConfig, run_dir: str | Path, *, progress: bool = True
+) -> dict[str, Any]:
+    """Meta-trains and evaluates one baseline run; resumes from ``run_dir/checkpoint.pt``.
+
+    Writes what `run_meta_training` writes; returns the metrics dict.
+    """
+    spec = RunSpec(
+        name=config.run_name(),
+        kind=f"{config.method}_run",
+        config=config.to_dict(),
+        iterations=config.algo_config().iterations,
+        splits=held_out_splits(get_env_class(config.family).family, config.seed),
+        seed=config.seed,
+        eval_every=config.eval_every,
+        checkpoint_every=config.checkpoint_every,
+        logger=config.logger,
+    )
+    extra = {
+        "family": config.family,
+        "method": config.method,
+        "variant": config.variant,
+        "seed": config.seed,
+    }
+    return run_meta_training(
+        config.make_trainer, spec, run_dir, progress=progress, extra_metrics=lambda _: extra
+    )

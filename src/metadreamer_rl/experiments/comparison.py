@@ -1,0 +1,206 @@
+"""The side-by-side comparison: MetaDreamer variants and the baselines on the same tasks.
+
+Every method is named ``{Method}-{variant}``: ``MetaDreamer-R8I8`` (any MetaDreamer data
+variant), ``PEARL-R8``, ``PEARL-R16``, ``MAML-R8``. All train on the variant's real tasks
+(``family.grid([4, 2])`` for R8, ``[4, 4]`` for R16) with the same seeds and are tested on the
+same held-out tasks (`held_out_splits`); each runs its own default budget (iterations and data
+per iteration), which the run configs record. `run_comparison` runs (or reuses, or resumes)
+every run and returns, per family, the learning curves and the data-efficiency table of
+`metadreamer_rl.evaluation.comparison.data_efficiency`.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from metadreamer_rl.evaluation.comparison import (
+    data_efficiency,
+    plot_comparison,
+    render_data_efficiency,
+)
+from metadreamer_rl.experiments.baselines import BaselineRunConfig, run_baseline
+from metadreamer_rl.experiments.metadreamer import MetaDreamerRunConfig, run_metadreamer
+from metadreamer_rl.experiments.runner import read_learning_curve
+from metadreamer_rl.plotting import save_figure
+
+__all__ = [
+    "BASELINES",
+    "DEFAULT_METHODS",
+    "REFERENCE",
+    "ComparisonRun",
+    "comparison_runs",
+    "parse_method",
+    "run_comparison",
+    "save_comparison",
+]
+
+DEFAULT_METHODS = (
+    "PEARL-R8",
+    "PEARL-R16",
+    "MetaDreamer-R8IR8",
+    "MetaDreamer-R8I8",
+    "MetaDreamer-R16I8",
+    "MAML-R8",
+)
+BASELINES = ("PEARL-R8", "PEARL-R16", "MAML-R8")
+"""The methods whose best final return sets the threshold."""
+REFERENCE = "PEARL-R8"
+"""The method every ratio is relative to."""
+_METHODS = {"MetaDreamer": "metadreamer", "PEARL": "pearl", "MAML": "maml"}
+
+
+def parse_method(name: str) -> tuple[str, str]:
+    """``"PEARL-R16"`` -> ``("pearl", "R16")``; raises ValueError naming a bad name."""
+    method, _, variant = name.partition("-")
+    if method not in _METHODS or not variant:
+        raise ValueError(
+            f"method {name!r} must be '{{Method}}-{{variant}}' with Method one of "
+            f"{sorted(_METHODS)} (e.g. 'PEARL-R8', 'MetaDreamer-R8I8')"
+        )
+    return _METHODS[method], variant
+
+
+class ComparisonRun:
+    """One (method, family, seed) run: its config, run directory and runner."""
+
+    def __init__(
+        self,
+        name: str,
+        family: str,
+        seed: int,
+        runs_dir: str | Path,
+        overrides: Mapping[str, Mapping[str, Any]] | None = None,
+    ) -> None:
+        method, variant = parse_method(name)
+        extra = dict((overrides or {}).get(method, {}))
+        self.name, self.family, self.seed, self.method = name, family, seed, method
+        if method == "metadreamer":
+            self.config = MetaDreamerRunConfig.for_family(
+                family, variant=variant, seed=seed, **extra
+            )
+            # Beside the report's `policy` runs, so that identical runs are shared.
+            self.run_dir = Path(runs_dir) / "policy" / self.config.run_name()
+        else:
+            self.config = BaselineRunConfig.for_family(
+                method, family, variant=variant, seed=seed, **extra
+            )
+            self.run_dir = Path(runs_dir) / "baselines" / self.config.run_name()
+
+    def job(self) -> tuple[str, dict[str, Any], str]:
+        """What a worker process needs: method, config dict, run directory."""
+        return self.method, self.config.to_dict(), str(self.run_dir)
+
+
+def _run_job(job: tuple[str, dict[str, Any], str]) -> dict[str, Any]:
+    """Runs one comparison job on one thread (one run per core)."""
+    torch.set_num_threads(1)
+    method, config_dict, run_dir = job
+    print(f"running {method} in {run_dir}", flush=True)
+    if method == "metadreamer":
+        return run_metadreamer(MetaDreamerRunConfig.from_dict(config_dict), run_dir, progress=False)
+    return run_baseline(BaselineRunConfig.from_dict(config_dict), run_dir, progress=False)
+
+
+def comparison_runs(
+    families: Sequence[str],
+    methods: Sequence[str],
+    seeds: Sequence[int],
+    runs_dir: str | Path,
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+) -> list[ComparisonRun]:
+    """Every run of the comparison, configs validated before any work."""
+    return [
+        ComparisonRun(name, family, seed, runs_dir, overrides)
+        for family in families
+        for name in methods
+        for seed in seeds
+    ]
+
+
+def run_comparison(
+    families: Sequence[str],
+    *,
+    methods: Sequence[str] = DEFAULT_METHODS,
+    seeds: Sequence[int] = (0, 1, 2),
+    runs_dir: str | Path = "runs/compare",
+    jobs: int = 1,
+    fraction: float = 0.8,
+    reference: str = REFERENCE,
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """Runs every method on every family and seed; returns per family its comparison.
+
+    Args:
+        families: task family names.
+        methods: method names (see the module docstring).
+        seeds: seeds of every method.
+        runs_dir: where the runs live (``policy/`` for MetaDreamer, ``baselines/`` for others);
+            finished runs are reused and interrupted ones resumed.
+        jobs: runs in parallel, one process and one thread each.
+        fraction: threshold fraction (see `data_efficiency`).
+        reference: the method ratios are relative to.
+        overrides: method ("metadreamer", "pearl", "maml") -> run-config fields, e.g.
+            ``{"pearl": {"algo": {"iterations": 10}}}``.
+
+    Returns:
+        family -> ``{"curves": method -> seed -> curve rows, "random_return": ...,
+        "efficiency": data_efficiency(...), "configs": run name -> config}``.
+    """
+    runs = comparison_runs(families, methods, seeds, runs_dir, overrides)
+    todo = [run.job() for run in runs]
+    if jobs == 1:
+        metrics = [_run_job(job) for job in todo]
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            metrics = list(pool.map(_run_job, todo))
+    baselines = [name for name in BASELINES if name in methods]
+    out: dict[str, dict[str, Any]] = {}
+    for family in families:
+        curves: dict[str, dict[int, list]] = {}
+        randoms, configs = [], {}
+        for run, run_metrics in zip(runs, metrics, strict=True):
+            if run.family != family:
+                continue
+            curves.setdefault(run.name, {})[run.seed] = read_learning_curve(run.run_dir)
+            randoms.append(run_metrics["interpolation"]["random_return"])
+            configs[run.config.run_name()] = run.config.to_dict()
+        random_return = sum(randoms) / len(randoms)
+        out[family] = {
+            "curves": curves,
+            "random_return": random_return,
+            "efficiency": data_efficiency(
+                curves,
+                random_return,
+                fraction=fraction,
+                reference=reference,
+                baselines=baselines or list(methods),
+            ),
+            "configs": configs,
+        }
+    return out
+
+
+def save_comparison(family: str, comparison: Mapping[str, Any], out_dir: str | Path) -> list[Path]:
+    """Writes ``{family}__comparison.json`` / ``.md`` / ``.png`` into ``out_dir``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    efficiency = comparison["efficiency"]
+    figure = save_figure(
+        plot_comparison(
+            comparison["curves"],
+            efficiency["threshold"],
+            title=f"{family}: mean ± std over seeds",
+        ),
+        out_dir / f"{family}__comparison.png",
+    )
+    table = out_dir / f"{family}__comparison.md"
+    table.write_text("\n".join([f"# {family}", "", *render_data_efficiency(efficiency), ""]))
+    data = out_dir / f"{family}__comparison.json"
+    data.write_text(json.dumps(comparison, indent=1))
+    return [data, table, figure]
