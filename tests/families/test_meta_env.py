@@ -105,7 +105,12 @@ class TestSpecs:
         assert set(env.done_spec.keys()) == {keys.DONE, keys.TERMINATED, keys.TRUNCATED}
 
     def test_registry(self):
-        assert set(ENV_CLASSES) == {"navigation2d", "cartpole"}
+        assert set(ENV_CLASSES) == {
+            "navigation2d",
+            "cartpole",
+            "highway_merge_v0",
+            "highway_merge_v1",
+        }
         assert get_env_class("navigation2d") is Navigation2DEnv
         assert get_env_class("cartpole") is CartPoleEnv
         assert get_family("cartpole") is CARTPOLE

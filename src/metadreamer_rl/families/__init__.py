@@ -9,12 +9,15 @@ from typing import Any
 
 from metadreamer_rl.families.base import MetaEnv, PhysicsPrior
 from metadreamer_rl.families.cartpole import CartPoleEnv
+from metadreamer_rl.families.highway_merge import HighwayMergeV0Env, HighwayMergeV1Env
 from metadreamer_rl.families.navigation2d import Navigation2DEnv
 from metadreamer_rl.tasks import TaskFamily, TaskSet
 
 __all__ = [
     "ENV_CLASSES",
     "CartPoleEnv",
+    "HighwayMergeV0Env",
+    "HighwayMergeV1Env",
     "MetaEnv",
     "Navigation2DEnv",
     "PhysicsPrior",
@@ -24,7 +27,8 @@ __all__ = [
 ]
 
 ENV_CLASSES: dict[str, type[MetaEnv]] = {
-    cls.family.name: cls for cls in (Navigation2DEnv, CartPoleEnv)
+    cls.family.name: cls
+    for cls in (Navigation2DEnv, CartPoleEnv, HighwayMergeV0Env, HighwayMergeV1Env)
 }
 
 

@@ -65,6 +65,9 @@ class MetaEnv(EnvBase, abc.ABC):
     state_dim: ClassVar[int]
     action_dim: ClassVar[int]
     horizon: ClassVar[int]
+    # Width of the simulator state ``self._state`` where it is wider than the observation
+    # (``_observe`` maps it to ``state_dim``); None: the same as ``state_dim``.
+    simulator_state_dim: ClassVar[int | None] = None
 
     def __init__(
         self,
@@ -81,7 +84,8 @@ class MetaEnv(EnvBase, abc.ABC):
         # Own copies: a TaskSet's tensors must not change with the env, nor the env with them.
         self._factors = factors.to(self.device).clone()
         self._task_ids = ids.to(self.device).clone()
-        self._state = torch.zeros(*self.batch_size, self.state_dim, device=self.device)
+        width = self.simulator_state_dim or self.state_dim
+        self._state = torch.zeros(*self.batch_size, width, device=self.device)
         self._step_count = torch.zeros(*self.batch_size, 1, dtype=torch.int64, device=self.device)
         self._generator = torch.Generator(device=self.device)
         self._make_specs()

@@ -1,0 +1,150 @@
+"""Highway-Merging factor speculators: the rear model's parameters from transitions (for SFI).
+
+Both read ``"observation"``, ``"action"`` and ``("next", "observation")`` of transitions
+``[..., T]``. The rear vehicle's mean acceleration over a decision is the change of its absolute
+speed (ego speed + relative speed of the rear slot); a transition counts when the ego stays on
+the merging lane throughout (the rear model is active), the episode goes on, and the rear slot
+holds the same vehicle at both ends (its relative position moves as its relative speed says),
+more than a vehicle length behind the ego.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+
+from metadreamer_rl import keys
+from metadreamer_rl.families.highway_merge.dynamics import MERGED_BELOW, action_commands
+from metadreamer_rl.families.highway_merge.layout import (
+    DT,
+    NUM_ACTIONS,
+    RELATIVE_RANGES,
+    denormalise,
+    slot_slice,
+)
+from metadreamer_rl.families.highway_merge.observation import observation_is_terminal
+from metadreamer_rl.families.highway_merge.task import (
+    HIGHWAY_MERGE_V0,
+    HIGHWAY_MERGE_V1,
+    MPH,
+    SCENARIO,
+)
+
+__all__ = ["rear_samples", "speculate_hidas_factors", "speculate_proportional_factors"]
+
+_SAME_VEHICLE_TOLERANCE = 2.0  # m; consecutive main-lane vehicles are >= 35 m apart at start
+_ALONGSIDE = SCENARIO["vehicle_length"]
+_REAR = slot_slice("rear1")
+
+
+def rear_samples(transitions: TensorDictBase) -> dict[str, torch.Tensor]:
+    """The rear vehicle's samples of each transition ``[..., T]``.
+
+    ``valid`` (see the module docstring), the ego's commanded (``ego_acc``) and the rear
+    vehicle's mean (``rear_acc``) acceleration, the rear vehicle's speeds at both ends, and the
+    first observation (``first_obs``).
+    """
+    obs = denormalise(transitions.get(keys.OBSERVATION).double())
+    nxt_obs = transitions.get((keys.NEXT, keys.OBSERVATION))
+    nxt = denormalise(nxt_obs.double())
+    action = transitions.get(keys.ACTION)
+    index = (
+        action.argmax(-1)
+        if action.shape[-1:] == (NUM_ACTIONS,) and action.ndim == obs.ndim
+        else action.long()
+    )
+    ego_acc, _ = action_commands(index, torch.zeros_like(obs[..., 0]))
+    rear, rear_next = obs[..., _REAR], nxt[..., _REAR]
+    far = -RELATIVE_RANGES[1][1] + 1e-3
+    drift = rear_next[..., 1] - rear[..., 1] - DT * (rear[..., 3] + rear_next[..., 3]) / 2
+    valid = (
+        (obs[..., 0] >= MERGED_BELOW)
+        & (nxt[..., 0] >= MERGED_BELOW)
+        & (rear[..., 1] > far)
+        & (rear_next[..., 1] > far)
+        & (drift.abs() < _SAME_VEHICLE_TOLERANCE)
+        # A rear vehicle alongside the ego may pass it for part of the decision, and follow
+        # the IDM meanwhile.
+        & (rear[..., 1] < -_ALONGSIDE)
+        & (rear_next[..., 1] < -_ALONGSIDE)
+        & ~observation_is_terminal(nxt_obs)[..., 0]
+    )
+    speed, speed_next = obs[..., 3] + rear[..., 3], nxt[..., 3] + rear_next[..., 3]
+    return {
+        "valid": valid,
+        "ego_acc": ego_acc,
+        "rear_acc": (speed_next - speed) / DT,
+        "rear_speed": speed,
+        "rear_speed_next": speed_next,
+        "first_obs": obs[..., 0, :],
+    }
+
+
+def _neighbour_speed(obs: torch.Tensor) -> torch.Tensor:
+    """Mean absolute speed of the observed (present) main-lane neighbours ``[...]``."""
+    total = torch.zeros_like(obs[..., 0])
+    count = torch.zeros_like(total)
+    for slot in ("front1", "front2", "rear1", "rear2"):
+        rel = obs[..., slot_slice(slot)]
+        present = rel[..., 1].abs() < RELATIVE_RANGES[1][1] - 1e-3
+        total += torch.where(present, obs[..., 3] + rel[..., 3], 0.0)
+        count += present.to(total)
+    return torch.where(count > 0, total / count.clamp_min(1), torch.nan)
+
+
+def speculate_proportional_factors(transitions: TensorDictBase) -> torch.Tensor:
+    """v0's ``(p, traffic_speed)`` ``[..., 2]`` of each task from its transitions ``[..., T]``.
+
+    ``p``: least squares of the rear vehicle's acceleration on the ego's commanded one over the
+    valid transitions (exact on clean data: both accelerations are constant over a decision);
+    0 (the default) where the ego never accelerated or braked beside a rear vehicle.
+    ``traffic_speed``: the mean speed of the observed neighbours at the first transition (the
+    start states draw them uniformly around the traffic speed, and the IDM has not yet slowed
+    them), the default where none is observed. Both are clipped to the physical ranges.
+    """
+    s = rear_samples(transitions)
+    w = s["valid"].double()
+    numerator = (w * s["rear_acc"] * s["ego_acc"]).sum(-1)
+    denominator = (w * s["ego_acc"].square()).sum(-1)
+    p_factor, speed_factor = HIGHWAY_MERGE_V0.factors
+    p = torch.where(denominator > 0, numerator / denominator.clamp_min(1e-12), 0.0)
+    speed = _neighbour_speed(s["first_obs"])
+    speed = torch.where(torch.isnan(speed), speed_factor.default_value, speed)
+    return torch.stack(
+        [
+            p.clamp(p_factor.physical_low, p_factor.physical_high),
+            speed.clamp(speed_factor.physical_low, speed_factor.physical_high),
+        ],
+        dim=-1,
+    ).float()
+
+
+def speculate_hidas_factors(transitions: TensorDictBase) -> torch.Tensor:
+    """v1's ``(Dv [mph], b_f)`` ``[..., 2]``: rough lower bounds from the rear's braking.
+
+    ``b_f``: the hardest mean deceleration of the rear vehicle over a valid decision (a yielding
+    rear vehicle brakes no harder than ``b_f``, so this is a lower bound, tight when it brakes at
+    its limit for a whole decision). ``Dv``: the largest drop of the rear vehicle's speed seen
+    over the valid decisions (a yielding vehicle gives up at most ``Dv``, up to one substep's
+    braking past its floor; tight when it reaches the floor). Both bounds hold where braking
+    comes from yielding only: braking for its own leader (dense traffic) also counts here, and
+    the estimates can then exceed the factors. Where the rear vehicle never brakes, the
+    factor's default is returned. Honest but weak: a rear vehicle that never had to yield shows
+    neither parameter.
+    """
+    s = rear_samples(transitions)
+    valid = s["valid"]
+    braking = torch.where(valid, -s["rear_acc"], 0.0).amax(-1)
+    hi = torch.where(valid, torch.maximum(s["rear_speed"], s["rear_speed_next"]), -torch.inf)
+    lo = torch.where(valid, torch.minimum(s["rear_speed"], s["rear_speed_next"]), torch.inf)
+    drop = (hi.amax(-1) - lo.amin(-1)) / MPH
+    dv_factor, bf_factor = HIGHWAY_MERGE_V1.factors
+    b_f = torch.where(braking > 1e-3, braking, bf_factor.default_value)
+    dv = torch.where(torch.isfinite(drop) & (drop > 1e-3), drop, dv_factor.default_value)
+    return torch.stack(
+        [
+            dv.clamp(dv_factor.physical_low, dv_factor.physical_high),
+            b_f.clamp(bf_factor.physical_low, bf_factor.physical_high),
+        ],
+        dim=-1,
+    ).float()

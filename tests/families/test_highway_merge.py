@@ -1,0 +1,460 @@
+"""Highway-Merging v0/v1: the batched torch simulator against the highway-env reference backend,
+and the family contract (specs, errors, reward terms, rear models, factor speculation)."""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs, step_mdp
+
+from metadreamer_rl import keys
+from metadreamer_rl.families.highway_merge import (
+    HIGHWAY_MERGE_V0,
+    HIGHWAY_MERGE_V1,
+    SCENARIO,
+    HighwayMergeV0Env,
+    HighwayMergeV1Env,
+)
+from metadreamer_rl.families.highway_merge import state as sim
+from metadreamer_rl.families.highway_merge.dynamics import desired_gap
+from metadreamer_rl.families.highway_merge.layout import normalise
+from metadreamer_rl.families.highway_merge.reference import (
+    REFERENCE_ID,
+    make_reference_torchrl_env,
+)
+from metadreamer_rl.families.highway_merge.reward import reward_terms
+from metadreamer_rl.families.highway_merge.speculate import rear_samples
+from metadreamer_rl.families.highway_merge.task import MPH
+from metadreamer_rl.tasks import TaskSet
+
+VERSIONS = [
+    pytest.param(HighwayMergeV0Env, "v0", id="v0"),
+    pytest.param(HighwayMergeV1Env, "v1", id="v1"),
+]
+# Fidelity tolerances: float32 (batched) against float64 (highway-env) over <= 20 decisions of
+# 15 substeps; positions are ~300 m, where float32's spacing alone is 3e-5 m.
+POSITION_TOL = 2e-3  # m
+SPEED_TOL = 2e-3  # m/s
+ACCELERATION_TOL = 2e-3  # m/s^2
+REWARD_TOL = 2e-3
+
+
+def _step(env, action: torch.Tensor) -> TensorDict:
+    return env.step(TensorDict({keys.ACTION: action}, batch_size=env.batch_size))[keys.NEXT]
+
+
+def _one_hot(index: torch.Tensor) -> torch.Tensor:
+    return torch.nn.functional.one_hot(index, 5)
+
+
+def _state_with(env, **fields) -> None:
+    """Overwrites named fields of every row of the env's simulator state."""
+    st_ = sim.unpack(env._state.clone())
+    for name, value in fields.items():
+        st_[name] = torch.as_tensor(value, dtype=torch.float32).expand_as(st_[name]).clone()
+    env._state = sim.pack(st_)
+
+
+def _policy(generator: torch.Generator, rows: int, t: int) -> torch.Tensor:
+    """Random actions; half the rows try to merge at once, so merges and rear models occur."""
+    action = torch.randint(5, (rows,), generator=generator)
+    eager = torch.arange(rows) % 2 == 0
+    return torch.where(eager & (t == 0), 1, action)
+
+
+class TestFidelity:
+    """Same start state, same actions: the two backends produce the same trajectories."""
+
+    @pytest.mark.parametrize(("env_cls", "version"), VERSIONS)
+    def test_random_scenarios_match_highway_env(self, env_cls, version):
+        rows = 10
+        tasks = env_cls.family.sample_uniform(rows, seed=7)
+        env = env_cls(tasks, seed=7, categorical_action_encoding=True)
+        env.reset()
+        refs = []
+        for n in range(rows):
+            ref = gymnasium.make(
+                REFERENCE_ID, config={"version": version, "factors": tasks.factors[n].tolist()}
+            )
+            obs, _ = ref.reset(options={"state": env._state[n].double().numpy()})
+            np.testing.assert_allclose(obs, env._observe(env._state)[n].numpy(), atol=1e-5)
+            refs.append(ref)
+        generator = torch.Generator().manual_seed(3)
+        alive = [True] * rows
+        crashed = merged = yielded = compared = 0
+        for t in range(int(SCENARIO["horizon"])):
+            action = _policy(generator, rows, t)
+            out = _step(env, action)
+            ours = sim.unpack(env._state.double())
+            for n in [n for n in range(rows) if alive[n]]:
+                obs, reward, terminated, truncated, info = refs[n].step(int(action[n]))
+                theirs = sim.unpack(torch.from_numpy(info["state"]))
+                for name in ("ego_s", "ego_l", "veh_s"):
+                    torch.testing.assert_close(
+                        ours[name][n], theirs[name], atol=POSITION_TOL, rtol=0
+                    )
+                for name in ("ego_v", "ego_vlat", "veh_v"):
+                    torch.testing.assert_close(ours[name][n], theirs[name], atol=SPEED_TOL, rtol=0)
+                # Every vehicle's acceleration, the interactive rear vehicle's included.
+                torch.testing.assert_close(
+                    ours["veh_acc"][n], theirs["veh_acc"], atol=ACCELERATION_TOL, rtol=0
+                )
+                for name in ("ego_crashed", "veh_crashed", "rear_idx", "coop"):
+                    assert torch.equal(ours[name][n], theirs[name]), (name, n, t)
+                assert reward == pytest.approx(out[keys.REWARD][n].item(), abs=REWARD_TOL)
+                assert terminated == bool(out[keys.TERMINATED][n])
+                assert truncated == bool(out[keys.TRUNCATED][n])
+                np.testing.assert_allclose(obs, out[keys.OBSERVATION][n].numpy(), atol=1e-4)
+                crashed += bool(info["crashed"])
+                merged += bool(theirs["ego_l"] < 6)
+                yielded += bool(theirs["coop"] > 0.5)
+                compared += 1
+                alive[n] = not (terminated or truncated)
+            if not any(alive):
+                break
+        # The scenarios exercised crashes, merges and (v1) the yielding rear vehicle.
+        assert crashed > 0
+        assert merged > 0
+        assert compared > 3 * rows
+        if version == "v1":
+            assert yielded > 0
+
+
+class TestSpecsAndErrors:
+    @pytest.mark.parametrize("categorical", [False, True])
+    @pytest.mark.parametrize(("env_cls", "version"), VERSIONS)
+    def test_check_env_specs_batched(self, env_cls, version, categorical):
+        env = env_cls(
+            env_cls.family.sample_uniform(4, seed=0),
+            seed=0,
+            categorical_action_encoding=categorical,
+        )
+        check_env_specs(env)
+        assert env.observation_spec[keys.OBSERVATION].shape == (4, env_cls.state_dim)
+        assert env_cls.state_dim == 20
+        assert env_cls.action_dim == 5
+        assert env._state.shape == (4, sim.STATE_DIM)
+
+    @pytest.mark.parametrize(("env_cls", "version"), VERSIONS)
+    def test_check_env_specs_reference(self, env_cls, version):
+        factors = [f.default_value for f in env_cls.family.factors]
+        env = make_reference_torchrl_env(version, factors)
+        check_env_specs(env)
+        assert env.observation_spec[keys.OBSERVATION].shape == (20,)
+        assert env.action_spec.shape == (5,)
+
+    @pytest.mark.parametrize(
+        ("factors", "message"),
+        [
+            ([[1.5, 25.0]], r"factor 'p' = 1\.5 .* outside \[-1, 1\]"),
+            ([[0.0, 45.0]], r"factor 'traffic_speed' = 45"),
+            ([[float("nan"), 25.0]], r"factor 'p' is not finite"),
+            ([[0.0, 25.0, 1.0]], r"factors must have shape \[B, 2\]"),
+        ],
+    )
+    def test_bad_factors(self, factors, message):
+        with pytest.raises(ValueError, match=message):
+            HighwayMergeV0Env(torch.tensor(factors))
+
+    def test_bad_factors_v1_and_reference(self):
+        with pytest.raises(ValueError, match=r"'acceptable_deceleration' = 4"):
+            HighwayMergeV1Env(torch.tensor([[10.0, 4.0]]))
+        with pytest.raises(ValueError, match=r"'max_speed_decrease' = 50 mph"):
+            gymnasium.make(REFERENCE_ID, config={"version": "v1", "factors": [50.0, 2.0]})
+        with pytest.raises(ValueError, match=r"version must be one of \['v0', 'v1'\]"):
+            gymnasium.make(REFERENCE_ID, config={"version": "v2"})
+        # Extrapolation inside the physical range is accepted.
+        tasks = TaskSet(HIGHWAY_MERGE_V1, torch.tensor([[20.0, 5.0]]), allow_extrapolation=True)
+        HighwayMergeV1Env(tasks).reset()
+
+    def test_bad_actions(self):
+        env = HighwayMergeV0Env(HIGHWAY_MERGE_V0.sample_uniform(2, seed=0), seed=0)
+        env.reset()
+        with pytest.raises(ValueError, match="action row 0 is not one-hot"):
+            _step(env, torch.tensor([[1, 1, 0, 0, 0], [1, 0, 0, 0, 0]]))
+        with pytest.raises(ValueError, match=r"action must have shape \(2, 5\)"):
+            _step(env, torch.tensor([[1, 0], [1, 0]]))
+        categorical = HighwayMergeV1Env(
+            HIGHWAY_MERGE_V1.sample_uniform(2, seed=0), categorical_action_encoding=True
+        )
+        categorical.reset()
+        with pytest.raises(ValueError, match=r"integers in \[0, 5\), got 5"):
+            _step(categorical, torch.tensor([0, 5]))
+        ref = gymnasium.make(REFERENCE_ID, config={"version": "v0"})
+        ref.reset(seed=0)
+        with pytest.raises(ValueError, match=r"action must be an integer in \[0, 5\)"):
+            ref.step(7)
+        with pytest.raises(ValueError, match=rf"start state must be {sim.STATE_DIM} finite values"):
+            ref.reset(options={"state": np.zeros(3)})
+
+    def test_state_layout_errors(self):
+        with pytest.raises(ValueError, match=rf"must have {sim.STATE_DIM} columns"):
+            sim.unpack(torch.zeros(2, 20))
+        with pytest.raises(KeyError, match="missing"):
+            sim.pack({"ego_s": torch.zeros(2)})
+        row = torch.randn(3, sim.STATE_DIM)
+        assert torch.equal(sim.pack(sim.unpack(row)), row)
+
+    @settings(max_examples=15, deadline=None)
+    @given(
+        version=st.sampled_from([0, 1]),
+        u=st.tuples(st.floats(0, 1), st.floats(0, 1)),
+        seed=st.integers(0, 2**16),
+    )
+    def test_outputs_stay_finite(self, version, u, seed):
+        env_cls = (HighwayMergeV0Env, HighwayMergeV1Env)[version]
+        factors = torch.tensor(
+            [
+                [
+                    f.physical_low + x * (f.physical_high - f.physical_low)
+                    for f, x in zip(env_cls.family.factors, u, strict=True)
+                ]
+            ]
+        ).expand(4, -1)
+        tasks = TaskSet(env_cls.family, factors, allow_extrapolation=True)
+        env = env_cls(tasks, seed=seed, categorical_action_encoding=True)
+        torch.manual_seed(seed)
+        td = env.rollout(int(SCENARIO["horizon"]), break_when_any_done=False)
+        for key in (keys.OBSERVATION, keys.REWARD):
+            assert torch.isfinite(td[keys.NEXT, key]).all()
+        assert torch.isfinite(env._state).all()
+
+
+class TestDynamics:
+    def test_v0_rear_acceleration_is_p_times_ego(self):
+        p = torch.tensor([-1.0, -0.4, 0.3, 1.0])
+        env = HighwayMergeV0Env(torch.stack([p, torch.full((4,), 25.0)], -1), seed=1)
+        env.reset()
+        checked = 0
+        # Three decisions on the merging lane (the rear model acts), before its end (>= 100 m).
+        for action in [3, 4, 0]:
+            out = _step(env, _one_hot(torch.full((4,), action)))
+            st_ = sim.unpack(env._state)
+            rear = st_["rear_idx"].long()
+            assert (rear >= 0).all()
+            a_rear = st_["veh_acc"].gather(1, rear[:, None])[:, 0]
+            torch.testing.assert_close(a_rear, p * st_["ego_acc"], atol=1e-6, rtol=0)
+            # The traffic ahead and behind follows IDM, not the ego.
+            assert not out[keys.TERMINATED].any()
+            checked += 1
+        assert checked == 3
+
+    def test_v1_yielding_rear_respects_its_limits(self):
+        factors = torch.tensor([[5.0, 1.0], [15.0, 3.5], [10.0, 2.0], [5.0, 3.5]])
+        env = HighwayMergeV1Env(factors, seed=2)
+        env.reset()
+        # A slow ego beside the traffic: the rear vehicle must brake to let it in.
+        _state_with(env, ego_v=15.0)
+        b_f, dv = factors[:, 1], factors[:, 0] * MPH
+        for _ in range(4):
+            _step(env, _one_hot(torch.zeros(4, dtype=torch.long)))
+            st_ = sim.unpack(env._state)
+            rear = st_["rear_idx"].long().clamp_min(0)
+            a_rear = st_["veh_acc"].gather(1, rear[:, None])[:, 0]
+            coop = st_["coop"] > 0.5
+            assert (a_rear[coop] >= -b_f[coop] - 1e-5).all()
+            speed = st_["veh_v"].gather(1, rear[:, None])[:, 0]
+            # The speed floor v_ref - Dv may be overshot by one substep's braking, b_f / 15 s.
+            floor = st_["v_ref"] - dv - b_f / SCENARIO["simulation_frequency"] - 1e-4
+            assert (speed[coop] >= floor[coop]).all()
+        assert coop.any()
+
+    def test_crash_into_a_car_and_into_the_lane_end(self):
+        env = HighwayMergeV0Env(torch.tensor([[0.0, 25.0], [0.0, 25.0], [0.0, 25.0]]), seed=0)
+        env.reset()
+        st_ = sim.unpack(env._state)
+        veh_s = st_["veh_s"].clone()
+        ego_s = torch.tensor([200.0, 290.0, 150.0])
+        veh_s[0, 3] = 210.0  # a car 10 m ahead of the merged ego, standing still
+        veh_v = st_["veh_v"].clone()
+        veh_v[0, 3] = 0.0
+        _state_with(
+            env,
+            ego_s=ego_s,
+            ego_l=torch.tensor([4.0, 8.0, 8.0]),
+            ego_target_l=torch.tensor([4.0, 8.0, 8.0]),
+            ego_v=25.0,
+            veh_s=veh_s.clamp_max(1e4),
+            veh_v=veh_v,
+        )
+        before = env._state.clone()
+        out = _step(env, _one_hot(torch.tensor([0, 3, 2])))
+        terms = reward_terms(before, torch.tensor([0, 3, 2]), env._state)
+        # Row 0 drives into the car, row 1 into the end of the merging lane, row 2 drives on.
+        assert terms["crash"].tolist() == [-50.0, -50.0, 0.0]
+        assert out[keys.TERMINATED][:, 0].tolist() == [True, True, False]
+        assert torch.equal(
+            HighwayMergeV0Env.is_terminal(out[keys.OBSERVATION]), out[keys.TERMINATED]
+        )
+        assert terms["action"].tolist() == pytest.approx([0.0, -0.2, -1.0])
+        # Crashed vehicles stand still; the ego's crash penalty is paid once.
+        after = env._state.clone()
+        _step(env, _one_hot(torch.tensor([0, 0, 0])))
+        assert reward_terms(after, torch.tensor([0, 0, 0]), env._state)["crash"].tolist() == [
+            0.0,
+            0.0,
+            0.0,
+        ]
+
+    def test_reward_terms_hand_computed(self):
+        env = HighwayMergeV0Env(torch.tensor([[0.0, 25.0]]), seed=0)
+        env.reset()
+        before = env._state.clone()
+        _step(env, _one_hot(torch.tensor([3])))
+        nxt = sim.unpack(env._state)
+        terms = reward_terms(before, torch.tensor([3]), env._state)
+        ego_v = nxt["ego_v"][0]
+        v_env = nxt["veh_v"][0].mean()
+        assert terms["velocity"].item() == pytest.approx(
+            -min(abs(ego_v - v_env).item() / 10, 1.0), abs=1e-6
+        )
+        offset = nxt["veh_s"][0] - nxt["ego_s"][0]
+        front = int(torch.where(offset >= 0, offset, torch.inf).argmin())
+        rear = int(torch.where(offset < 0, -offset, torch.inf).argmin())
+        v_f, v_r = nxt["veh_v"][0, front], nxt["veh_v"][0, rear]
+        s_f, s_r = offset[front], -offset[rear]
+        want_f, want_r = desired_gap(ego_v, ego_v - v_f), desired_gap(v_r, v_r - ego_v)
+        cost = max(want_f - s_f, 0) / want_f + max(want_r - s_r, 0) / want_r
+        a_now = nxt["veh_acc"][0, rear]
+        bonus = 20.0 * float(a_now < nxt["a_rear_prev"][0] - 1e-3)
+        assert terms["merging"].item() == pytest.approx(-cost.item() + bonus, abs=1e-5)
+        assert terms["action"].item() == pytest.approx(-0.2)
+
+    @pytest.mark.parametrize(("env_cls", "version"), VERSIONS)
+    def test_is_terminal_matches_env(self, env_cls, version):
+        env = env_cls(env_cls.family.sample_uniform(64, seed=5), seed=5)
+        torch.manual_seed(5)
+        td = env.rollout(int(SCENARIO["horizon"]), break_when_any_done=False)
+        terminated = td[keys.NEXT, keys.TERMINATED]
+        assert terminated.any()
+        assert torch.equal(env_cls.is_terminal(td[keys.NEXT, keys.OBSERVATION]), terminated)
+
+    @pytest.mark.parametrize("env_cls", [HighwayMergeV0Env, HighwayMergeV1Env])
+    def test_vehicle_order_does_not_matter(self, env_cls):
+        # Out-of-order traffic (a rear vehicle that drove through its leader) takes the general
+        # leader search; it must agree with the in-order fast path.
+        tasks = env_cls.family.sample_uniform(8, seed=2)
+        ordered = env_cls(tasks, seed=2, categorical_action_encoding=True)
+        shuffled = env_cls(tasks, seed=2, categorical_action_encoding=True)
+        ordered.reset()
+        shuffled.reset()
+        perm = torch.tensor([3, 0, 7, 1, 5, 2, 6, 4])
+        fields = sim.unpack(ordered._state.clone())
+        for name in ("veh_s", "veh_v", "veh_crashed", "veh_acc"):
+            fields[name] = fields[name][:, perm]
+        shuffled._state = sim.pack(fields)
+        generator = torch.Generator().manual_seed(1)
+        for t in range(6):
+            action = _policy(generator, 8, t)
+            out_a, out_b = _step(ordered, action), _step(shuffled, action)
+            a, b = sim.unpack(ordered._state), sim.unpack(shuffled._state)
+            for name in ("veh_s", "veh_v", "veh_acc"):
+                torch.testing.assert_close(a[name][:, perm], b[name], atol=1e-5, rtol=0)
+            for name in ("ego_s", "ego_l", "ego_v", "coop"):
+                torch.testing.assert_close(a[name], b[name], atol=1e-5, rtol=0)
+            torch.testing.assert_close(out_a[keys.REWARD], out_b[keys.REWARD], atol=1e-5, rtol=0)
+            torch.testing.assert_close(out_a[keys.OBSERVATION], out_b[keys.OBSERVATION])
+
+    def test_categorical_and_one_hot_agree(self):
+        tasks = HIGHWAY_MERGE_V1.sample_uniform(6, seed=0)
+        a = HighwayMergeV1Env(tasks, seed=4)
+        b = HighwayMergeV1Env(tasks, seed=4, categorical_action_encoding=True)
+        assert torch.equal(a.reset()[keys.OBSERVATION], b.reset()[keys.OBSERVATION])
+        generator = torch.Generator().manual_seed(0)
+        for _ in range(6):
+            index = torch.randint(5, (6,), generator=generator)
+            out_a, out_b = _step(a, _one_hot(index)), _step(b, index)
+            assert torch.equal(out_a[keys.OBSERVATION], out_b[keys.OBSERVATION])
+            assert torch.equal(out_a[keys.REWARD], out_b[keys.REWARD])
+
+    def test_observation_layout(self):
+        env = HighwayMergeV0Env(torch.tensor([[0.0, 25.0]]), seed=0)
+        obs = env.reset()[keys.OBSERVATION]
+        st_ = sim.unpack(env._state)
+        raw = torch.tensor(
+            [8.0, SCENARIO["merge_end"] - st_["ego_s"][0].item(), 0.0, st_["ego_v"][0].item()]
+        )
+        torch.testing.assert_close(obs[0, :4], normalise(torch.cat([raw, torch.zeros(16)]))[:4])
+        # Front slots ahead (dy >= 0, nearest first), rear slots behind; all on the main lane.
+        dy = obs[0, [5, 9, 13, 17]]
+        assert dy[0] <= dy[1]
+        assert dy[2] >= dy[3]
+        assert (obs[0, [4, 8, 12, 16]] == normalise(torch.full((20,), -4.0))[4]).all()
+
+    @pytest.mark.parametrize(("env_cls", "version"), VERSIONS)
+    def test_observations_are_normalised(self, env_cls, version):
+        # Every dimension of the observations a random policy meets lies in [-1, 1] (layout.py's
+        # ranges; the longitudinal speeds used to read near 4) and spreads over part of it.
+        env = env_cls(env_cls.family.sample_uniform(64, seed=6), seed=6)
+        torch.manual_seed(6)
+        td = env.rollout(int(SCENARIO["horizon"]), break_when_any_done=False)
+        obs = td[keys.OBSERVATION].flatten(0, 1)  # states before each step: none terminal
+        assert obs.abs().max() <= 1.0
+        assert (obs.std(0) > 0.02).all()
+
+
+class TestSpeculation:
+    def test_speculate_recovers_p_on_clean_data(self):
+        tasks = HIGHWAY_MERGE_V0.sample_uniform(16, seed=3)
+        env = HighwayMergeV0Env(tasks, seed=3)
+        generator = torch.Generator().manual_seed(3)
+        # Longitudinal actions only: the ego stays on the merging lane and the rear model acts.
+        actions = torch.tensor([0, 3, 4])[torch.randint(3, (5, 16), generator=generator)]
+        steps = []
+        td = env.reset()
+        for index in actions:
+            td = env.step(td.set(keys.ACTION, _one_hot(index)))
+            steps.append(td.clone())
+            td = step_mdp(td)
+        transitions = torch.stack(steps, dim=1)
+        estimate = HighwayMergeV0Env.speculate_factors(transitions)
+        assert estimate.shape == (16, 2)
+        # Rows whose ego accelerated or braked beside a rear vehicle carry p; nearly all do.
+        samples = rear_samples(transitions)
+        informed = (samples["valid"] & (samples["ego_acc"] != 0)).any(-1)
+        assert informed.sum() >= 14
+        torch.testing.assert_close(
+            estimate[informed, 0], tasks.factors[informed, 0], atol=1e-3, rtol=0
+        )
+        assert (estimate[~informed, 0] == 0).all()
+        # Start speeds are the traffic speed +-1 m/s; the mean of four of them is within 1 m/s.
+        assert (estimate[:, 1] - tasks.factors[:, 1]).abs().max() < 1.0
+
+    def test_speculate_v1_gives_lower_bounds_in_range(self):
+        tasks = HIGHWAY_MERGE_V1.sample_uniform(16, seed=1)
+        env = HighwayMergeV1Env(tasks, seed=1)
+        td = env.reset()
+        # Sparse traffic (120 m apart), so braking comes from yielding only; the rear vehicle
+        # 55 m behind a slightly slower ego yields where b_f allows it.
+        ego_s = sim.unpack(env._state)["ego_s"]
+        offsets = torch.tensor([-55.0 - 120.0 * k for k in range(sim.NUM_VEHICLES)])
+        _state_with(env, ego_v=24.0, veh_s=ego_s[:, None] + offsets, veh_v=25.0)
+        td.set(keys.OBSERVATION, env._observe(env._state))
+        steps = []
+        for _ in range(3):
+            td = env.step(td.set(keys.ACTION, _one_hot(torch.zeros(16, dtype=torch.long))))
+            steps.append(td.clone())
+            td = step_mdp(td)
+        estimate = HighwayMergeV1Env.speculate_factors(torch.stack(steps, dim=1))
+        assert estimate.shape == (16, 2)
+        for k, factor in enumerate(HIGHWAY_MERGE_V1.factors):
+            assert (estimate[:, k] >= factor.physical_low).all()
+            assert (estimate[:, k] <= factor.physical_high).all()
+        # A yielding rear vehicle brakes no harder than b_f and gives up no more than Dv (its
+        # speed floor may be overshot by one substep's braking, b_f / 15 s); rows whose rear
+        # vehicle never brakes get the defaults.
+        samples = rear_samples(torch.stack(steps, dim=1))
+        braked = (samples["valid"] & (samples["rear_acc"] < 0)).any(-1)
+        assert 4 <= braked.sum() <= 12
+        truth = tasks.factors[braked]
+        assert (estimate[braked, 1] <= truth[:, 1] + 1e-4).all()
+        overshoot = truth[:, 1] / SCENARIO["simulation_frequency"] / MPH
+        assert (estimate[braked, 0] <= truth[:, 0] + overshoot).all()
+        defaults = torch.tensor([f.default_value for f in HIGHWAY_MERGE_V1.factors])
+        assert torch.equal(estimate[~braked], defaults.expand(int((~braked).sum()), -1))
+        assert HighwayMergeV1Env.physics_prior() is None
