@@ -137,6 +137,19 @@ class TestDecoders:
             make_decoder(NoPrior, latent_dim=2, physics=False).transition, MLPTransition
         )
 
+    @pytest.mark.parametrize("physics", [True, False])
+    def test_transition_model_hook(self, physics):
+        class WithHook(Navigation2DEnv):
+            @classmethod
+            def transition_model(cls, latent_dim: int, hidden_dim: int) -> torch.nn.Module:
+                return MLPTransition(cls.state_dim, 2 * cls.action_dim, latent_dim, hidden_dim=3)
+
+        decoder = make_decoder(WithHook, latent_dim=2, physics=physics, hidden_dim=16)
+        # physics=True takes the family's module whole; physics=False the plain network.
+        expected_in = 2 + (4 if physics else 2) + 2
+        assert decoder.transition.net[0].in_features == expected_in
+        assert decoder.transition.net[0].out_features == (3 if physics else 16)
+
     @pytest.mark.parametrize("env_class", ENV_CLASSES)
     @pytest.mark.parametrize("latent_key", [None, ("latent", "loc"), "z"], ids=str)
     def test_decoder_module_keys(self, env_class, latent_key):

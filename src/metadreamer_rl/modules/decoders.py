@@ -124,6 +124,12 @@ def make_decoder(
 ) -> ContextDecoder:
     """The decoder of a family: physics-informed when ``physics`` and the family has a prior.
 
+    A family whose physics-informed transition is more than a law with learned parameters (the
+    highway vehicle decoder) supplies the whole module instead: an optional classmethod
+    ``transition_model(latent_dim, hidden_dim) -> nn.Module`` on the env class, with the
+    transitions' ``forward(observation, action, latent)``. With ``physics`` it is used in place of
+    ``physics_prior``; ``physics=False`` still gives the plain `MLPTransition`.
+
     Example:
         >>> from metadreamer_rl.families import CartPoleEnv
         >>> decoder = make_decoder(CartPoleEnv, latent_dim=4)
@@ -131,14 +137,19 @@ def make_decoder(
         >>> next_obs, reward = decoder(torch.zeros(5, 4), action, torch.zeros(5, 4))
     """
     S, A = env_class.state_dim, env_class.action_dim
-    prior = env_class.physics_prior() if physics else None
-    if physics and prior is None:
-        raise ValueError(f"{env_class.__name__} gives no physics prior; use physics=False")
-    transition = (
-        PhysicsInformedTransition(prior, latent_dim, hidden_dim=hidden_dim)
-        if prior is not None
-        else MLPTransition(S, A, latent_dim, hidden_dim=hidden_dim)
-    )
+    # Looked up by name so that families.base needs no change for one family's hook.
+    transition_model = getattr(env_class, "transition_model", None)
+    if physics and transition_model is not None:
+        transition = transition_model(latent_dim=latent_dim, hidden_dim=hidden_dim)
+    else:
+        prior = env_class.physics_prior() if physics else None
+        if physics and prior is None:
+            raise ValueError(f"{env_class.__name__} gives no physics prior; use physics=False")
+        transition = (
+            PhysicsInformedTransition(prior, latent_dim, hidden_dim=hidden_dim)
+            if prior is not None
+            else MLPTransition(S, A, latent_dim, hidden_dim=hidden_dim)
+        )
     return ContextDecoder(transition, RewardModel(S, A, latent_dim, hidden_dim=hidden_dim))
 
 
