@@ -24,6 +24,11 @@ METADREAMER_SPEED_COMMAND = (
     "--benchmark-json docs/benchmarks/metadreamer_speed.json"
 )
 
+# The batched Highway-Merging env at this batch size must beat its highway-env reference by this
+# factor (benchmarks/test_highway_throughput.py, which asserts the same target).
+HIGHWAY_GROUP = "highway_throughput"
+HIGHWAY_TARGET_BATCH, HIGHWAY_TARGET_RATIO = 1024, 1000.0
+
 # One z-conditioned SAC update may take at most this multiple of the plain TorchRL update.
 SAC_UPDATE_TARGET_RATIO = 1.25
 
@@ -99,6 +104,17 @@ def _by_family(benchmarks: list[dict]) -> dict[str, list[dict]]:
     return families
 
 
+def _family_rate_row(family: str, bench: dict, ratio: str) -> str:
+    """A table row: family, env, B, env.step calls/s, transitions/s, ratio, rounds, spread."""
+    info = bench["extra_info"]
+    return (
+        f"| {family} | {info['env']} | {info['batch_size']} "
+        f"| {_fmt(info['env_steps_per_round'] / _median_s(bench))} "
+        f"| {_fmt(_transition_rate(bench))} | {ratio} | {bench['stats']['rounds']} "
+        f"| {_spread(bench)} |"
+    )
+
+
 # ---- sections ---------------------------------------------------------------------------------
 def env_throughput_section(run: Run, benchmarks: list[dict]) -> list[str]:
     """Steps/s of each batched env and batch size, relative to gymnasium's CartPole-v1."""
@@ -158,6 +174,44 @@ THREAD_CONTENTION_NOTE = [
 ]
 
 
+def highway_throughput_section(run: Run, benchmarks: list[dict]) -> list[str]:
+    """Transitions/s of the batched Highway-Merging envs relative to their highway-env reference."""
+    lines = [
+        "Each timed round of the batched env runs a fixed number of `env.step_and_maybe_reset`",
+        "calls (as in the environment-throughput section) on pre-drawn random valid actions; the",
+        "reference is the same scenario on highway-env (`reference.py`, one scenario,",
+        "`gymnasium.make(REFERENCE_ID).step` with `env.reset()` when an episode ends). Rates use",
+        "the median round time; spread is the interquartile range over the median.",
+        "",
+        "| family | env | B | env.step calls/s | transitions/s | vs highway-env | rounds "
+        "| spread |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    verdicts = []
+    for family, family_benchmarks in _by_family(benchmarks).items():
+        reference, batched = _split_reference(run, f"{HIGHWAY_GROUP} ({family})", family_benchmarks)
+        batched.sort(key=lambda b: b["extra_info"]["batch_size"])
+        ratio_at_target = None
+        for bench in [reference, *batched]:
+            info = bench["extra_info"]
+            ratio = _transition_rate(bench) / _transition_rate(reference)
+            if bench is not reference and info["batch_size"] == HIGHWAY_TARGET_BATCH:
+                ratio_at_target = ratio
+            lines.append(_family_rate_row(family, bench, f"{ratio:.1f}x"))
+        if ratio_at_target is None:
+            verdicts.append(f"{family} NOT MEASURED (no B={HIGHWAY_TARGET_BATCH} benchmark)")
+        else:
+            passed = ratio_at_target >= HIGHWAY_TARGET_RATIO
+            verdicts.append(f"{family} **{'PASS' if passed else 'FAIL'}** ({ratio_at_target:.0f}x)")
+    return [
+        *lines,
+        "",
+        f"**Target:** the batched env at B={HIGHWAY_TARGET_BATCH} must reach at least "
+        f"{HIGHWAY_TARGET_RATIO:.0f}x the transitions/s of its highway-env reference measured in "
+        f"the same run: {'; '.join(verdicts)}.",
+    ]
+
+
 def imagination_throughput_section(run: Run, benchmarks: list[dict]) -> list[str]:
     """Transitions/s of `ImaginedMetaEnv` relative to the real env of the same family."""
     steps = benchmarks[0]["extra_info"]["env_steps_per_round"]
@@ -177,14 +231,8 @@ def imagination_throughput_section(run: Run, benchmarks: list[dict]) -> list[str
     for family, family_benchmarks in _by_family(benchmarks).items():
         real, imagined = _split_reference(run, f"{IMAGINATION_GROUP} ({family})", family_benchmarks)
         for bench in [real, *imagined]:
-            info = bench["extra_info"]
             ratio = _transition_rate(bench) / _transition_rate(real)
-            lines.append(
-                f"| {family} | {info['env']} | {info['batch_size']} "
-                f"| {_fmt(info['env_steps_per_round'] / _median_s(bench))} "
-                f"| {_fmt(_transition_rate(bench))} | {ratio:.2f}x | {bench['stats']['rounds']} "
-                f"| {_spread(bench)} |"
-            )
+            lines.append(_family_rate_row(family, bench, f"{ratio:.2f}x"))
             if bench is not real:
                 summary.append(f"{family} {ratio:.2f}x")
     return [*lines, "", f"Imagined / real transitions/s: {', '.join(summary)}."]
@@ -262,7 +310,12 @@ SECTIONS: dict[str, Section] = {
         pytest_command=METADREAMER_SPEED_COMMAND,
         write=sac_update_section,
     ),
-    # Later suites (highway simulator) add an entry.
+    HIGHWAY_GROUP: Section(
+        title="Highway-Merging throughput",
+        pytest_command=".venv/bin/pytest benchmarks/test_highway_throughput.py --torch-threads 1 "
+        "--benchmark-json docs/benchmarks/highway_throughput.json",
+        write=highway_throughput_section,
+    ),
 }
 
 
