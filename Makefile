@@ -27,4 +27,5 @@ benchmarks: $(STAMP)
 	$(PY) -m pytest benchmarks/test_env_throughput.py --benchmark-json docs/benchmarks/env_throughput.json
 	$(PY) -m pytest benchmarks/test_metadreamer_speed.py --torch-threads 1 --benchmark-json docs/benchmarks/metadreamer_speed.json
 	$(PY) -m pytest benchmarks/test_highway_throughput.py --torch-threads 1 --benchmark-json docs/benchmarks/highway_throughput.json
-	$(PY) benchmarks/report.py docs/benchmarks/env_throughput.json docs/benchmarks/metadreamer_speed.json docs/benchmarks/highway_throughput.json
+	$(PY) -m pytest benchmarks/test_baseline_budget.py --torch-threads 1 --benchmark-json docs/benchmarks/baseline_budget.json
+	$(PY) benchmarks/report.py docs/benchmarks/env_throughput.json docs/benchmarks/metadreamer_speed.json docs/benchmarks/highway_throughput.json docs/benchmarks/baseline_budget.json

@@ -29,6 +29,10 @@ METADREAMER_SPEED_COMMAND = (
 HIGHWAY_GROUP = "highway_throughput"
 HIGHWAY_TARGET_BATCH, HIGHWAY_TARGET_RATIO = 1024, 1000.0
 
+# A default Navigation-2D run of each baseline must finish within this (benchmarks/
+# test_baseline_budget.py, which asserts the same budget on its projection).
+BUDGET_GROUP, BUDGET_SECONDS = "baseline_budget", 15 * 60
+
 # One z-conditioned SAC update may take at most this multiple of the plain TorchRL update.
 SAC_UPDATE_TARGET_RATIO = 1.25
 
@@ -278,6 +282,38 @@ def sac_update_section(run: Run, benchmarks: list[dict]) -> list[str]:
     ]
 
 
+def baseline_budget_section(run: Run, benchmarks: list[dict]) -> list[str]:
+    """Projected default-run times of PEARL and MAML against the budget, MetaDreamer beside."""
+    lines = [
+        "One training iteration of each method at its Navigation-2D defaults is timed once on",
+        "one thread after pretraining; the projected run time adds its iterations and its",
+        "evaluations (learning-curve points and the final tests, each timed once).",
+        "",
+        "| method | iterations | s / iteration | s / evaluation | projected run [s] "
+        "| vs MetaDreamer |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    reference, others = _split_reference(run, BUDGET_GROUP, benchmarks)
+    verdicts = []
+    for bench in [reference, *others]:
+        info = bench["extra_info"]
+        projected = info["projected_run_seconds"]
+        ratio = projected / reference["extra_info"]["projected_run_seconds"]
+        lines.append(
+            f"| {info['method']} | {info['iterations']} | {info['iteration_seconds']:.1f} "
+            f"| {info['evaluation_seconds']:.1f} | {projected:,.0f} | {ratio:.2f}x |"
+        )
+        if bench is not reference:
+            passed = projected < BUDGET_SECONDS
+            verdicts.append(f"{info['method']} **{'PASS' if passed else 'FAIL'}**")
+    return [
+        *lines,
+        "",
+        f"**Target:** a default Navigation-2D run of each baseline in under "
+        f"{BUDGET_SECONDS // 60} minutes: {'; '.join(verdicts)}.",
+    ]
+
+
 def generic_section(run: Run, benchmarks: list[dict]) -> list[str]:
     """Fallback for a group without its own section: round times and rates."""
     lines = [
@@ -315,6 +351,12 @@ SECTIONS: dict[str, Section] = {
         pytest_command=".venv/bin/pytest benchmarks/test_highway_throughput.py --torch-threads 1 "
         "--benchmark-json docs/benchmarks/highway_throughput.json",
         write=highway_throughput_section,
+    ),
+    BUDGET_GROUP: Section(
+        title="Baseline run budget",
+        pytest_command=".venv/bin/pytest benchmarks/test_baseline_budget.py --torch-threads 1 "
+        "--benchmark-json docs/benchmarks/baseline_budget.json",
+        write=baseline_budget_section,
     ),
 }
 

@@ -142,8 +142,8 @@ def render_data_efficiency(result: Mapping[str, Any]) -> list[str]:
         f"{result['fraction']:g} x ({result['threshold_from']} final - random).",
         "",
         f"| method | seeds reaching / run | real transitions to threshold | ratio to {reference} "
-        "| final return | real transitions at the end |",
-        "|---|---|---|---|---|---|",
+        "| final return | real transitions at the end | train time [s] |",
+        "|---|---|---|---|---|---|---|",
     ]
     for row in result["rows"]:
         transitions = _number(row["transitions"])
@@ -151,9 +151,10 @@ def render_data_efficiency(result: Mapping[str, Any]) -> list[str]:
             transitions += f" ± {row['transitions_std']:,.0f}"
         ratio = "-" if row["ratio_to_reference"] is None else f"{row['ratio_to_reference']:.3g}"
         final = f"{row['final_return']:.1f} ± {row['final_return_std']:.1f}"
+        seconds = "-" if row.get("train_seconds") is None else f"{row['train_seconds']:,.0f}"
         lines.append(
             f"| {row['method']} | {row['reached']} / {row['seeds']} | {transitions} | {ratio} "
-            f"| {final} | {_number(row['final_transitions'])} |"
+            f"| {final} | {_number(row['final_transitions'])} | {seconds} |"
         )
     return lines
 

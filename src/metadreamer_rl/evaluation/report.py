@@ -2,6 +2,7 @@
 
     python -m metadreamer_rl.evaluation.report table1 --families navigation2d cartpole --seeds 3
     python -m metadreamer_rl.evaluation.report policy --families navigation2d cartpole --seeds 3
+    python -m metadreamer_rl.evaluation.report compare --families navigation2d cartpole --seeds 3
 
 Every number in docs/results.md comes from docs/results.json, one record per (table, family,
 seed, variant, metric), and each section names the command that produced it. Runs are resumable:
@@ -9,9 +10,10 @@ rerunning the command reuses finished runs and resumes interrupted ones.
 
 docs/results.json holds ``commands`` (subcommand -> the command line that last ran it),
 ``records`` (the list of records), ``configs`` (run name -> the run's config.json) and
-``curves`` (run name -> the rows of a `policy` run's learning_curve.csv). A command replaces the
-records of what it ran (table1: its tables of the families it ran; policy: the variants of the
-families it ran) and keeps every other record.
+``curves`` (run name -> the rows of a `policy` run's learning_curve.csv) and ``comparison``
+(family -> the `compare` command's learning curves and data-efficiency table). A command
+replaces the records of what it ran (table1: its tables of the families it ran; policy: the
+variants of the families it ran; compare: the families it ran) and keeps every other record.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from typing import Any
 
 import torch
 
+from metadreamer_rl.evaluation.comparison import plot_comparison, render_data_efficiency
 from metadreamer_rl.experiments import (
     METADREAMER_VARIANTS,
     EncoderDecoderRunConfig,
@@ -38,9 +41,17 @@ from metadreamer_rl.experiments import (
     run_encoder_decoder,
     run_metadreamer,
 )
+from metadreamer_rl.experiments.comparison import DEFAULT_METHODS, run_comparison
 from metadreamer_rl.plotting import plot_learning_curves, save_figure
 
-__all__ = ["main", "policy_curves", "render_markdown", "run_policy", "write_policy_figures"]
+__all__ = [
+    "main",
+    "policy_curves",
+    "render_markdown",
+    "run_policy",
+    "write_comparison_figures",
+    "write_policy_figures",
+]
 
 DOCS = Path("docs")
 RESULTS_JSON = DOCS / "results.json"
@@ -106,6 +117,17 @@ MAIN_VARIANT = "R8I8"
 ORACLE_LABEL = "oracle SAC (true factors)"
 POLICY_FIGURE = "__policy_learning_curves.png"
 """Suffix of ``docs/figures/{family}__policy_learning_curves.png``."""
+COMPARISON_FIGURE = "__comparison.png"
+"""Suffix of ``docs/figures/{family}__comparison.png``."""
+_COMPARISON_TEXT = """\
+MetaDreamer variants, PEARL and MAML trained on the same real tasks (R8 = the 4 x 2 grid, R16 =
+4 x 4) with the same seeds, tested on the same held-out interpolation tasks. Each method runs
+its library-default budget (recorded in the run configs in docs/results.json). A run reaches
+the threshold at its first learning-curve point (post-adaptation return on the interpolation
+tasks) at or above it; "real transitions to threshold" is the mean over the seeds that reached
+it, and the ratio is that over PEARL-R8's (< 1: fewer real transitions than PEARL). The paper
+reports 100-1000x fewer real transitions than PEARL on its driving task; the numbers below are
+what these runs measure on these families."""
 
 
 def _finished(config_dict: dict[str, Any], run_dir: str) -> dict[str, Any] | None:
@@ -499,11 +521,42 @@ def write_policy_figures(records: list[dict], curves: dict[str, list[dict]]) -> 
     return paths
 
 
+def _comparison_lines(comparison: dict[str, dict], commands: dict[str, str]) -> list[str]:
+    lines = [
+        "## Data efficiency: MetaDreamer against PEARL and MAML",
+        "",
+        f"Command: `{commands.get('compare', '')}`",
+        "",
+        *_COMPARISON_TEXT.splitlines(),
+        "",
+    ]
+    for family, result in sorted(comparison.items()):
+        lines += [f"### {family}", "", *render_data_efficiency(result["efficiency"]), ""]
+        lines += [f"![{family} comparison](figures/{family}{COMPARISON_FIGURE})", ""]
+    return lines
+
+
+def write_comparison_figures(comparison: dict[str, dict]) -> list[Path]:
+    """Writes ``docs/figures/{family}__comparison.png`` per family of the comparison."""
+    return [
+        save_figure(
+            plot_comparison(
+                result["curves"],
+                result["efficiency"]["threshold"],
+                title=f"{family}: mean ± std over seeds",
+            ),
+            FIGURES / f"{family}{COMPARISON_FIGURE}",
+        )
+        for family, result in sorted(comparison.items())
+    ]
+
+
 def render_markdown(
     records: list[dict],
     commands: dict[str, str],
     configs: dict[str, dict] | None = None,
     curves: dict[str, list[dict]] | None = None,
+    comparison: dict[str, dict] | None = None,
 ) -> str:
     """docs/results.md from the records, run configs and learning curves.
 
@@ -578,8 +631,11 @@ def render_markdown(
         lines.append("")
     if any(r["table"] == "policy" for r in records):
         lines += _policy_lines(records, commands, configs or {}, curves or {})
+    if comparison:
+        lines += _comparison_lines(comparison, commands)
     figures = sorted(FIGURES.glob("*.png")) if FIGURES.exists() else []
-    figures = [f for f in figures if not f.name.endswith(POLICY_FIGURE)]  # in their section
+    # The policy and comparison figures are shown in their sections.
+    figures = [f for f in figures if not f.name.endswith((POLICY_FIGURE, COMPARISON_FIGURE))]
     if figures:
         lines += ["## Figures (seed 0)", ""]
         lines += [f"![{f.stem}](figures/{f.name})" for f in figures]
@@ -589,7 +645,8 @@ def render_markdown(
 
 def _load() -> dict[str, Any]:
     results = json.loads(RESULTS_JSON.read_text()) if RESULTS_JSON.exists() else {}
-    for key, empty in (("commands", {}), ("records", []), ("configs", {}), ("curves", {})):
+    defaults = (("commands", {}), ("records", []), ("configs", {}), ("curves", {}))
+    for key, empty in (*defaults, ("comparison", {})):
         results.setdefault(key, empty)
     return results
 
@@ -625,6 +682,15 @@ def main(argv: list[str] | None = None) -> None:
     policy.add_argument(
         "--runs", default="runs/report", help="folder of the run directories (under policy/)"
     )
+    compare = sub.add_parser("compare", help="data efficiency of MetaDreamer, PEARL and MAML")
+    compare.add_argument("--families", nargs="+", default=["navigation2d", "cartpole"])
+    compare.add_argument("--seeds", type=int, default=3)
+    compare.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS))
+    compare.add_argument("--fraction", type=float, default=0.8, help="threshold fraction")
+    compare.add_argument("--jobs", type=int, default=2, help="runs in parallel (one per core)")
+    compare.add_argument(
+        "--runs", default="runs/report", help="folder of the run directories (policy/, baselines/)"
+    )
     args = parser.parse_args(argv)
 
     command = "python -m metadreamer_rl.evaluation.report " + " ".join(
@@ -635,9 +701,20 @@ def main(argv: list[str] | None = None) -> None:
         curves: dict[str, list[dict]] = {}
         tables, families = {r["table"] for r in new}, {r["family"] for r in new}
         ran = {(table, family, None) for table in tables for family in families}
-    else:
+    elif args.command == "policy":
         new, configs, curves = run_policy(args)
         ran = {_replace_key(r) for r in new}
+    else:
+        comparison = run_comparison(
+            args.families,
+            methods=args.methods,
+            seeds=range(args.seeds),
+            runs_dir=args.runs,
+            jobs=args.jobs,
+            fraction=args.fraction,
+        )
+        configs = {k: v for result in comparison.values() for k, v in result["configs"].items()}
+        new, curves, ran = [], {}, set()
     results = _load()  # after the runs, which take hours: keeps what others wrote meanwhile
     results["configs"].update(configs)
     results["records"] = [r for r in results["records"] if _replace_key(r) not in ran] + new
@@ -650,13 +727,22 @@ def main(argv: list[str] | None = None) -> None:
         if r["table"] == "policy"
         and (name := _policy_run_name(r["family"], r["variant"], r["seed"])) in curves
     }
+    if args.command == "compare":  # its configs are in "configs"
+        for family, result in comparison.items():
+            results["comparison"][family] = {k: v for k, v in result.items() if k != "configs"}
     DOCS.mkdir(exist_ok=True)
     RESULTS_JSON.write_text(json.dumps(results, indent=1))
     if args.command == "policy":
         write_policy_figures(results["records"], results["curves"])
+    if args.command == "compare":
+        write_comparison_figures(results["comparison"])
     RESULTS_MD.write_text(
         render_markdown(
-            results["records"], results["commands"], results["configs"], results["curves"]
+            results["records"],
+            results["commands"],
+            results["configs"],
+            results["curves"],
+            results["comparison"],
         )
     )
     print(f"wrote {RESULTS_MD} and {RESULTS_JSON}")

@@ -31,12 +31,21 @@ BASELINE_VARIANTS = ("R8", "R16")
 """Real training task sets (MetaDreamer's variants of the same names, real data only)."""
 
 # Per-method and per-family overrides of the algorithm configs' defaults, with the reason.
+_PEARL_LOOP = {
+    # oyster's point robot (the reference's closest task to Navigation-2D) takes 1000 updates
+    # per iteration; 12 iterations of them keep a run inside 15 minutes on one core.
+    "train_steps_per_iteration": 1000,
+    "iterations": 12,
+    # The discount MetaDreamer's SAC uses on these families (oyster's 0.99 is for its 20-step
+    # point robot).
+    "gamma": 0.95,
+}
 ALGO_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
     "pearl": {
-        # The discount MetaDreamer's SAC uses on this family (the reference's 0.99 is for its
-        # 20-step point robot; over 100-step episodes it learnt no faster).
-        "navigation2d": {"gamma": 0.95},
-        "cartpole": {"gamma": 0.95},
+        # oyster's point-robot reward scale: with -distance rewards the default 5 let the KL
+        # wash z out (posterior scale ~0.7, no adaptation after 4000 updates).
+        "navigation2d": {**_PEARL_LOOP, "reward_scale": 100.0},
+        "cartpole": {**_PEARL_LOOP},
     },
     "maml": {"navigation2d": {}, "cartpole": {}},
 }

@@ -163,24 +163,29 @@ def run_comparison(
     out: dict[str, dict[str, Any]] = {}
     for family in families:
         curves: dict[str, dict[int, list]] = {}
+        seconds: dict[str, list[float]] = {}
         randoms, configs = [], {}
         for run, run_metrics in zip(runs, metrics, strict=True):
             if run.family != family:
                 continue
             curves.setdefault(run.name, {})[run.seed] = read_learning_curve(run.run_dir)
+            seconds.setdefault(run.name, []).append(run_metrics["train_seconds"])
             randoms.append(run_metrics["interpolation"]["random_return"])
             configs[run.config.run_name()] = run.config.to_dict()
         random_return = sum(randoms) / len(randoms)
+        efficiency = data_efficiency(
+            curves,
+            random_return,
+            fraction=fraction,
+            reference=reference,
+            baselines=baselines or list(methods),
+        )
+        for row in efficiency["rows"]:  # wall time of training, evaluation excluded
+            row["train_seconds"] = sum(seconds[row["method"]]) / len(seconds[row["method"]])
         out[family] = {
             "curves": curves,
             "random_return": random_return,
-            "efficiency": data_efficiency(
-                curves,
-                random_return,
-                fraction=fraction,
-                reference=reference,
-                baselines=baselines or list(methods),
-            ),
+            "efficiency": efficiency,
             "configs": configs,
         }
     return out

@@ -211,17 +211,19 @@ class MetaDreamerRunConfig:
         """``{family}__{variant}__{seed}``."""
         return f"{self.family}__{self.variant}__{self.seed}"
 
+    def make_trainer(self) -> MetaDreamerTrainer:
+        """A fresh trainer on the variant's real tasks."""
+        family = get_env_class(self.family).family
+        return MetaDreamerTrainer(
+            VARIANTS[self.variant].train_tasks(family),
+            self.loop_config(),
+            self.model_config(),
+            device=self.device,
+            seed=self.seed,
+        )
+
 
 # ---- the run ------------------------------------------------------------------------------------
-def _new_trainer(config: MetaDreamerRunConfig) -> MetaDreamerTrainer:
-    family = get_env_class(config.family).family
-    return MetaDreamerTrainer(
-        VARIANTS[config.variant].train_tasks(family),
-        config.loop_config(),
-        config.model_config(),
-        device=config.device,
-        seed=config.seed,
-    )
 
 
 def load_trainer(config: MetaDreamerRunConfig, run_dir: str | Path) -> MetaDreamerTrainer:
@@ -229,7 +231,7 @@ def load_trainer(config: MetaDreamerRunConfig, run_dir: str | Path) -> MetaDream
     state = load_checkpoint(
         Path(run_dir) / "checkpoint.pt", kind=CHECKPOINT_KIND, config=config.to_dict()
     )
-    trainer = _new_trainer(config)
+    trainer = config.make_trainer()
     trainer.load_state_dict(state["trainer"])
     return trainer
 
@@ -271,5 +273,5 @@ def run_metadreamer(
         }
 
     return run_meta_training(
-        lambda: _new_trainer(config), spec, run_dir, progress=progress, extra_metrics=extra
+        config.make_trainer, spec, run_dir, progress=progress, extra_metrics=extra
     )
