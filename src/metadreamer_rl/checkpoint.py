@@ -8,13 +8,20 @@ config, and a file that cannot be read, with an error naming the file and the pr
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import torch
 
-__all__ = ["FORMAT_VERSION", "CheckpointError", "load_checkpoint", "save_checkpoint"]
+__all__ = [
+    "FORMAT_VERSION",
+    "CheckpointError",
+    "check_trainer_state",
+    "load_checkpoint",
+    "save_checkpoint",
+]
 
 FORMAT_VERSION = 1
 
@@ -70,3 +77,29 @@ def load_checkpoint(
             "use another run directory or delete the checkpoint"
         )
     return payload
+
+
+def check_trainer_state(
+    state: Mapping[str, Any],
+    *,
+    what: str,
+    keys: Iterable[str],
+    family: str,
+    configs: Mapping[str, Any],
+) -> None:
+    """Checks a trainer's ``state_dict`` before any of it is loaded.
+
+    Raises ValueError naming what does not fit: a missing key, another family, or another
+    config (the differing fields, saved and now). ``configs`` maps the state's config keys to
+    the trainer's config dataclasses.
+    """
+    missing = sorted(set(keys) - set(state))
+    if missing:
+        raise ValueError(f"{what} checkpoint lacks {missing}")
+    if state["family"] != family:
+        raise ValueError(f"checkpoint is for family {state['family']!r}, not {family!r}")
+    for name, config in configs.items():
+        now = asdict(config)
+        if state[name] != now:
+            changed = {k: (v, now.get(k)) for k, v in state[name].items() if now.get(k) != v}
+            raise ValueError(f"checkpoint has another {name} (saved, now): {changed}")

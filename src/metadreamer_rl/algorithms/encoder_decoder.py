@@ -14,6 +14,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tqdm.auto import tqdm
 
+from metadreamer_rl.checkpoint import check_trainer_state
 from metadreamer_rl.config import from_checked_dict
 from metadreamer_rl.data import TaskReplay
 from metadreamer_rl.families.base import MetaEnv
@@ -234,20 +235,13 @@ class EncoderDecoderTrainer:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restores `state_dict`; refuses a checkpoint of another family or config."""
-        missing = {"config", "family", "networks", "optimizer", "step", "generator"} - set(state)
-        if missing:
-            raise ValueError(f"encoder-decoder checkpoint lacks {sorted(missing)}")
-        if state["family"] != self.env_class.family.name:
-            raise ValueError(
-                f"checkpoint is for family {state['family']!r}, not {self.env_class.family.name!r}"
-            )
-        if state["config"] != asdict(self.config):
-            changed = {
-                k: (v, asdict(self.config).get(k))
-                for k, v in state["config"].items()
-                if asdict(self.config).get(k) != v
-            }
-            raise ValueError(f"checkpoint was written with another config (saved, now): {changed}")
+        check_trainer_state(
+            state,
+            what="encoder-decoder",
+            keys=("config", "family", "networks", "optimizer", "step", "generator"),
+            family=self.env_class.family.name,
+            configs={"config": self.config},
+        )
         self.loss.load_state_dict(state["networks"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.step = int(state["step"])

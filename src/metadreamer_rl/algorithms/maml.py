@@ -36,6 +36,7 @@ from torchrl.data import OneHot
 from torchrl.modules import MLP
 
 from metadreamer_rl import keys
+from metadreamer_rl.checkpoint import check_trainer_state
 from metadreamer_rl.config import from_checked_dict
 from metadreamer_rl.evaluation.adaptation import AdaptationResult
 from metadreamer_rl.families import get_env_class
@@ -912,20 +913,13 @@ class MAMLTrainer:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restores `state_dict`; refuses a state of another family or config."""
-        missing = sorted(
-            {"config", "family", "policy", "generator", "iteration", "real_transitions"}
-            - set(state)
+        check_trainer_state(
+            state,
+            what="MAML",
+            keys=("config", "family", "policy", "generator", "iteration", "real_transitions"),
+            family=self.tasks.family.name,
+            configs={"config": self.config},
         )
-        if missing:
-            raise ValueError(f"MAML checkpoint lacks {missing}")
-        if state["family"] != self.tasks.family.name:
-            raise ValueError(
-                f"checkpoint is for family {state['family']!r}, not {self.tasks.family.name!r}"
-            )
-        if state["config"] != asdict(self.config):
-            now = asdict(self.config)
-            changed = {k: (v, now.get(k)) for k, v in state["config"].items() if now.get(k) != v}
-            raise ValueError(f"checkpoint has another config (saved, now): {changed}")
         self.policy.load_state_dict(state["policy"])
         self.generator.set_state(state["generator"])
         self.iteration = int(state["iteration"])

@@ -33,6 +33,7 @@ from torchrl.data import LazyTensorStorage, OneHot, TensorDictReplayBuffer
 
 from metadreamer_rl import keys
 from metadreamer_rl.algorithms.encoder_decoder import EncoderDecoderConfig, EncoderDecoderTrainer
+from metadreamer_rl.checkpoint import check_trainer_state
 from metadreamer_rl.collectors.mixed_source import MixedSourceCollector, Source
 from metadreamer_rl.config import from_checked_dict
 from metadreamer_rl.data import TaskReplay, collect_transitions
@@ -559,21 +560,13 @@ class MetaDreamerTrainer:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restores `state_dict`; refuses a state of another family or config."""
-        missing = sorted(set(self.state_dict_keys()) - set(state))
-        if missing:
-            raise ValueError(f"MetaDreamer checkpoint lacks {missing}")
-        if state["family"] != self.tasks.family.name:
-            raise ValueError(
-                f"checkpoint is for family {state['family']!r}, not {self.tasks.family.name!r}"
-            )
-        for name, current in (("config", self.config), ("model_config", self.model_config)):
-            if state[name] != asdict(current):
-                changed = {
-                    k: (v, asdict(current).get(k))
-                    for k, v in state[name].items()
-                    if asdict(current).get(k) != v
-                }
-                raise ValueError(f"checkpoint has another {name} (saved, now): {changed}")
+        check_trainer_state(
+            state,
+            what="MetaDreamer",
+            keys=self.state_dict_keys(),
+            family=self.tasks.family.name,
+            configs={"config": self.config, "model_config": self.model_config},
+        )
         self.encoder_decoder.load_state_dict(state["encoder_decoder"])
         self.objective.loss.load_state_dict(state["sac"])
         self.optimizer.load_state_dict(state["optimizer"])

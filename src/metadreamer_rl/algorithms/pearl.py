@@ -53,6 +53,7 @@ from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from metadreamer_rl import keys
+from metadreamer_rl.checkpoint import check_trainer_state
 from metadreamer_rl.collectors.mixed_source import LatentContext
 from metadreamer_rl.config import from_checked_dict
 from metadreamer_rl.data import TaskReplay
@@ -444,17 +445,13 @@ class PEARLTrainer:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restores `state_dict`; refuses a state of another family or config."""
-        missing = sorted(set(_STATE_KEYS) - set(state))
-        if missing:
-            raise ValueError(f"PEARL checkpoint lacks {missing}")
-        if state["family"] != self.tasks.family.name:
-            raise ValueError(
-                f"checkpoint is for family {state['family']!r}, not {self.tasks.family.name!r}"
-            )
-        if state["config"] != asdict(self.config):
-            now = asdict(self.config)
-            changed = {k: (v, now.get(k)) for k, v in state["config"].items() if now.get(k) != v}
-            raise ValueError(f"checkpoint has another PEARL config (saved, now): {changed}")
+        check_trainer_state(
+            state,
+            what="PEARL",
+            keys=_STATE_KEYS,
+            family=self.tasks.family.name,
+            configs={"config": self.config},
+        )
         self.loss.load_state_dict(state["loss"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.rl_replay.load_state_dict(state["rl_replay"])

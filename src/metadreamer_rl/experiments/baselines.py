@@ -16,9 +16,13 @@ from typing import Any
 from metadreamer_rl.algorithms.maml import MAMLConfig, MAMLTrainer
 from metadreamer_rl.algorithms.pearl import PEARLConfig, PEARLTrainer
 from metadreamer_rl.config import from_checked_dict
-from metadreamer_rl.experiments.logging import LOGGERS
 from metadreamer_rl.experiments.metadreamer import VARIANTS, held_out_splits
-from metadreamer_rl.experiments.runner import MetaTrainer, RunSpec, run_meta_training
+from metadreamer_rl.experiments.runner import (
+    MetaTrainer,
+    RunSettings,
+    RunSpec,
+    run_meta_training,
+)
 from metadreamer_rl.families import get_env_class
 
 __all__ = ["ALGO_DEFAULTS", "BASELINE_VARIANTS", "METHODS", "BaselineRunConfig", "run_baseline"]
@@ -52,8 +56,8 @@ ALGO_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
 
 
 @dataclass
-class BaselineRunConfig:
-    """Everything one baseline run depends on."""
+class BaselineRunConfig(RunSettings):
+    """Everything one baseline run depends on (with the `RunSettings` fields)."""
 
     method: str = "pearl"
     """"pearl" or "maml"."""
@@ -61,16 +65,6 @@ class BaselineRunConfig:
     """Task family name."""
     variant: str = "R8"
     """Real training tasks: "R8" or "R16"."""
-    seed: int = 0
-    """Seeds the held-out tasks, training and evaluation."""
-    eval_every: int = 5
-    """Iterations between learning-curve points (also after pretraining and at the end)."""
-    checkpoint_every: int = 1
-    """Iterations between checkpoints (an interruption loses at most this many)."""
-    logger: str = "csv"
-    """"csv" (default), "wandb" (offline mode) or "none"."""
-    device: str = "cpu"
-    """Torch device."""
     algo: dict[str, Any] = field(default_factory=dict)
     """Fields of the method's config (`PEARLConfig` or `MAMLConfig`)."""
 
@@ -80,14 +74,7 @@ class BaselineRunConfig:
         get_env_class(self.family)  # raises on an unknown family
         if self.variant not in BASELINE_VARIANTS:
             raise ValueError(f"variant must be one of {BASELINE_VARIANTS}, got {self.variant!r}")
-        if self.logger not in LOGGERS:
-            raise ValueError(f"logger must be one of {LOGGERS}, got {self.logger!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
-            raise ValueError(f"seed must be an integer, got {self.seed!r}")
-        for name in ("eval_every", "checkpoint_every"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        self.check_run_settings()
         self.algo_config()  # validates the algorithm's fields before any work
 
     @classmethod

@@ -39,10 +39,10 @@ from metadreamer_rl.algorithms import (
 from metadreamer_rl.checkpoint import load_checkpoint
 from metadreamer_rl.config import from_checked_dict
 from metadreamer_rl.experiments import encoder_decoder
-from metadreamer_rl.experiments.logging import LOGGERS
 from metadreamer_rl.experiments.runner import (
     CURVE_FIELDS,
     MetaTrainer,
+    RunSettings,
     RunSpec,
     random_policy_result,
     run_meta_training,
@@ -127,23 +127,13 @@ def _not_none(values: dict[str, Any] | None) -> dict[str, Any]:
 
 
 @dataclass
-class MetaDreamerRunConfig:
-    """Everything one MetaDreamer run depends on."""
+class MetaDreamerRunConfig(RunSettings):
+    """Everything one MetaDreamer run depends on (with the `RunSettings` fields)."""
 
     family: str = "navigation2d"
     """Task family name."""
     variant: str = "R8"
     """Data variant (see VARIANTS): real tasks, sources, oracle."""
-    seed: int = 0
-    """Seeds the held-out tasks, training and evaluation."""
-    eval_every: int = 5
-    """Iterations between learning-curve points (also after pretraining and at the end)."""
-    checkpoint_every: int = 1
-    """Iterations between checkpoints (an interruption loses at most this many)."""
-    logger: str = "csv"
-    """"csv" (default), "wandb" (offline mode) or "none"."""
-    device: str = "cpu"
-    """Torch device."""
     loop: dict[str, Any] = field(default_factory=dict)
     """Fields of `MetaDreamerConfig` except those the variant sets (sources, oracle)."""
     model: dict[str, Any] = field(default_factory=dict)
@@ -153,14 +143,7 @@ class MetaDreamerRunConfig:
         get_env_class(self.family)  # raises on an unknown family
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown variant {self.variant!r}; choose one of {list(VARIANTS)}")
-        if self.logger not in LOGGERS:
-            raise ValueError(f"logger must be 'csv', 'wandb' or 'none', got {self.logger!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
-            raise ValueError(f"seed must be an integer, got {self.seed!r}")
-        for name in ("eval_every", "checkpoint_every"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        self.check_run_settings()
         owned = sorted(set(self.loop) & set(_VARIANT_FIELDS))
         if owned:
             raise ValueError(

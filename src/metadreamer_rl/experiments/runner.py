@@ -26,7 +26,7 @@ from tqdm.auto import tqdm
 
 from metadreamer_rl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from metadreamer_rl.evaluation.adaptation import AdaptationResult, evaluate_fixed_latents
-from metadreamer_rl.experiments.logging import log_scalars, make_logger
+from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
 from metadreamer_rl.families import make_meta_env
 from metadreamer_rl.plotting import plot_learning_curves, save_figure
 from metadreamer_rl.tasks import TaskSet, TaskSplits
@@ -34,6 +34,7 @@ from metadreamer_rl.tasks import TaskSet, TaskSplits
 __all__ = [
     "CURVE_FIELDS",
     "MetaTrainer",
+    "RunSettings",
     "RunSpec",
     "held_out_metrics",
     "random_policy_result",
@@ -87,6 +88,33 @@ class MetaTrainer(Protocol):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restores `state_dict`; raises ValueError on a mismatch."""
+
+
+@dataclass
+class RunSettings:
+    """The run-loop fields every method's run config shares (a base of those configs)."""
+
+    seed: int = 0
+    """Seeds the held-out tasks, training and evaluation."""
+    eval_every: int = 5
+    """Iterations between learning-curve points (also after pretraining and at the end)."""
+    checkpoint_every: int = 1
+    """Iterations between checkpoints (an interruption loses at most this many)."""
+    logger: str = "csv"
+    """"csv" (default), "wandb" (offline mode) or "none"."""
+    device: str = "cpu"
+    """Torch device."""
+
+    def check_run_settings(self) -> None:
+        """Raises ValueError naming a bad seed, interval or logger."""
+        if self.logger not in LOGGERS:
+            raise ValueError(f"logger must be 'csv', 'wandb' or 'none', got {self.logger!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+            raise ValueError(f"seed must be an integer, got {self.seed!r}")
+        for name in ("eval_every", "checkpoint_every"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
 
 
 @dataclass(frozen=True)
