@@ -521,7 +521,7 @@ def write_policy_figures(records: list[dict], curves: dict[str, list[dict]]) -> 
     return paths
 
 
-def _comparison_lines(comparison: dict[str, dict], commands: dict[str, str]) -> list[str]:
+def _data_efficiency_lines(comparison: dict[str, dict], commands: dict[str, str]) -> list[str]:
     lines = [
         "## Data efficiency: MetaDreamer against PEARL and MAML",
         "",
@@ -632,7 +632,7 @@ def render_markdown(
     if any(r["table"] == "policy" for r in records):
         lines += _policy_lines(records, commands, configs or {}, curves or {})
     if comparison:
-        lines += _comparison_lines(comparison, commands)
+        lines += _data_efficiency_lines(comparison, commands)
     figures = sorted(FIGURES.glob("*.png")) if FIGURES.exists() else []
     # The policy and comparison figures are shown in their sections.
     figures = [f for f in figures if not f.name.endswith((POLICY_FIGURE, COMPARISON_FIGURE))]

@@ -1,0 +1,132 @@
+"""The data-efficiency table: crossings, the threshold, ratios, the markdown and the figure."""
+
+from __future__ import annotations
+
+import math
+
+import matplotlib.pyplot as plt
+import pytest
+
+from metadreamer_rl.evaluation.comparison import (
+    data_efficiency,
+    first_crossing,
+    mean_curve,
+    plot_comparison,
+    render_data_efficiency,
+    threshold_return,
+)
+from metadreamer_rl.evaluation.report import render_markdown
+from metadreamer_rl.experiments.comparison import parse_method
+
+
+def _curve(points: list[tuple[float, float]]) -> list[dict[str, float]]:
+    return [{"real_frames": x, "interpolation_return": y} for x, y in points]
+
+
+# Returns rise from -160 (random about -165) towards each method's final value.
+CURVES = {
+    "PEARL-R8": {
+        0: _curve([(1_000, -160), (10_000, -120), (20_000, -100)]),
+        1: _curve([(1_000, -160), (10_000, -140), (20_000, -110)]),
+    },
+    "MAML-R8": {0: _curve([(0, -160), (100_000, -130)]), 1: _curve([(0, -160), (100_000, -140)])},
+    "MetaDreamer-R8I8": {
+        0: _curve([(3_000, -150), (5_000, -110), (9_000, -105)]),
+        1: _curve([(3_000, -150), (5_000, -130), (9_000, -125)]),
+    },
+}
+RANDOM = -165.0
+
+
+class TestFirstCrossing:
+    def test_first_point_at_or_above_the_threshold(self):
+        curve = _curve([(1, -200), (2, -150), (3, -120), (4, -160)])
+        assert first_crossing(curve, -150) == 2
+        assert first_crossing(curve, -120) == 3
+        assert first_crossing(curve, -100) is None
+
+
+class TestThreshold:
+    def test_fraction_of_the_way_from_random_to_the_best_baseline_final(self):
+        threshold, best = threshold_return(
+            CURVES, RANDOM, fraction=0.8, baselines=("PEARL-R8", "MAML-R8")
+        )
+        assert best == "PEARL-R8"  # final mean -105 beats MAML's -135
+        assert threshold == pytest.approx(-165 + 0.8 * (-105 + 165))
+
+    def test_bad_fraction_and_missing_baselines_are_named(self):
+        with pytest.raises(ValueError, match="fraction"):
+            threshold_return(CURVES, RANDOM, fraction=1.5, baselines=("PEARL-R8",))
+        with pytest.raises(ValueError, match="no baseline"):
+            threshold_return(CURVES, RANDOM, fraction=0.5, baselines=("PEARL-R16",))
+
+
+class TestDataEfficiency:
+    def test_rows_count_the_seeds_that_reach_and_ratio_to_the_reference(self):
+        result = data_efficiency(
+            CURVES, RANDOM, fraction=0.8, reference="PEARL-R8", baselines=("PEARL-R8", "MAML-R8")
+        )
+        rows = {row["method"]: row for row in result["rows"]}
+        # Threshold -117: both PEARL seeds first reach it at 20k (-100 and -110); MetaDreamer's
+        # seed 0 at 5k (-110), its seed 1 never (-125 at best); MAML never.
+        assert result["threshold"] == pytest.approx(-117.0)
+        assert rows["PEARL-R8"]["reached"] == 2
+        assert rows["PEARL-R8"]["transitions"] == 20_000
+        assert rows["MetaDreamer-R8I8"]["reached"] == 1
+        assert rows["MetaDreamer-R8I8"]["transitions"] == 5_000
+        assert rows["MetaDreamer-R8I8"]["ratio_to_reference"] == pytest.approx(0.25)
+        assert rows["MAML-R8"]["transitions"] is None
+        assert rows["MAML-R8"]["ratio_to_reference"] is None
+        assert rows["MAML-R8"]["final_return"] == pytest.approx(-135)
+        assert rows["MAML-R8"]["final_transitions"] == 100_000
+
+    def test_markdown_names_the_threshold_and_unreached_methods(self):
+        result = data_efficiency(CURVES, RANDOM, baselines=("PEARL-R8", "MAML-R8"))
+        text = "\n".join(render_data_efficiency(result))
+        assert "ratio to PEARL-R8" in text
+        assert "| MAML-R8 | 0 / 2 | not reached | - |" in text
+        assert "PEARL-R8 final" in text
+
+    def test_report_renders_the_section_with_its_command(self):
+        result = data_efficiency(CURVES, RANDOM, baselines=("PEARL-R8", "MAML-R8"))
+        text = render_markdown(
+            [],
+            {"compare": "python -m metadreamer_rl.evaluation.report compare"},
+            comparison={"navigation2d": {"efficiency": result}},
+        )
+        assert "## Data efficiency" in text
+        assert "Command: `python -m metadreamer_rl.evaluation.report compare`" in text
+        assert "figures/navigation2d__comparison.png" in text
+
+
+class TestCurvesAndFigure:
+    def test_mean_curve_over_seeds(self):
+        points = mean_curve(CURVES["MetaDreamer-R8I8"])
+        assert [p[0] for p in points] == [3_000, 5_000, 9_000]
+        assert points[1][1] == pytest.approx(-120)
+        assert points[1][2] == pytest.approx(math.sqrt(200))
+
+    def test_figure_has_one_line_per_method_and_the_threshold(self):
+        fig = plot_comparison(CURVES, -117.0, title="test")
+        labels = fig.axes[0].get_legend_handles_labels()[1]
+        assert set(labels) == {*CURVES, "threshold"}
+        assert fig.axes[0].get_xscale() == "log"
+        plt.close(fig)
+
+
+class TestMethodNames:
+    @pytest.mark.parametrize(
+        ("name", "parsed"),
+        [
+            ("PEARL-R16", ("pearl", "R16")),
+            ("MetaDreamer-R8IR8", ("metadreamer", "R8IR8")),
+            ("MAML-R8", ("maml", "R8")),
+        ],
+    )
+    def test_names_split_into_method_and_variant(self, name, parsed):
+        assert parse_method(name) == parsed
+
+    @pytest.mark.parametrize("name", ["SAC-R8", "PEARL", "pearl-R8"])
+    def test_bad_names_are_named(self, name):
+        with pytest.raises(ValueError, match=name):
+            parse_method(name)
