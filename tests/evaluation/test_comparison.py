@@ -89,11 +89,13 @@ class TestDataEfficiency:
 
     def test_report_renders_the_section_with_its_command(self):
         result = data_efficiency(CURVES, RANDOM, baselines=("PEARL-R8", "MAML-R8"))
+        lower = data_efficiency(CURVES, RANDOM, fraction=0.5, baselines=("PEARL-R8", "MAML-R8"))
         text = render_markdown(
             [],
             {"compare": "python -m metadreamer_rl.evaluation.report compare"},
-            comparison={"navigation2d": {"efficiency": result}},
+            comparison={"navigation2d": {"efficiency": result, "more_efficiency": [lower]}},
         )
+        assert "With threshold fraction 0.5:" in text
         assert "## Data efficiency" in text
         assert "Command: `python -m metadreamer_rl.evaluation.report compare`" in text
         assert "figures/navigation2d__comparison.png" in text

@@ -532,6 +532,9 @@ def _data_efficiency_lines(comparison: dict[str, dict], commands: dict[str, str]
     ]
     for family, result in sorted(comparison.items()):
         lines += [f"### {family}", "", *render_data_efficiency(result["efficiency"]), ""]
+        for table in result.get("more_efficiency", []):
+            lines += [f"With threshold fraction {table['fraction']:g}:", ""]
+            lines += [*render_data_efficiency(table), ""]
         lines += [f"![{family} comparison](figures/{family}{COMPARISON_FIGURE})", ""]
     return lines
 
@@ -686,7 +689,13 @@ def main(argv: list[str] | None = None) -> None:
     compare.add_argument("--families", nargs="+", default=["navigation2d", "cartpole"])
     compare.add_argument("--seeds", type=int, default=3)
     compare.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS))
-    compare.add_argument("--fraction", type=float, default=0.8, help="threshold fraction")
+    compare.add_argument(
+        "--fractions",
+        type=float,
+        nargs="+",
+        default=[0.8],
+        help="threshold fractions, one table each (the first is the main one)",
+    )
     compare.add_argument("--jobs", type=int, default=2, help="runs in parallel (one per core)")
     compare.add_argument(
         "--runs", default="runs/report", help="folder of the run directories (policy/, baselines/)"
@@ -711,7 +720,7 @@ def main(argv: list[str] | None = None) -> None:
             seeds=range(args.seeds),
             runs_dir=args.runs,
             jobs=args.jobs,
-            fraction=args.fraction,
+            fractions=args.fractions,
         )
         configs = {k: v for result in comparison.values() for k, v in result["configs"].items()}
         new, curves, ran = [], {}, set()

@@ -131,6 +131,7 @@ def run_comparison(
     runs_dir: str | Path = "runs/compare",
     jobs: int = 1,
     fraction: float = 0.8,
+    fractions: Sequence[float] = (),
     reference: str = REFERENCE,
     overrides: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> dict[str, dict[str, Any]]:
@@ -144,13 +145,16 @@ def run_comparison(
             finished runs are reused and interrupted ones resumed.
         jobs: runs in parallel, one process and one thread each.
         fraction: threshold fraction (see `data_efficiency`).
+        fractions: if given, the fractions of one table each, the first the main one (it
+            replaces ``fraction``); the others go to ``"more_efficiency"``.
         reference: the method ratios are relative to.
         overrides: method ("metadreamer", "pearl", "maml") -> run-config fields, e.g.
             ``{"pearl": {"algo": {"iterations": 10}}}``.
 
     Returns:
         family -> ``{"curves": method -> seed -> curve rows, "random_return": ...,
-        "efficiency": data_efficiency(...), "configs": run name -> config}``.
+        "efficiency": data_efficiency(...), "more_efficiency": [...], "configs": run name ->
+        config}``.
     """
     runs = comparison_runs(families, methods, seeds, runs_dir, overrides)
     todo = [run.job() for run in runs]
@@ -173,19 +177,24 @@ def run_comparison(
             randoms.append(run_metrics["interpolation"]["random_return"])
             configs[run.config.run_name()] = run.config.to_dict()
         random_return = sum(randoms) / len(randoms)
-        efficiency = data_efficiency(
-            curves,
-            random_return,
-            fraction=fraction,
-            reference=reference,
-            baselines=baselines or list(methods),
-        )
-        for row in efficiency["rows"]:  # wall time of training, evaluation excluded
-            row["train_seconds"] = sum(seconds[row["method"]]) / len(seconds[row["method"]])
+        tables = [
+            data_efficiency(
+                curves,
+                random_return,
+                fraction=f,
+                reference=reference,
+                baselines=baselines or list(methods),
+            )
+            for f in (fractions or [fraction])
+        ]
+        for table in tables:
+            for row in table["rows"]:  # wall time of training, evaluation excluded
+                row["train_seconds"] = sum(seconds[row["method"]]) / len(seconds[row["method"]])
         out[family] = {
             "curves": curves,
             "random_return": random_return,
-            "efficiency": efficiency,
+            "efficiency": tables[0],
+            "more_efficiency": tables[1:],
             "configs": configs,
         }
     return out
