@@ -27,6 +27,14 @@ def _round_state(env: MetaEnv, steps: int, seed: int) -> dict:
     return {"td": env.reset(), "actions": env.action_spec.rand(torch.Size([steps]))}
 
 
+def _run_gym_round(env: gym.Env, actions: list) -> None:
+    """One timed round of a single gymnasium env: ``actions`` in turn, reset at episode ends."""
+    for action in actions:
+        _, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            env.reset()
+
+
 def _run_round(env: MetaEnv, state: dict) -> None:
     """``len(actions)`` batched steps, resetting the rows that are done, as a collector does."""
     td, actions = state["td"], state["actions"]
@@ -70,12 +78,6 @@ def test_gymnasium_cartpole_throughput(benchmark) -> None:
     env.reset(seed=0)
     actions = np.random.default_rng(0).integers(0, 2, GYM_STEPS_PER_ROUND).tolist()
 
-    def run_round() -> None:
-        for action in actions:
-            _, _, terminated, truncated, _ = env.step(action)
-            if terminated or truncated:
-                env.reset()
-
     benchmark.group = GROUP
     benchmark.extra_info.update(
         env="gymnasium CartPole-v1",
@@ -85,5 +87,7 @@ def test_gymnasium_cartpole_throughput(benchmark) -> None:
         transitions_per_round=GYM_STEPS_PER_ROUND,
         reference=True,
     )
-    benchmark.pedantic(run_round, rounds=ROUNDS * 2, warmup_rounds=WARMUP_ROUNDS)
+    benchmark.pedantic(
+        _run_gym_round, args=(env, actions), rounds=ROUNDS * 2, warmup_rounds=WARMUP_ROUNDS
+    )
     env.close()

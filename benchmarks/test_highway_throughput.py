@@ -21,7 +21,7 @@ from metadreamer_rl.families import HighwayMergeV0Env, HighwayMergeV1Env, MetaEn
 from metadreamer_rl.families.highway_merge.reference import REFERENCE_ID
 
 # Sibling in benchmarks/: the env-throughput suite's timed round (a collector's step loop).
-from test_env_throughput import _run_round
+from test_env_throughput import _run_gym_round, _run_round
 
 GROUP = "highway_throughput"
 BATCH_SIZES = (1, 64, 1024)
@@ -73,12 +73,6 @@ def test_reference_highway_env_throughput(benchmark, version: str) -> None:
     family = {"v0": HighwayMergeV0Env, "v1": HighwayMergeV1Env}[version].family
     actions = np.random.default_rng(0).integers(0, 5, REFERENCE_STEPS_PER_ROUND).tolist()
 
-    def run_round() -> None:
-        for action in actions:
-            _, _, terminated, truncated, _ = env.step(action)
-            if terminated or truncated:
-                env.reset()
-
     benchmark.group = GROUP
     benchmark.extra_info.update(
         env=f"highway-env reference {version}",
@@ -89,7 +83,9 @@ def test_reference_highway_env_throughput(benchmark, version: str) -> None:
         transitions_per_round=REFERENCE_STEPS_PER_ROUND,
         reference=True,
     )
-    benchmark.pedantic(run_round, rounds=ROUNDS, warmup_rounds=WARMUP_ROUNDS)
+    benchmark.pedantic(
+        _run_gym_round, args=(env, actions), rounds=ROUNDS, warmup_rounds=WARMUP_ROUNDS
+    )
     _record(benchmark, f"reference {version}", 1, REFERENCE_STEPS_PER_ROUND)
     env.close()
 
