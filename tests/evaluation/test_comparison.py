@@ -98,6 +98,8 @@ class TestDataEfficiency:
         assert "With threshold fraction 0.5:" in text
         assert "## Data efficiency" in text
         assert "Command: `python -m metadreamer_rl.evaluation.report compare`" in text
+        own = {"navigation2d": {"efficiency": result, "command": "its own command"}}
+        assert "Command: `its own command`" in render_markdown([], {}, comparison=own)
         assert "figures/navigation2d__comparison.png" in text
 
 

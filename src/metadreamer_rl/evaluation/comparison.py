@@ -150,7 +150,9 @@ def render_data_efficiency(result: Mapping[str, Any]) -> list[str]:
         if row["transitions_std"] is not None:
             transitions += f" ± {row['transitions_std']:,.0f}"
         ratio = "-" if row["ratio_to_reference"] is None else f"{row['ratio_to_reference']:.3g}"
-        final = f"{row['final_return']:.1f} ± {row['final_return_std']:.1f}"
+        final = f"{row['final_return']:.1f}"
+        if row["seeds"] > 1:
+            final += f" ± {row['final_return_std']:.1f}"
         seconds = "-" if row.get("train_seconds") is None else f"{row['train_seconds']:,.0f}"
         lines.append(
             f"| {row['method']} | {row['reached']} / {row['seeds']} | {transitions} | {ratio} "

@@ -525,13 +525,13 @@ def _data_efficiency_lines(comparison: dict[str, dict], commands: dict[str, str]
     lines = [
         "## Data efficiency: MetaDreamer against PEARL and MAML",
         "",
-        f"Command: `{commands.get('compare', '')}`",
-        "",
         *_COMPARISON_TEXT.splitlines(),
         "",
     ]
     for family, result in sorted(comparison.items()):
-        lines += [f"### {family}", "", *render_data_efficiency(result["efficiency"]), ""]
+        command = result.get("command", commands.get("compare", ""))
+        lines += [f"### {family}", "", f"Command: `{command}`", ""]
+        lines += [*render_data_efficiency(result["efficiency"]), ""]
         for table in result.get("more_efficiency", []):
             lines += [f"With threshold fraction {table['fraction']:g}:", ""]
             lines += [*render_data_efficiency(table), ""]
@@ -738,7 +738,8 @@ def main(argv: list[str] | None = None) -> None:
     }
     if args.command == "compare":  # its configs are in "configs"
         for family, result in comparison.items():
-            results["comparison"][family] = {k: v for k, v in result.items() if k != "configs"}
+            kept = {k: v for k, v in result.items() if k != "configs"}
+            results["comparison"][family] = {**kept, "command": command}
     DOCS.mkdir(exist_ok=True)
     RESULTS_JSON.write_text(json.dumps(results, indent=1))
     if args.command == "policy":
