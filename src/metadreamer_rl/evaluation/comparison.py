@@ -177,9 +177,13 @@ def mean_curve(runs: Mapping[int, Curve]) -> list[tuple[float, float, float]]:
 def plot_comparison(
     curves: Mapping[str, Mapping[int, Curve]], threshold: float, *, title: str
 ) -> plt.Figure:
-    """Mean ± std learning curves of every method on one log-x plot, threshold dashed."""
+    """Mean ± std learning curves of every method on one log-x plot, threshold dashed.
+
+    A log axis has no 0: points at 0 real transitions (MAML before its first update) are left
+    out.
+    """
     fig = plot_learning_curves(
-        {name: mean_curve(runs) for name, runs in curves.items()},
+        {name: [p for p in mean_curve(runs) if p[0] > 0] for name, runs in curves.items()},
         hlines={"threshold": threshold},
         ylabel="post-adaptation return, interpolation-test tasks",
         title=title,
