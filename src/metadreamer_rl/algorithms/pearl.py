@@ -294,9 +294,8 @@ class PEARLTrainer:
         self.generator = torch.Generator().manual_seed(seed)
         self.pretrained = False
         self.iteration = 0
-        self.real_frames = 0
-        self.updates = 0
-        """Gradient updates so far."""
+        self.real_frames = 0  # real transitions collected
+        self.updates = 0  # gradient updates
         self.last_real_return = float("nan")
 
     # ---- data ---------------------------------------------------------------------------------
