@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 from dataclasses import asdict
@@ -459,7 +460,7 @@ class FakeRuns:
         metrics["train_seconds"] = _policy_value(family, variant, seed, "train_seconds")
         means = POLICY_CURVES.get((family, variant), (0.0, 1.0, 2.0))
         with (run_dir / "learning_curve.csv").open("w", newline="") as handle:
-            writer = report.csv.DictWriter(handle, fieldnames=CURVE_FIELDS)
+            writer = csv.DictWriter(handle, fieldnames=CURVE_FIELDS)
             writer.writeheader()
             writer.writerows(_curve_rows(means, seed))
         (run_dir / "config.json").write_text(json.dumps(config.to_dict()))

@@ -19,7 +19,6 @@ variants of the families it ran; compare: the families it ran) and keeps every o
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import shutil
@@ -42,6 +41,7 @@ from metadreamer_rl.experiments import (
     run_metadreamer,
 )
 from metadreamer_rl.experiments.comparison import DEFAULT_METHODS, run_comparison
+from metadreamer_rl.experiments.runner import read_learning_curve
 from metadreamer_rl.plotting import plot_learning_curves, save_figure
 
 __all__ = [
@@ -216,18 +216,6 @@ def _policy_run_name(family: str, variant: str, seed: int) -> str:
     return f"{family}__{variant}__{seed}"
 
 
-def _read_curve(run_dir: Path) -> list[dict[str, Any]]:
-    """The rows of ``run_dir/learning_curve.csv``, numbers as numbers."""
-
-    def number(text: str) -> int | float | None:
-        if text == "":
-            return None
-        return int(text) if text.lstrip("-").isdigit() else float(text)
-
-    with (run_dir / "learning_curve.csv").open(newline="") as handle:
-        return [{k: number(v) for k, v in row.items()} for row in csv.DictReader(handle)]
-
-
 def run_policy(
     args: argparse.Namespace,
 ) -> tuple[list[dict], dict[str, dict], dict[str, list[dict]]]:
@@ -263,7 +251,7 @@ def run_policy(
                 }
             )
         configs[config.run_name()] = config_dict
-        curves[config.run_name()] = _read_curve(Path(run_dir))
+        curves[config.run_name()] = read_learning_curve(run_dir)
     return records, configs, curves
 
 

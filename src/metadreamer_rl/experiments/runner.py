@@ -208,10 +208,16 @@ def _write_curve(curve: list[dict[str, Any]], run_dir: Path) -> None:
         writer.writerows(curve)
 
 
-def read_learning_curve(run_dir: str | Path) -> list[dict[str, float]]:
-    """The rows of ``run_dir/learning_curve.csv``, numbers as numbers."""
+def read_learning_curve(run_dir: str | Path) -> list[dict[str, int | float | None]]:
+    """The rows of ``run_dir/learning_curve.csv``: integers, floats, None for empty cells."""
+
+    def number(text: str) -> int | float | None:
+        if text == "":
+            return None
+        return int(text) if text.lstrip("-").isdigit() else float(text)
+
     with (Path(run_dir) / "learning_curve.csv").open(newline="") as handle:
-        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(handle)]
+        return [{k: number(v) for k, v in row.items()} for row in csv.DictReader(handle)]
 
 
 def _plot_curve(curve: list[dict[str, Any]], name: str, run_dir: Path) -> None:
