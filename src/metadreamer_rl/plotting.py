@@ -22,6 +22,7 @@ __all__ = [
     "plot_learning_curves",
     "plot_navigation_layout",
     "plot_navigation_reward_sweeps",
+    "plot_rear_acceleration_profiles",
     "save_figure",
 ]
 
@@ -209,6 +210,44 @@ def plot_learning_curves(
     ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def _decision_steps(ax: plt.Axes, values: Sequence[float], **style) -> None:
+    """One constant value per decision, drawn as a step line over ``[t, t + 1)``."""
+    ax.step(range(len(values) + 1), [*values, values[-1]], where="post", **style)
+
+
+def plot_rear_acceleration_profiles(profiles: Mapping[str, Mapping]) -> plt.Figure:
+    """Highway-Merging-v0's rear-vehicle acceleration profiles, one panel per model.
+
+    ``profiles`` maps a panel title to the dict of `rear_acceleration_profiles`. Black: the
+    ego's acceleration; solid: the decoder's rear acceleration on real tasks (ideally ``p`` times
+    the black line); dashed: on tasks imagined between neighbouring ``p``; dotted grey: the
+    simulator's rear acceleration on the real tasks. Colours run with ``p``.
+    """
+    if not profiles:
+        raise ValueError("no profiles to plot")
+    fig, axes = plt.subplots(
+        1, len(profiles), figsize=(4.2 * len(profiles), 3.6), squeeze=False, sharey=True
+    )
+    cmap = plt.get_cmap("coolwarm")
+    for ax, (title, profile) in zip(axes[0], profiles.items(), strict=True):
+        p = profile["p"]
+        norm = matplotlib.colors.Normalize(min(p), max(p))
+        _decision_steps(ax, profile["ego_acc"], color="k", lw=2, label="ego")
+        for true in profile["true"]:
+            _decision_steps(ax, true, color="0.6", ls=":", lw=1)
+        for value, curve in zip(p, profile["real"], strict=True):
+            _decision_steps(ax, curve, color=cmap(norm(value)), label=f"p={value:+.2f}")
+        for value, curve in zip(profile["p_between"], profile["imagined"], strict=True):
+            _decision_steps(ax, curve, color=cmap(norm(value)), ls="--", lw=1)
+        ax.set(title=title, xlabel="decision")
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("acceleration (m/s$^2$)")
+    axes[0, -1].legend(fontsize=7, loc="best")
+    fig.suptitle("rear vehicle: real tasks (solid), between p (dashed), simulator (dotted)")
     fig.tight_layout()
     return fig
 

@@ -162,9 +162,8 @@ class TestTable1Command:
         config = json.loads((run_dir / "config.json").read_text())
         assert config["num_steps"] == 10
         assert config["logger"] == "csv"
-        assert first["commands"] == {
-            "table1": "python -m metadreamer_rl.evaluation.report " + " ".join(argv)
-        }
+        command = "python -m metadreamer_rl.evaluation.report " + " ".join(argv)
+        assert first["commands"] == {"table1": command, "table1:navigation2d": command}
         records = first["records"]
         keys = [(r["table"], r["family"], r["variant"], r["seed"], r["metric"]) for r in records]
         assert len(keys) == len(set(keys))  # one record per metric
@@ -206,6 +205,90 @@ class TestTable1Command:
         assert results["records"] == old + new
         assert results["commands"]["other"] == "x"
         assert "| cartpole | 2 |" in (tmp_path / "docs" / "results.md").read_text()
+
+    def test_each_family_keeps_the_command_that_ran_it(self, tmp_path, monkeypatch):
+        monkeypatch.chdir(tmp_path)
+        (tmp_path / "docs").mkdir()
+        old = [r for r in _records() if r["family"] == "navigation2d"]
+        (tmp_path / "docs" / "results.json").write_text(
+            json.dumps({"commands": {"table1": COMMAND}, "records": old})
+        )
+        new = [{**r, "family": "cartpole"} for r in _records() if r["family"] == "cartpole"]
+        monkeypatch.setattr(report, "run_table1", lambda args: (new, {}))
+        argv = ["table1", "--families", "cartpole", "--runs", str(tmp_path / "runs")]
+        main(argv)
+        commands = json.loads((tmp_path / "docs" / "results.json").read_text())["commands"]
+        command = "python -m metadreamer_rl.evaluation.report " + " ".join(argv)
+        assert commands["table1:navigation2d"] == COMMAND
+        assert commands["table1:cartpole"] == command
+        markdown = (tmp_path / "docs" / "results.md").read_text()
+        assert f"- cartpole: `{command}`" in markdown
+        assert f"- navigation2d: `{COMMAND}`" in markdown
+
+    def test_highway_v0_runs_its_figure_models_at_seed_0(self, tmp_path, monkeypatch):
+        monkeypatch.chdir(tmp_path)
+        ran = []
+
+        def finished(config_dict, run_dir):
+            ran.append((config_dict["variant"], config_dict["seed"]))
+            return {"disentanglement_score": 1.0}
+
+        monkeypatch.setattr(report, "_finished", finished)
+        args = report.argparse.Namespace(
+            families=["highway_merge_v0", "highway_merge_v1"],
+            seeds=2,
+            ablations=True,
+            steps=None,
+            jobs=1,
+            runs=str(tmp_path / "runs"),
+        )
+        records, _ = report.run_table1(args)
+        assert ran == [
+            ("metadreamer", 0),
+            ("metadreamer", 1),
+            ("beta1", 0),
+            ("no_physics", 0),
+            ("metadreamer", 0),
+            ("metadreamer", 1),
+        ]
+        tables = {(r["family"], r["variant"]): r["table"] for r in records}
+        assert tables[("highway_merge_v0", "beta1")] == "ablation"
+        assert tables[("highway_merge_v1", "metadreamer")] == "table1"
+
+    def test_profiles_figure_combines_the_three_models(self, tmp_path, monkeypatch):
+        monkeypatch.chdir(tmp_path)
+        profile = {
+            "ego_acc": [-1.5, 1.5],
+            "p": [-1.0, 1.0],
+            "true": [[1.5, -1.5], [-1.5, 1.5]],
+            "real": [[1.0, -1.0], [-1.0, 1.0]],
+            "p_between": [0.0],
+            "imagined": [[0.0, 0.0]],
+        }
+        run_dirs = {}
+        for variant in ("metadreamer", "no_physics"):
+            run_dir = tmp_path / "runs" / f"highway_merge_v0__{variant}__0"
+            run_dir.mkdir(parents=True)
+            (run_dir / report.PROFILES_FILE).write_text(json.dumps(profile))
+            run_dirs[run_dir.name] = run_dir
+        path = report.write_profiles_figure(run_dirs)
+        assert path == report.FIGURES / report.PROFILES_FIGURE
+        assert path.is_file()
+        assert report.write_profiles_figure({}) is None
+        records = [
+            {**r, "family": "highway_merge_v0", "seed": 0}
+            for r in _records()
+            if r["family"] == "navigation2d" and r["seed"] == 0
+        ]
+        markdown = render_markdown(records, {"table1": COMMAND})
+        assert "## Highway-Merging-v0: rear-vehicle acceleration" in markdown
+        assert f"figures/{report.PROFILES_FIGURE}" in markdown
+        assert _row(markdown, "MetaDreamer")[2] == "90.0%"
+        assert _row(markdown, "no physics")[1] == "1"
+        # the combined figure is not listed again with the seed-0 figures
+        assert markdown.count(report.PROFILES_FIGURE) == 1
+        # no paper row for a family the paper's Table 1 does not report
+        assert "highway_merge_v0 (paper)" not in markdown
 
 
 # ---- the policy section ----------------------------------------------------------------------
@@ -596,7 +679,7 @@ class TestPolicyCommand:
         results = json.loads((tmp_path / "docs" / "results.json").read_text())
         assert results["records"] == _policy_records() + new
         assert results["curves"] == _policy_curves()
-        assert set(results["commands"]) == {"table1", "policy"}
+        assert set(results["commands"]) == {"table1", "table1:navigation2d", "policy"}
         markdown = (tmp_path / "docs" / "results.md").read_text()
         assert "## Encoder-generative model" in markdown
         assert "| R8I8 final − R8 final | +20.0 |" in markdown

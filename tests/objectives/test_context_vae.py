@@ -42,6 +42,18 @@ ENV_CLASSES = [
 ENCODER_KINDS = ["gru", "mlp", "attention"]
 
 
+class _BlindEncoder(torch.nn.Module):
+    """A context encoder whose posterior is the prior whatever the context."""
+
+    def __init__(self, latent_dim: int) -> None:
+        super().__init__()
+        self.latent_dim = latent_dim
+
+    def forward(self, observation, action, reward, next_observation):
+        shape = (*observation.shape[:-1], self.latent_dim)
+        return torch.zeros(shape), torch.ones(shape)
+
+
 class TestContextVAELoss:
     LATENT_DIM = 3
 
@@ -234,8 +246,9 @@ class TestContextVAELoss:
     @pytest.mark.parametrize("env_class", ENV_CLASSES)
     @pytest.mark.parametrize("kind", ENCODER_KINDS)
     def test_set_keys_remaps_every_accepted_key(self, env_class, kind):
-        loss = self._create_mock_loss(env_class, kind)
-        td = self._create_mock_data(env_class)
+        # Leaving terminal transitions out makes the loss read every accepted key.
+        loss = self._create_mock_loss(env_class, kind, fit_terminal_transitions=False)
+        td = self._with_terminated(self._create_mock_data(env_class))
         expected = self._seeded(loss, td)
 
         remap = {
@@ -244,6 +257,7 @@ class TestContextVAELoss:
             "reward": ("nxt", "rew"),
             "next_observation": ("nxt", "obs"),
             "task_id": "tid",
+            "terminated": ("nxt", "term"),
         }
         defaults = ContextVAELoss.default_keys()
         assert set(remap) == set(ContextVAELoss._AcceptedKeys.__dataclass_fields__)
@@ -396,6 +410,54 @@ class TestContextVAELoss:
                 self._create_mock_decoder(Navigation2DEnv),
                 min_context=value,
             )
+
+    @staticmethod
+    def _with_terminated(td: TensorDict, every: int = 3) -> TensorDict:
+        terminated = torch.zeros(*td.shape, 1, dtype=torch.bool)
+        terminated[..., every - 1 :: every, :] = True
+        td.set((keys.NEXT, keys.TERMINATED), terminated)
+        return td
+
+    def test_terminal_transitions_left_out_of_the_next_state_error(self):
+        td = self._with_terminated(self._create_mock_data(Navigation2DEnv))
+        terminal = td[keys.NEXT, keys.TERMINATED].squeeze(-1)
+        moved = td.clone()
+        moved[keys.NEXT, keys.OBSERVATION][terminal] += 5.0  # a crash's jump
+        # An encoder blind to its context, so that only the decoder's targets move.
+        decoder = self._create_mock_decoder(Navigation2DEnv)
+        kept = ContextVAELoss(_BlindEncoder(self.LATENT_DIM), decoder)
+        left_out = ContextVAELoss(
+            _BlindEncoder(self.LATENT_DIM), decoder, fit_terminal_transitions=False
+        )
+        for name in ("transition_error", "reward_error"):
+            torch.testing.assert_close(
+                self._seeded(left_out, moved)[name], self._seeded(left_out, td)[name]
+            )
+        assert (
+            self._seeded(kept, moved)["transition_error"]
+            > self._seeded(kept, td)["transition_error"] + 1.0
+        )
+        # The reward of a terminal transition still counts.
+        moved[keys.NEXT, keys.REWARD][terminal] += 5.0
+        assert (
+            self._seeded(left_out, moved)["reward_error"]
+            > self._seeded(left_out, td)["reward_error"] + 1.0
+        )
+
+    def test_without_terminal_transitions_both_settings_agree(self):
+        td = self._with_terminated(self._create_mock_data(Navigation2DEnv), every=10**6)
+        kept = self._create_mock_loss(Navigation2DEnv)
+        left_out = self._create_mock_loss(Navigation2DEnv, fit_terminal_transitions=False)
+        for name in ("transition_error", "reward_error", "kl"):
+            torch.testing.assert_close(
+                self._seeded(left_out, td)[name], self._seeded(kept, td)[name]
+            )
+
+    def test_leaving_terminal_transitions_out_needs_the_terminated_key(self):
+        loss = self._create_mock_loss(Navigation2DEnv, fit_terminal_transitions=False)
+        assert (keys.NEXT, keys.TERMINATED) in loss.in_keys
+        with pytest.raises(KeyError, match="terminated"):
+            loss(self._create_mock_data(Navigation2DEnv))
 
     def test_loss_uses_the_latent_noise(self):
         """Different noise seeds give different reconstructions, same KL and cluster terms."""

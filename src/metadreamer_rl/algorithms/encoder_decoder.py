@@ -65,6 +65,9 @@ class EncoderDecoderConfig:
     min_context_length: int | None = None
     """If set, train posteriors after random prefixes of at least this many tuples (for online
     adaptation); None trains the whole-window posterior only."""
+    fit_terminal_transitions: bool = True
+    """Whether the next-state error counts episode-ending transitions (see `ContextVAELoss`;
+    Highway-Merging sets False: a crash's stop is no kinematics)."""
 
     def __post_init__(self) -> None:
         positive = (
@@ -93,6 +96,8 @@ class EncoderDecoderConfig:
         m = self.min_context_length
         if m is not None and not (isinstance(m, int) and 1 <= m <= self.context_length):
             bad.append(f"min_context_length={m} (need None or 1..context_length)")
+        if not isinstance(self.fit_terminal_transitions, bool):
+            bad.append(f"fit_terminal_transitions={self.fit_terminal_transitions!r} (need a bool)")
         if bad:
             raise ValueError(f"EncoderDecoderConfig: invalid values {', '.join(bad)}")
 
@@ -150,6 +155,7 @@ class EncoderDecoderTrainer:
             alpha_inter=c.alpha_inter,
             sigma=c.sigma,
             min_context=c.min_context_length,
+            fit_terminal_transitions=c.fit_terminal_transitions,
         )
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=c.lr)
         self.generator = torch.Generator().manual_seed(seed)

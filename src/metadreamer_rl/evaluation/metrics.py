@@ -307,7 +307,11 @@ class _PosteriorMeanEncoder(nn.Module):
 
 
 def reconstruction_error(
-    encoder: ContextEncoder, decoder: ContextDecoder, context: TensorDictBase
+    encoder: ContextEncoder,
+    decoder: ContextDecoder,
+    context: TensorDictBase,
+    *,
+    fit_terminal_transitions: bool = True,
 ) -> MetricResult:
     """Eq. 4 with unit weights, per transition, with the posterior mean as each window's z.
 
@@ -320,6 +324,8 @@ def reconstruction_error(
         encoder: the context encoder.
         decoder: the decoder.
         context: real context windows ``[N, M, L]`` (``"task_id"`` is added if absent).
+        fit_terminal_transitions: False leaves episode-ending transitions out of the
+            next-state term, as a model trained that way does (`ContextVAELoss`).
 
     Returns:
         ``mean`` = E, with ``parts`` ``transition`` and ``reward`` (the two terms).
@@ -329,7 +335,11 @@ def reconstruction_error(
         N, M, L = context.shape
         ids = torch.arange(N, device=context.device)[:, None, None].expand(N, M, L)
         context = context.clone(recurse=False).set(keys.TASK_ID, ids)
-    loss = ContextVAELoss(_PosteriorMeanEncoder(encoder), decoder)
+    loss = ContextVAELoss(
+        _PosteriorMeanEncoder(encoder),
+        decoder,
+        fit_terminal_transitions=fit_terminal_transitions,
+    )
     with torch.no_grad():
         out = loss(context)
     return MetricResult(
@@ -568,7 +578,12 @@ def evaluate_encoder_decoder(
         )
     }
     results |= intra_cluster_variance(context, encoder).to_dict("intra_cluster_variance")
-    results |= reconstruction_error(encoder, decoder, context).to_dict("reconstruction_error")
+    results |= reconstruction_error(
+        encoder,
+        decoder,
+        context,
+        fit_terminal_transitions=trainer.config.fit_terminal_transitions,
+    ).to_dict("reconstruction_error")
     results |= sfi_error(
         env_class,
         encoder,

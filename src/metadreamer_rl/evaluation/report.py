@@ -8,7 +8,8 @@ Every number in docs/results.md comes from docs/results.json, one record per (ta
 seed, variant, metric), and each section names the command that produced it. Runs are resumable:
 rerunning the command reuses finished runs and resumes interrupted ones.
 
-docs/results.json holds ``commands`` (subcommand -> the command line that last ran it),
+docs/results.json holds ``commands`` (subcommand -> the command line that last ran it; for
+table1 also ``table1:{family}`` -> the last one that ran that family),
 ``records`` (the list of records), ``configs`` (run name -> the run's config.json) and
 ``curves`` (run name -> the rows of a `policy` run's learning_curve.csv) and ``comparison``
 (family -> the `compare` command's learning curves and data-efficiency table). A command
@@ -41,8 +42,13 @@ from metadreamer_rl.experiments import (
     run_metadreamer,
 )
 from metadreamer_rl.experiments.comparison import DEFAULT_METHODS, run_comparison
+from metadreamer_rl.experiments.encoder_decoder import PROFILES_FILE
 from metadreamer_rl.experiments.runner import read_learning_curve
-from metadreamer_rl.plotting import plot_learning_curves, save_figure
+from metadreamer_rl.plotting import (
+    plot_learning_curves,
+    plot_rear_acceleration_profiles,
+    save_figure,
+)
 
 __all__ = [
     "main",
@@ -51,6 +57,7 @@ __all__ = [
     "run_policy",
     "write_comparison_figures",
     "write_policy_figures",
+    "write_profiles_figure",
 ]
 
 DOCS = Path("docs")
@@ -94,6 +101,15 @@ METRICS = (
     "sci_error",
 )
 ABLATIONS = tuple(PAPER_ABLATION)
+# Variants table1 also runs (seed 0, as "ablation" records) for a family's figure: the paper's
+# interpolated-tasks figure sets MetaDreamer beside beta = 1 and no physics on Highway-Merging-v0.
+FIGURE_VARIANTS: dict[str, tuple[str, ...]] = {"highway_merge_v0": ("beta1", "no_physics")}
+PROFILES_FIGURE = "highway_merge_v0__rear_acceleration_profiles.png"
+PROFILE_PANELS = {
+    "metadreamer": "MetaDreamer",
+    "beta1": "beta = 1 (VAE)",
+    "no_physics": "no physics",
+}
 
 # The `policy` command: MetaDreamer data variants run per family by default.
 POLICY_VARIANTS: dict[str, tuple[str, ...]] = {
@@ -173,8 +189,11 @@ def run_table1(args: argparse.Namespace) -> tuple[list[dict], dict[str, dict]]:
         variants = ["metadreamer"]
         if args.ablations and family == "navigation2d":
             variants = list(ABLATIONS)
+        elif args.ablations:
+            variants += FIGURE_VARIANTS.get(family, ())
         for variant in variants:
-            for seed in range(args.seeds):
+            figure_only = variant in FIGURE_VARIANTS.get(family, ())  # seed 0 is enough
+            for seed in range(1 if figure_only else args.seeds):
                 overrides = {"num_steps": args.steps} if args.steps else {}
                 config = EncoderDecoderRunConfig.for_family(
                     family, variant=variant, seed=seed, logger="csv", **overrides
@@ -195,7 +214,21 @@ def run_table1(args: argparse.Namespace) -> tuple[list[dict], dict[str, dict]]:
         configs[config.run_name()] = config_dict
         if config.seed == 0:
             _copy_figures(Path(run_dir), config)
+    if "highway_merge_v0" in args.families and args.ablations:
+        write_profiles_figure({Path(run_dir).name: Path(run_dir) for _, run_dir in jobs})
     return records, configs
+
+
+def write_profiles_figure(run_dirs: dict[str, Path]) -> Path | None:
+    """Highway-Merging-v0's rear-acceleration profiles of the seed-0 runs of `PROFILE_PANELS`."""
+    profiles = {}
+    for variant, title in PROFILE_PANELS.items():
+        run_dir = run_dirs.get(f"highway_merge_v0__{variant}__0")
+        if run_dir is not None and (run_dir / PROFILES_FILE).exists():
+            profiles[title] = json.loads((run_dir / PROFILES_FILE).read_text())
+    if not profiles:
+        return None
+    return save_figure(plot_rear_acceleration_profiles(profiles), FIGURES / PROFILES_FIGURE)
 
 
 def _map_jobs(function: Any, jobs: list, workers: int) -> list:
@@ -258,6 +291,8 @@ def run_policy(
 def _copy_figures(run_dir: Path, config: EncoderDecoderRunConfig) -> None:
     FIGURES.mkdir(parents=True, exist_ok=True)
     for figure in run_dir.glob("*.png"):
+        if figure.name == "rear_acceleration_profiles.png":  # combined by write_profiles_figure
+            continue
         shutil.copy(figure, FIGURES / f"{config.family}__{config.variant}__{figure.name}")
 
 
@@ -571,7 +606,7 @@ def render_markdown(
         lines += [
             "## Encoder-generative model (paper Table 1)",
             "",
-            f"Command: `{commands.get('table1', '')}`",
+            *_table1_command_lines(commands, table1_families),
             "",
             "Mean ± std over seeds. Lower is better for every metric but the disentanglement",
             "score. The paper's numbers are the `paper` rows. Settings:",
@@ -583,9 +618,10 @@ def render_markdown(
         ]
         for family in table1_families:
             lines.append(measured_row(family, "table1", family, "metadreamer"))
-            paper = PAPER_TABLE1.get(family, {})
-            cells = [_cell(m, *paper[m]) if paper.get(m) else "-" for m in METRICS]
-            lines.append(f"| {family} (paper) | | " + " | ".join(cells) + " |")
+            if family in PAPER_TABLE1:  # the paper's Table 1 has no highway rows
+                paper = PAPER_TABLE1[family]
+                cells = [_cell(m, *paper[m]) if paper.get(m) else "-" for m in METRICS]
+                lines.append(f"| {family} (paper) | | " + " | ".join(cells) + " |")
         lines += ["", "SFI error per factor (absolute, in the factor's unit):", ""]
         for family in table1_families:
             parts = sorted(
@@ -603,11 +639,11 @@ def render_markdown(
                 cells.append(f"{part.split('/', 1)[1]} {_cell(part, mean, std)}")
             lines.append(f"- {family}: " + ", ".join(cells))
         lines.append("")
-    if any(r["table"] == "ablation" for r in records):
+    if any(r["table"] == "ablation" and r["family"] == "navigation2d" for r in records):
         lines += [
             "## Ablations on Navigation-2D (paper's appendix ablation table)",
             "",
-            f"Command: `{commands.get('table1', '')}`",
+            *_table1_command_lines(commands, ["navigation2d"]),
             "",
             "| variant | seeds | " + " | ".join(METRICS) + " |",
             rule,
@@ -620,18 +656,73 @@ def render_markdown(
             cells = [_cell(m, v) for m, v in zip(METRICS, PAPER_ABLATION[variant], strict=True)]
             lines.append(f"| {variant} (paper, mean) | | " + " | ".join(cells) + " |")
         lines.append("")
+    if (FIGURES / PROFILES_FIGURE).exists():
+        lines += _profiles_lines(records, commands)
     if any(r["table"] == "policy" for r in records):
         lines += _policy_lines(records, commands, configs or {}, curves or {})
     if comparison:
         lines += _data_efficiency_lines(comparison, commands)
     figures = sorted(FIGURES.glob("*.png")) if FIGURES.exists() else []
     # The policy and comparison figures are shown in their sections.
-    figures = [f for f in figures if not f.name.endswith((POLICY_FIGURE, COMPARISON_FIGURE))]
+    figures = [
+        f
+        for f in figures
+        if not f.name.endswith((POLICY_FIGURE, COMPARISON_FIGURE)) and f.name != PROFILES_FIGURE
+    ]
     if figures:
         lines += ["## Figures (seed 0)", ""]
         lines += [f"![{f.stem}](figures/{f.name})" for f in figures]
         lines.append("")
     return "\n".join(lines)
+
+
+def _table1_command_lines(commands: dict[str, str], families: Sequence[str]) -> list[str]:
+    """The command of each family's table1 runs (``commands["table1:{family}"]``)."""
+    by_command: dict[str, list[str]] = defaultdict(list)
+    for family in families:
+        by_command[commands.get(f"table1:{family}", commands.get("table1", ""))].append(family)
+    if len(by_command) == 1:
+        return [f"Command: `{next(iter(by_command))}`"]
+    return ["Commands:", ""] + [
+        f"- {', '.join(names)}: `{command}`" for command, names in by_command.items()
+    ]
+
+
+def _profiles_lines(records: list[dict], commands: dict[str, str]) -> list[str]:
+    """The Highway-Merging-v0 interpolated-tasks section: its figure and its models' metrics."""
+    lines = [
+        "## Highway-Merging-v0: rear-vehicle acceleration of real and interpolated tasks",
+        "",
+        *_table1_command_lines(commands, ["highway_merge_v0"]),
+        "",
+        "The paper's interpolated-tasks figure, for the seed-0 models of the command above. Along",
+        "one scripted ego trajectory from one start state (black: the ego's acceleration), each",
+        "decoder is rolled out open-loop for the real tasks p = -1, -0.5, 0, 0.5, 1 (solid; the",
+        "simulator's rear vehicle, dotted grey, accelerates p times the ego) and for latents",
+        "midway between neighbouring real tasks' (dashed, coloured by the midpoint p).",
+        "Decisions where the simulator's rear vehicle does not follow the rear model in every",
+        "task are left out. `evaluation/rear_profiles.py` computes the curves.",
+        "",
+        f"![rear acceleration profiles](figures/{PROFILES_FIGURE})",
+        "",
+        "The three models' metrics (seed 0):",
+        "",
+        "| model | seeds | " + " | ".join(METRICS) + " |",
+        "|---" * (len(METRICS) + 2) + "|",
+    ]
+    for variant, title in PROFILE_PANELS.items():
+        table = "table1" if variant == "metadreamer" else "ablation"
+        values = {
+            r["metric"]: r["value"]
+            for r in records
+            if (r["table"], r["family"], r["variant"], r["seed"])
+            == (table, "highway_merge_v0", variant, 0)
+        }
+        if values:
+            cells = [_cell(m, values.get(m, math.nan)) for m in METRICS]
+            lines.append(f"| {title} | 1 | " + " | ".join(cells) + " |")
+    lines.append("")
+    return lines
 
 
 def _load() -> dict[str, Any]:
@@ -713,6 +804,14 @@ def main(argv: list[str] | None = None) -> None:
         configs = {k: v for result in comparison.values() for k, v in result["configs"].items()}
         new, curves, ran = [], {}, set()
     results = _load()  # after the runs, which take hours: keeps what others wrote meanwhile
+    if args.command == "table1":
+        # A family's table1 command is the last one that ran it (records of older commands
+        # name the then-last "table1" command).
+        for r in results["records"]:
+            if r["table"] in ("table1", "ablation"):
+                key = f"table1:{r['family']}"
+                results["commands"].setdefault(key, results["commands"].get("table1", ""))
+        results["commands"].update({f"table1:{family}": command for family in args.families})
     results["configs"].update(configs)
     results["records"] = [r for r in results["records"] if _replace_key(r) not in ran] + new
     results["commands"][args.command] = command

@@ -21,18 +21,22 @@ from metadreamer_rl.checkpoint import load_checkpoint, save_checkpoint
 from metadreamer_rl.config import from_checked_dict
 from metadreamer_rl.data import TaskReplay, collect_transitions
 from metadreamer_rl.evaluation.metrics import evaluate_encoder_decoder, posterior_mean
+from metadreamer_rl.evaluation.rear_profiles import rear_acceleration_profiles
 from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
 from metadreamer_rl.families import get_env_class
 from metadreamer_rl.imagination import active_dimensions
 from metadreamer_rl.plotting import (
     plot_latents_vs_factors,
     plot_navigation_reward_sweeps,
+    plot_rear_acceleration_profiles,
     save_figure,
 )
 
-__all__ = ["EncoderDecoderRunConfig", "run_encoder_decoder"]
+__all__ = ["EncoderDecoderRunConfig", "load_encoder_decoder", "run_encoder_decoder"]
 
 CHECKPOINT_KIND = "encoder_decoder_run"
+PROFILES_FILE = "rear_profiles.json"
+"""Highway-Merging-v0 runs write their `rear_acceleration_profiles` here."""
 VARIANTS: dict[str, dict[str, Any]] = {
     # The paper's ablation table, as overrides of the model config.
     "metadreamer": {},
@@ -54,6 +58,10 @@ FAMILY_DEFAULTS: dict[str, dict[str, Any]] = {
     # CartPole's task effects are small velocity changes, so its state error needs a large
     # weight to be worth the KL of encoding them (1e4 brings gravity in, 30 encodes force only).
     "cartpole": {"exploration": "random", "model": {"alpha_transition": 1e4, "alpha_inter": 1.0}},
+    # A crash stops the vehicles (see ContextVAELoss); fitting those jumps saturated every
+    # predicted acceleration at the bound.
+    "highway_merge_v0": {"exploration": "random", "model": {"fit_terminal_transitions": False}},
+    "highway_merge_v1": {"exploration": "random", "model": {"fit_terminal_transitions": False}},
 }
 MODEL_DEFAULTS: dict[str, Any] = {
     "beta": 4.0,
@@ -166,7 +174,8 @@ def run_encoder_decoder(
 
     Writes into ``run_dir``: ``config.json``, ``checkpoint.pt``, ``logs/`` (training curves),
     ``metrics.json`` (the five metrics) and the figures ``latents_vs_factors.png`` and, for
-    Navigation-2D, ``reward_sweeps.png``. Returns the metrics dict.
+    Navigation-2D, ``reward_sweeps.png``; for Highway-Merging-v0, ``rear_profiles.json`` and
+    ``rear_acceleration_profiles.png`` (see `rear_acceleration_profiles`). Returns the metrics.
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -236,12 +245,30 @@ def run_encoder_decoder(
         logger, "eval", {k: v for k, v in metrics.items() if isinstance(v, float)}, trainer.step
     )
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    _write_figures(trainer, replay, tasks, run_dir)
+    _write_figures(trainer, replay, tasks, run_dir, config.seed)
     return metrics
 
 
+def load_encoder_decoder(
+    run_dir: str | Path, *, device: str | torch.device = "cpu"
+) -> EncoderDecoderTrainer:
+    """The trainer of a run directory written by `run_encoder_decoder`, as last checkpointed."""
+    run_dir = Path(run_dir)
+    saved = run_dir / "config.json"
+    if not saved.exists():
+        raise FileNotFoundError(f"{run_dir} holds no encoder-decoder run (no config.json)")
+    config_dict = json.loads(saved.read_text())
+    config = EncoderDecoderRunConfig.from_dict(config_dict)
+    state = load_checkpoint(run_dir / "checkpoint.pt", kind=CHECKPOINT_KIND, config=config_dict)
+    trainer = EncoderDecoderTrainer(
+        get_env_class(config.family), config.model_config(), device=device, seed=config.seed
+    )
+    trainer.load_state_dict(state["trainer"])
+    return trainer
+
+
 def _write_figures(
-    trainer: EncoderDecoderTrainer, replay: TaskReplay, tasks, run_dir: Path
+    trainer: EncoderDecoderTrainer, replay: TaskReplay, tasks, run_dir: Path, seed: int
 ) -> None:
     context = replay.sample_context(8, tasks.task_ids.tolist())
     loc, scale = trainer.infer(context)  # [N, M, Z]
@@ -262,3 +289,8 @@ def _write_figures(
         )
         save_figure(fig, run_dir / "reward_sweeps.png")
         trainer.decoder.reward.to(trainer.device)
+    if tasks.family.name == "highway_merge_v0":
+        profiles = rear_acceleration_profiles(trainer, seed=seed)
+        (run_dir / PROFILES_FILE).write_text(json.dumps(profiles))
+        fig = plot_rear_acceleration_profiles({run_dir.name: profiles})
+        save_figure(fig, run_dir / "rear_acceleration_profiles.png")

@@ -79,6 +79,11 @@ class ContextVAELoss(LossModule):
             active in the diagnostics.
         min_context: if given, the shortest prefix whose posterior is trained (see above);
             None trains the whole-window posterior only.
+        fit_terminal_transitions: whether the next-state error counts the transitions that end
+            an episode (``("next", "terminated")``). False leaves them out (their reward still
+            counts): on Highway-Merging a crash stops the vehicles within the decision, a jump
+            that a decoder of bounded accelerations cannot and need not predict, since imagined
+            episodes end by the family's terminal rule on positions.
 
     Returns (``forward``): ``loss_transition``, ``loss_reward``, ``loss_kl``, ``loss_intra``,
     ``loss_inter`` (weighted; their sum is Eq. 6), and detached diagnostics: the unweighted
@@ -95,6 +100,7 @@ class ContextVAELoss(LossModule):
         reward: NestedKey = (keys.NEXT, keys.REWARD)
         next_observation: NestedKey = (keys.NEXT, keys.OBSERVATION)
         task_id: NestedKey = keys.TASK_ID
+        terminated: NestedKey = (keys.NEXT, keys.TERMINATED)
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -119,6 +125,7 @@ class ContextVAELoss(LossModule):
         sigma: float = 1.0,
         active_kl_threshold: float = 0.1,
         min_context: int | None = None,
+        fit_terminal_transitions: bool = True,
     ) -> None:
         super().__init__()
         if min_context is not None and (int(min_context) != min_context or min_context < 1):
@@ -144,12 +151,14 @@ class ContextVAELoss(LossModule):
         self.sigma = sigma
         self.active_kl_threshold = active_kl_threshold
         self.min_context = min_context
+        self.fit_terminal_transitions = bool(fit_terminal_transitions)
 
     @property
     def in_keys(self) -> list[NestedKey]:
         """The input keys, after any `set_keys` remapping."""
         k = self.tensor_keys
-        return [k.observation, k.action, k.reward, k.next_observation, k.task_id]
+        needed = [k.observation, k.action, k.reward, k.next_observation, k.task_id]
+        return needed if self.fit_terminal_transitions else [*needed, k.terminated]
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass  # no value estimator: in_keys are read from tensor_keys directly
@@ -209,7 +218,12 @@ class ContextVAELoss(LossModule):
         # Errors per transition (the reported reconstruction error); the loss uses their sum over
         # the window, the Gaussian log-likelihood of the whole context, so that beta = 1 is the
         # plain VAE and beta > 1 a beta-VAE whatever the context length.
-        transition_error = (predicted_next - next_observation).square().sum(-1).mean()
+        squared = (predicted_next - next_observation).square().sum(-1)  # [..., L]
+        if self.fit_terminal_transitions:
+            transition_error = squared.mean()
+        else:
+            fitted = ~self._read(tensordict, "terminated").reshape(squared.shape)
+            transition_error = (squared * fitted).sum() / fitted.sum().clamp_min(1)
         reward_error = (predicted_reward - reward).square().sum(-1).mean()
         kl_per_dim = latent_prior_kl(loc, scale).reshape(-1, loc.shape[-1]).mean(0)  # [Z]
         kl = kl_per_dim.sum()

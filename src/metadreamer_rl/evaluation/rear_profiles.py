@@ -1,0 +1,160 @@
+"""Highway-Merging-v0's interpolation illustration: the rear vehicle's acceleration profiles.
+
+The paper (section 5.1, the interpolated-tasks figure) shows, along one scripted ego trajectory,
+the rear vehicle's acceleration as the generative model predicts it for real tasks of several
+``p`` (ideally ``p * a_ego``) and for tasks imagined between neighbouring ``p`` values (their
+latents the midpoint of the two real tasks' latents). `rear_acceleration_profiles` computes
+those curves for one trained encoder-decoder; `plotting.plot_rear_acceleration_profiles` draws
+them, one panel per model.
+
+Every curve is an open-loop decoder rollout from the same real start state under the same
+actions (MDP-imagination), so real and interpolated latents are compared on equal terms; the
+simulator's own rear accelerations under those actions are returned as ``true``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+
+from metadreamer_rl import keys
+from metadreamer_rl.algorithms import EncoderDecoderTrainer
+from metadreamer_rl.data import TaskReplay, collect_transitions
+from metadreamer_rl.families.highway_merge import HIGHWAY_MERGE_V0, HighwayMergeV0Env
+from metadreamer_rl.families.highway_merge.layout import ACTION_NAMES, NUM_ACTIONS
+from metadreamer_rl.families.highway_merge.speculate import rear_samples
+from metadreamer_rl.imagination import ImaginedMetaEnv
+from metadreamer_rl.tasks import TaskSet
+
+__all__ = ["DEFAULT_ACTIONS", "DEFAULT_P_VALUES", "rear_acceleration_profiles"]
+
+DEFAULT_P_VALUES = (-1.0, -0.5, 0.0, 0.5, 1.0)
+# Brake, accelerate twice, coast, brake: both signs of ego acceleration while the ego stays on
+# the merging lane, before it reaches the merge end (about five decisions from the start).
+DEFAULT_ACTIONS = ("decelerate", "accelerate", "accelerate", "idle", "decelerate")
+
+
+class _ScriptedPolicy:
+    """Plays a fixed action sequence (one-hot), the same in every row; restart with `reset`."""
+
+    def __init__(self, actions: Sequence[int]) -> None:
+        self.actions = list(actions)
+        self.step = 0
+
+    def reset(self) -> _ScriptedPolicy:
+        self.step = 0
+        return self
+
+    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
+        index = self.actions[min(self.step, len(self.actions) - 1)]
+        self.step += 1
+        action = torch.zeros(*tensordict.batch_size, NUM_ACTIONS, device=tensordict.device)
+        action[..., index] = 1.0
+        tensordict.set(keys.ACTION, action)
+        return tensordict
+
+
+def _rear_profile(rollout: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Rear ``[n, T]`` and ego ``[T]`` accelerations, and where the rear model shows ``[n, T]``."""
+    samples = rear_samples(rollout)
+    done = rollout.get((keys.NEXT, keys.DONE)).squeeze(-1)
+    # A done step's own transition is real; everything after it belongs to a restarted episode.
+    alive = torch.cumsum(done.long(), dim=-1) - done.long() == 0
+    return samples["rear_acc"].float(), samples["ego_acc"][0].float(), samples["valid"] & alive
+
+
+@torch.no_grad()
+def rear_acceleration_profiles(
+    trainer: EncoderDecoderTrainer,
+    *,
+    p_values: Sequence[float] = DEFAULT_P_VALUES,
+    traffic_speed: float = 25.0,
+    actions: Sequence[str] = DEFAULT_ACTIONS,
+    context_rollouts: int = 8,
+    context_windows: int = 8,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """The rear vehicle's acceleration profiles of real and interpolated v0 tasks.
+
+    Args:
+        trainer: a trained Highway-Merging-v0 encoder-decoder.
+        p_values: the real tasks' ``p``, increasing; interpolated tasks lie between neighbours.
+        traffic_speed: every task's main-lane traffic speed (m/s).
+        actions: the ego's scripted actions (names of ``layout.ACTION_NAMES``).
+        context_rollouts: random-action rollouts per real task that its latent is inferred from.
+        context_windows: context windows averaged into each real task's latent.
+        seed: seeds the context data and the common start state.
+
+    Returns:
+        Plain lists (JSON-ready): ``ego_acc`` ``[T]``; ``p`` ``[n]`` with the decoder's
+        ``real`` and the simulator's ``true`` rear accelerations ``[n, T]``; ``p_between``
+        ``[n - 1]`` (midpoints) with the ``imagined`` rear accelerations ``[n - 1, T]``. NaN
+        marks decisions where the simulator's rear vehicle does not follow the rear model (none
+        behind the ego on the main lane, the ego has merged, or the episode has ended); the
+        decoder's curves are shown where it does in every real task.
+    """
+    if trainer.env_class.family.name != HIGHWAY_MERGE_V0.name:
+        raise ValueError(
+            f"rear acceleration profiles need a highway_merge_v0 model, "
+            f"got {trainer.env_class.family.name!r}"
+        )
+    p = torch.as_tensor(p_values, dtype=torch.float32)
+    if p.ndim != 1 or len(p) < 2 or not bool((p[1:] > p[:-1]).all()):
+        raise ValueError(f"p_values must be at least two increasing values, got {list(p_values)}")
+    unknown = [name for name in actions if name not in ACTION_NAMES]
+    if unknown or not actions:
+        raise ValueError(f"actions must be names of {ACTION_NAMES}, got {list(actions)}")
+    tasks = TaskSet(HIGHWAY_MERGE_V0, torch.stack([p, torch.full_like(p, traffic_speed)], -1))
+    policy = _ScriptedPolicy([ACTION_NAMES.index(name) for name in actions])
+    steps = len(actions)
+
+    # Each real task's latent: the mean posterior over windows of random-action context.
+    context_length = trainer.config.context_length
+    replay = TaskReplay(
+        capacity_per_task=context_rollouts * HighwayMergeV0Env.horizon,
+        context_length=context_length,
+    )
+    replay.extend(collect_transitions(tasks, rollouts_per_task=context_rollouts, seed=seed))
+    loc, _ = trainer.infer(replay.sample_context(context_windows, tasks.task_ids.tolist()))
+    real_latents = loc.mean(1).cpu()  # [n, Z]
+    between = (real_latents[1:] + real_latents[:-1]) / 2
+
+    # One env per task with the same seed: the start draws do not depend on p, so every task
+    # starts from the same state (a batched env would draw a different one per row).
+    true_rollouts = [
+        HighwayMergeV0Env(tasks[i], seed=seed).rollout(
+            steps, policy=policy.reset(), break_when_any_done=False
+        )
+        for i in range(len(tasks))
+    ]
+    true, ego, observable = _rear_profile(torch.cat(true_rollouts))
+    # The decoder's curves are shown where the simulator's rear vehicle follows the rear model
+    # in every real task (the same start and actions): a model's errors do not hide its curve.
+    shown = observable.all(0)
+    start = true_rollouts[0][0, 0].get(keys.OBSERVATION)  # the start of every decoder rollout
+
+    latents = torch.cat([real_latents, between])
+    imagined_env = ImaginedMetaEnv(
+        HighwayMergeV0Env,
+        trainer.decoder,
+        latents.to(trainer.device),
+        start.expand(len(latents), -1).to(trainer.device),
+        horizon=steps,
+        seed=seed,
+    )
+    rollout = imagined_env.rollout(steps, policy=policy.reset(), break_when_any_done=False)
+    predicted = torch.where(shown, _rear_profile(rollout.cpu())[0], torch.nan)
+    true = torch.where(observable, true, torch.nan)
+    n = len(p)
+    return {
+        "actions": list(actions),
+        "ego_acc": ego.tolist(),
+        "p": p.tolist(),
+        "true": true.tolist(),
+        "real": predicted[:n].tolist(),
+        "p_between": ((p[1:] + p[:-1]) / 2).tolist(),
+        "imagined": predicted[n:].tolist(),
+    }
