@@ -279,10 +279,11 @@ def test_make_decoder_builds_the_vehicle_decoder_for_highway_merge(physics):
         transition = decoder.transition
         assert isinstance(transition, VehicleKinematicsTransition)
         assert transition.patterns == VehiclePatterns()
+        assert transition.position_update == "constant_acceleration"  # see transition_model
         # The prediction is the kinematic step of the predicted accelerations.
         acceleration = transition.accelerations(observation, action, latent)
         _assert_physically_close(
-            layout.denormalise(next_obs), _hand_kinematics(observation, acceleration)
+            layout.denormalise(next_obs), _hand_kinematics(observation, acceleration, half=0.5)
         )
     else:
         assert type(decoder.transition) is MLPTransition
@@ -362,17 +363,25 @@ class TestFitsAKnownAccelerationLaw:
         assert correlation > 0.95  # measured 0.958-0.979 over seeds 0-5
 
 
-def _hand_kinematics(observation: torch.Tensor, acceleration: torch.Tensor) -> torch.Tensor:
-    """The Euler step written out per field: the physical next state ``[..., 20]``."""
+def _hand_kinematics(
+    observation: torch.Tensor, acceleration: torch.Tensor, *, half: float = 0.0
+) -> torch.Tensor:
+    """The kinematic step written out per field: the physical next state ``[..., 20]``.
+
+    ``half`` = 0 is the Euler law ``p + v dt``; 0.5 adds ``a dt^2 / 2`` (constant acceleration).
+    """
     now = layout.denormalise(observation)
     new = now.clone()
     dt = layout.DT
-    new[..., 0] = now[..., 0] + now[..., 2] * dt
-    new[..., 1] = now[..., 1] - now[..., 3] * dt  # distance left to the merge end
-    new[..., 2:4] = now[..., 2:4] + acceleration[..., 0, :] * dt
+    ego = acceleration[..., 0, :]
+    new[..., 0] = now[..., 0] + now[..., 2] * dt + half * ego[..., 0] * dt**2
+    # distance left to the merge end
+    new[..., 1] = now[..., 1] - now[..., 3] * dt - half * ego[..., 1] * dt**2
+    new[..., 2:4] = now[..., 2:4] + ego * dt
     for slot in range(1, 5):
         c = 4 * slot
+        relative = acceleration[..., slot, :] - ego
         new[..., c : c + 2] = now[..., c : c + 2] + now[..., c + 2 : c + 4] * dt
-        relative = acceleration[..., slot, :] - acceleration[..., 0, :]
+        new[..., c : c + 2] += half * relative * dt**2
         new[..., c + 2 : c + 4] = now[..., c + 2 : c + 4] + relative * dt
     return new

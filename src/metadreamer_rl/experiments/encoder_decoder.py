@@ -58,10 +58,17 @@ FAMILY_DEFAULTS: dict[str, dict[str, Any]] = {
     # CartPole's task effects are small velocity changes, so its state error needs a large
     # weight to be worth the KL of encoding them (1e4 brings gravity in, 30 encodes force only).
     "cartpole": {"exploration": "random", "model": {"alpha_transition": 1e4, "alpha_inter": 1.0}},
-    # A crash stops the vehicles (see ContextVAELoss); fitting those jumps saturated every
-    # predicted acceleration at the bound.
-    "highway_merge_v0": {"exploration": "random", "model": {"fit_terminal_transitions": False}},
-    "highway_merge_v1": {"exploration": "random", "model": {"fit_terminal_transitions": False}},
+    # Highway-Merging: a crash stops the vehicles (see ContextVAELoss); fitting those jumps
+    # saturated every predicted acceleration at the bound. Its rewards (+20 bonus, -50 crash)
+    # are far larger than its normalised states: at alpha_R = 30 the reward error drowned the
+    # next-state error (seed 0, 3000 steps: transition error 2.1 against 0.25 at alpha_R = 1).
+    **{
+        name: {
+            "exploration": "random",
+            "model": {"fit_terminal_transitions": False, "alpha_reward": 1.0},
+        }
+        for name in ("highway_merge_v0", "highway_merge_v1")
+    },
 }
 MODEL_DEFAULTS: dict[str, Any] = {
     "beta": 4.0,
