@@ -50,6 +50,10 @@ ALGO_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
         # wash z out (posterior scale ~0.7, no adaptation after 4000 updates).
         "navigation2d": {**_PEARL_LOOP, "reward_scale": 100.0},
         "cartpole": {**_PEARL_LOOP},
+        # Highway-Merging's rewards are tens per decision (+20 rear bonus, -50 crash), oyster's
+        # are about one: scale 1 keeps the entropy term from vanishing against them.
+        "highway_merge_v0": {**_PEARL_LOOP, "reward_scale": 1.0},
+        "highway_merge_v1": {**_PEARL_LOOP, "reward_scale": 1.0},
     },
     "maml": {"navigation2d": {}, "cartpole": {}},
 }
