@@ -4,7 +4,7 @@
 # Rerunning the same command resumes from the run directory's checkpoint.
 # null means "the library's default for this family" (metadreamer_rl.experiments.encoder_decoder).
 
-family: navigation2d        # navigation2d | cartpole
+family: navigation2d        # navigation2d | cartpole | highway_merge_v0 | highway_merge_v1
 variant: metadreamer        # metadreamer | beta1 | no_physics | mlp_encoder | attention_encoder | no_intra | no_inter | no_cluster
 seed: 0
 device: cpu
@@ -35,6 +35,7 @@ model:                      # fields of EncoderDecoderConfig (the variant's over
   sigma: null
   lr: null
   context_length: null
+  fit_terminal_transitions: null
 
 hydra:
   run:

@@ -5,7 +5,7 @@
 # prints its metrics). null means "the library's default for this family"
 # (metadreamer_rl.experiments.metadreamer: LOOP_DEFAULTS, MODEL_DEFAULTS).
 
-family: navigation2d        # navigation2d | cartpole
+family: navigation2d        # navigation2d | cartpole | highway_merge_v0 | highway_merge_v1
 variant: R8                 # R8 | R16 | R8IR8 | R8I8 | R16I8 | oracle (sets loop sources and oracle)
 seed: 0
 device: cpu
@@ -66,6 +66,7 @@ model:                      # fields of EncoderDecoderConfig
   windows_per_task: null
   tasks_per_batch: null
   min_context_length: null  # null is the default (4); the recipe cannot set None
+  fit_terminal_transitions: null  # false on Highway-Merging: a crash's stop is no kinematics
 
 hydra:
   run:
