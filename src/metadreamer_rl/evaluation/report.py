@@ -34,6 +34,7 @@ from typing import Any
 import torch
 
 from metadreamer_rl.evaluation.comparison import plot_comparison, render_data_efficiency
+from metadreamer_rl.evaluation.rear_profiles import DEFAULT_P_VALUES
 from metadreamer_rl.experiments import (
     METADREAMER_VARIANTS,
     EncoderDecoderRunConfig,
@@ -42,7 +43,7 @@ from metadreamer_rl.experiments import (
     run_metadreamer,
 )
 from metadreamer_rl.experiments.comparison import DEFAULT_METHODS, run_comparison
-from metadreamer_rl.experiments.encoder_decoder import PROFILES_FILE
+from metadreamer_rl.experiments.encoder_decoder import PROFILES_FILE, PROFILES_PLOT
 from metadreamer_rl.experiments.runner import read_learning_curve
 from metadreamer_rl.plotting import (
     plot_learning_curves,
@@ -291,7 +292,7 @@ def run_policy(
 def _copy_figures(run_dir: Path, config: EncoderDecoderRunConfig) -> None:
     FIGURES.mkdir(parents=True, exist_ok=True)
     for figure in run_dir.glob("*.png"):
-        if figure.name == "rear_acceleration_profiles.png":  # combined by write_profiles_figure
+        if figure.name == PROFILES_PLOT:  # combined by write_profiles_figure
             continue
         shutil.copy(figure, FIGURES / f"{config.family}__{config.variant}__{figure.name}")
 
@@ -697,7 +698,8 @@ def _profiles_lines(records: list[dict], commands: dict[str, str]) -> list[str]:
         "",
         "The paper's interpolated-tasks figure, for the seed-0 models of the command above. Along",
         "one scripted ego trajectory from one start state (black: the ego's acceleration), each",
-        "decoder is rolled out open-loop for the real tasks p = -1, -0.5, 0, 0.5, 1 (solid; the",
+        "decoder is rolled out open-loop for the real tasks "
+        f"p = {', '.join(f'{p:g}' for p in DEFAULT_P_VALUES)} (solid; the",
         "simulator's rear vehicle, dotted grey, accelerates p times the ego) and for latents",
         "midway between neighbouring real tasks' (dashed, coloured by the midpoint p).",
         "Decisions where the simulator's rear vehicle does not follow the rear model in every",

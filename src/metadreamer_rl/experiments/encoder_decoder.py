@@ -36,7 +36,9 @@ __all__ = ["EncoderDecoderRunConfig", "load_encoder_decoder", "run_encoder_decod
 
 CHECKPOINT_KIND = "encoder_decoder_run"
 PROFILES_FILE = "rear_profiles.json"
-"""Highway-Merging-v0 runs write their `rear_acceleration_profiles` here."""
+"""Highway-Merging-v0 runs write their `rear_acceleration_profiles` here..."""
+PROFILES_PLOT = "rear_acceleration_profiles.png"
+"""...and plot them here."""
 VARIANTS: dict[str, dict[str, Any]] = {
     # The paper's ablation table, as overrides of the model config.
     "metadreamer": {},
@@ -300,4 +302,4 @@ def _write_figures(
         profiles = rear_acceleration_profiles(trainer, seed=seed)
         (run_dir / PROFILES_FILE).write_text(json.dumps(profiles))
         fig = plot_rear_acceleration_profiles({run_dir.name: profiles})
-        save_figure(fig, run_dir / "rear_acceleration_profiles.png")
+        save_figure(fig, run_dir / PROFILES_PLOT)
