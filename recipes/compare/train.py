@@ -22,7 +22,7 @@ def comparison_arguments(cfg: DictConfig) -> dict:
         "seeds": [int(seed) for seed in cfg.seeds],
         "runs_dir": cfg.runs_dir,
         "jobs": int(cfg.jobs),
-        "fraction": float(cfg.threshold_fraction),
+        "fractions": [float(cfg.threshold_fraction)],
         "reference": cfg.reference,
         "overrides": OmegaConf.to_container(cfg.overrides, resolve=True),
     }

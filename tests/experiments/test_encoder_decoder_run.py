@@ -107,6 +107,16 @@ class TestOutputs:
         assert json.loads((run_dir / "config.json").read_text()) == asdict(config)
         assert not list(run_dir.glob("*.tmp"))
 
+    def test_load_encoder_decoder_returns_the_checkpointed_trainer(self, finished, tmp_path):
+        config, run_dir, _ = finished
+        trainer = experiment.load_encoder_decoder(run_dir)
+        assert trainer.step == config.num_steps
+        saved = _checkpoint(run_dir, config)["trainer"]
+        for name, value in trainer.loss.state_dict().items():
+            torch.testing.assert_close(value, saved["networks"][name])
+        with pytest.raises(FileNotFoundError, match=r"config\.json"):
+            experiment.load_encoder_decoder(tmp_path)
+
     def test_metrics_json_holds_the_five_metrics(self, finished):
         _, run_dir, metrics = finished
         saved = json.loads((run_dir / "metrics.json").read_text())

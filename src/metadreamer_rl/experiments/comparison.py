@@ -130,8 +130,7 @@ def run_comparison(
     seeds: Sequence[int] = (0, 1, 2),
     runs_dir: str | Path = "runs/compare",
     jobs: int = 1,
-    fraction: float = 0.8,
-    fractions: Sequence[float] = (),
+    fractions: Sequence[float] = (0.8,),
     reference: str = REFERENCE,
     overrides: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> dict[str, dict[str, Any]]:
@@ -144,9 +143,8 @@ def run_comparison(
         runs_dir: where the runs live (``policy/`` for MetaDreamer, ``baselines/`` for others);
             finished runs are reused and interrupted ones resumed.
         jobs: runs in parallel, one process and one thread each.
-        fraction: threshold fraction (see `data_efficiency`).
-        fractions: if given, the fractions of one table each, the first the main one (it
-            replaces ``fraction``); the others go to ``"more_efficiency"``.
+        fractions: threshold fractions (see `data_efficiency`), one table each: the first is
+            the main one, the others go to ``"more_efficiency"``.
         reference: the method ratios are relative to.
         overrides: method ("metadreamer", "pearl", "maml") -> run-config fields, e.g.
             ``{"pearl": {"algo": {"iterations": 10}}}``.
@@ -156,6 +154,8 @@ def run_comparison(
         "efficiency": data_efficiency(...), "more_efficiency": [...], "configs": run name ->
         config}``.
     """
+    if not fractions:
+        raise ValueError("fractions must hold at least one threshold fraction")
     runs = comparison_runs(families, methods, seeds, runs_dir, overrides)
     todo = [run.job() for run in runs]
     if jobs == 1:
@@ -185,7 +185,7 @@ def run_comparison(
                 reference=reference,
                 baselines=baselines or list(methods),
             )
-            for f in (fractions or [fraction])
+            for f in fractions
         ]
         for table in tables:
             for row in table["rows"]:  # wall time of training, evaluation excluded
