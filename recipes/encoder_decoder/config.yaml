@@ -27,6 +27,7 @@ model:                      # fields of EncoderDecoderConfig (the variant's over
   latent_dim: null
   encoder: null             # gru | mlp | attention
   physics: null
+  physics_reward: null      # the family's reward form with its task parameters read from z
   beta: null
   alpha_transition: null
   alpha_reward: null

@@ -29,6 +29,10 @@ loop:                       # fields of MetaDreamerConfig (sources and oracle co
   batch_size: null
   posterior_windows: null
   real_latent: null         # online | task | mean | sample
+  protocol: null            # online | explore_exploit (meta-test's, reproduced by collection)
+  relabel: null
+  label_encoder_tau: null   # 1: the trained encoder labels; smaller: a slow label encoder
+  fresh_imagination: null
   imagined_rollouts_per_task: null
   num_imaginary_tasks: null
   imaginary_kinds: null     # e.g. [hybrid, interpolated, recombined]
@@ -53,6 +57,7 @@ model:                      # fields of EncoderDecoderConfig
   encoder_hidden_dim: null
   decoder_hidden_dim: null
   physics: null
+  physics_reward: null      # the family's reward form with its task parameters read from z
   beta: null
   beta_warmup_steps: null
   alpha_transition: null

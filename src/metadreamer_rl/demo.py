@@ -2,10 +2,11 @@
 
 Meta-trains MetaDreamer (variant R8I8: 8 real goals plus 8 imaginary ones per iteration, the
 library's defaults) with a progress bar, meta-tests it on held-out goals (interpolation and
-extrapolation tasks, PEARL's protocol with the GRU posterior updated online), prints its return
-next to the prior-z and random policies, and writes figures: the learning curve and the adapted
-policy's paths to held-out goals. Rerunning resumes (or reuses) the run.
-Run: ``python -m metadreamer_rl.demo [--out DIR] [--seed N] [--variant NAME]``.
+extrapolation tasks, the GRU posterior updated online, the protocol training collects under),
+trains the oracle (the same SAC given the true goal) for comparison, prints the returns next to
+the prior-z and random policies, and writes figures: the learning curve and the adapted
+policy's paths to held-out goals. Rerunning resumes (or reuses) the runs.
+Run: ``python -m metadreamer_rl.demo [--out DIR] [--seed N] [--variant NAME] [--no-oracle]``.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from metadreamer_rl import keys
-from metadreamer_rl.collectors import LatentContext
+from metadreamer_rl.collectors import OnlinePosterior
 from metadreamer_rl.experiments.metadreamer import (
     VARIANTS,
     MetaDreamerRunConfig,
@@ -38,12 +39,15 @@ ROWS = (
 )
 
 
-def print_table(metrics: dict) -> None:
+def print_table(metrics: dict, oracle: dict | None = None) -> None:
     """Mean episode return per held-out split, one row per policy."""
     print(f"\n{'return on held-out tasks':32s}{'interpolation':>16s}{'extrapolation':>16s}")
-    for label, name in ROWS:
+    rows = [(label, metrics, name) for label, name in ROWS]
+    if oracle is not None:
+        rows.insert(1, ("oracle SAC, given the true goal", oracle, "post_adaptation_return"))
+    for label, source, name in rows:
         cells = "".join(
-            f"{metrics[split][name]:16.1f}" for split in ("interpolation", "extrapolation")
+            f"{source[split][name]:16.1f}" for split in ("interpolation", "extrapolation")
         )
         print(f"{label:32s}{cells}")
 
@@ -51,12 +55,17 @@ def print_table(metrics: dict) -> None:
 def adapted_paths(config: MetaDreamerRunConfig, run_dir: Path) -> torch.Tensor:
     """Positions ``[N, T, 2]`` of the adapted policy on the interpolation tasks.
 
-    The posterior held after meta-test's first episode conditions a second, recorded one.
+    One meta-test episode: the policy acts on the posterior it updates online from the episode's
+    own transitions (the `OnlinePosterior` transform, the same z as `meta_test`).
     """
     trainer = load_trainer(config, run_dir)
     tasks = held_out_splits(NAVIGATION2D, config.seed).interpolation
-    latents = trainer.evaluate(tasks, seed=config.seed).latents
-    env = TransformedEnv(make_meta_env(tasks, seed=config.seed), LatentContext(latents))
+    provider = OnlinePosterior(
+        trainer.label_encoder,
+        context_steps=trainer.model_config.context_length,
+        protocol=trainer.config.protocol,
+    )
+    env = TransformedEnv(make_meta_env(tasks, seed=config.seed), provider)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         rollout = env.rollout(env.base_env.horizon, trainer.actor)
     start = rollout[keys.OBSERVATION][:, :1]
@@ -69,6 +78,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=Path("outputs/demo"), help="output folder")
     parser.add_argument("--seed", type=int, default=0, help="seed of tasks and training")
     parser.add_argument("--variant", default="R8I8", choices=list(VARIANTS), help="data variant")
+    parser.add_argument(
+        "--no-oracle", action="store_true", help="skip the oracle run (SAC given the true goal)"
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)  # small nets: one thread is as fast and leaves a core free
 
@@ -80,7 +92,14 @@ def main(argv: list[str] | None = None) -> None:
         f"\n{metrics['real_frames']:,} real transitions, {metrics['policy_updates']:,} SAC "
         f"updates, {metrics['train_seconds'] / 60:.1f} min of training"
     )
-    print_table(metrics)
+    oracle = None
+    if not args.no_oracle and args.variant != "oracle":
+        oracle_config = MetaDreamerRunConfig.for_family(
+            "navigation2d", variant="oracle", seed=args.seed
+        )
+        print(f"\nthe oracle, for comparison: SAC given the true goal ({oracle_config.run_name()})")
+        oracle = run_metadreamer(oracle_config, args.out / oracle_config.run_name())
+    print_table(metrics, oracle)
 
     splits = held_out_splits(NAVIGATION2D, args.seed)
     fig = plot_navigation_layout(

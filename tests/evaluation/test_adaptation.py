@@ -106,11 +106,6 @@ def _expected_returns(episodes: list[TensorDictBase]) -> torch.Tensor:
     )
 
 
-def _context(episodes: list[TensorDictBase], row: int) -> TensorDictBase:
-    """The row's counted transitions of every episode, in order."""
-    return torch.cat([_until_done(ep, row) for ep in episodes])
-
-
 def _offline_posterior(encoder, context: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
     """The encoder's ``loc, scale`` ``[L, Z]`` after each tuple of one window ``[L]``."""
     action = context[keys.ACTION]
@@ -175,9 +170,9 @@ def test_meta_test_shapes_and_summary(make_env, make_agent, env_kwargs, kind):
 
 
 @pytest.mark.parametrize("kind", ["gru", "mlp", "attention"])
-def test_posterior_online_equals_offline_and_is_held(kind):
-    """z at each step is the encoder's posterior of the context so far, across episodes."""
-    context_steps = 120  # more than one 100-step episode: the context carries over
+def test_online_protocol_is_each_episodes_posterior_then_held(kind):
+    """online: z at step t of an episode is the posterior of its first min(t, C) tuples."""
+    context_steps, T = 40, Navigation2DEnv.horizon
     encoder = _encoder(kind, Navigation2DEnv)
     actor, recorder = _recording_actor(_wander)
     result = meta_test(_navigation(), encoder, actor, num_episodes=2, context_steps=context_steps)
@@ -185,21 +180,48 @@ def test_posterior_online_equals_offline_and_is_held(kind):
     assert torch.allclose(result.returns, _expected_returns(episodes), atol=1e-5)
 
     used = torch.stack(recorder.latents, dim=1)  # [N, 200, Z]: the z of each step, in order
-    assert used.shape == (3, 2 * Navigation2DEnv.horizon, LATENT_DIM)
-    offline = torch.stack([_offline_posterior(encoder, _context(episodes, r))[0] for r in range(3)])
-    # Step 0 acts on the prior mean; step t on the posterior of the first t tuples.
-    assert torch.equal(used[:, 0], torch.zeros(3, LATENT_DIM))
-    assert torch.allclose(used[:, 1 : context_steps + 1], offline[:, :context_steps], atol=1e-5)
-    # After context_steps tuples z is held, through the rest of the run.
-    held = offline[:, context_steps - 1 : context_steps]
-    assert torch.allclose(used[:, context_steps:], held.expand_as(used[:, context_steps:]))
+    assert used.shape == (3, 2 * T, LATENT_DIM)
+    for e, episode in enumerate(episodes):
+        offline = torch.stack([_offline_posterior(encoder, episode[r])[0] for r in range(3)])
+        part = used[:, e * T : (e + 1) * T]
+        # Each episode starts at the prior mean: its context is its own.
+        assert torch.equal(part[:, 0], torch.zeros(3, LATENT_DIM))
+        assert torch.allclose(part[:, 1 : context_steps + 1], offline[:, :context_steps], atol=1e-5)
+        held = offline[:, context_steps - 1 : context_steps]
+        assert torch.allclose(part[:, context_steps:], held.expand_as(part[:, context_steps:]))
     assert torch.allclose(result.latents, held[:, 0], atol=1e-5)
     assert not torch.allclose(used[:, 1], used[:, context_steps])  # the posterior did move
 
 
 @pytest.mark.parametrize("kind", ["gru", "mlp"])
+def test_explore_exploit_acts_on_the_prior_then_on_the_explored_posterior(kind):
+    """explore_exploit: episode 1 acts on zeros; later ones on the posterior of its C tuples."""
+    context_steps, T = 40, Navigation2DEnv.horizon
+    encoder = _encoder(kind, Navigation2DEnv)
+    actor, recorder = _recording_actor(_wander)
+    result = meta_test(
+        _navigation(),
+        encoder,
+        actor,
+        num_episodes=3,
+        context_steps=context_steps,
+        protocol="explore_exploit",
+    )
+    episodes = _manual_episodes(_navigation(), _wander, 3)
+    assert torch.allclose(result.returns, _expected_returns(episodes), atol=1e-5)
+    used = torch.stack(recorder.latents, dim=1)  # [N, 300, Z]
+    assert torch.equal(used[:, :T], torch.zeros(3, T, LATENT_DIM))
+    explored = torch.stack(
+        [_offline_posterior(encoder, episodes[0][r])[0][context_steps - 1] for r in range(3)]
+    )
+    assert torch.allclose(used[:, T:], explored[:, None].expand_as(used[:, T:]), atol=1e-5)
+    assert torch.allclose(result.latents, explored, atol=1e-5)
+
+
+@pytest.mark.parametrize("kind", ["gru", "mlp"])
 @pytest.mark.parametrize("categorical", [False, True], ids=["onehot", "categorical"])
-def test_done_rows_stop_counting(kind, categorical):
+@pytest.mark.parametrize("protocol", ["online", "explore_exploit"])
+def test_done_rows_stop_counting(kind, categorical, protocol):
     """On CartPole the pole falls: rewards and transitions after termination are left out."""
 
     def policy(observation):
@@ -209,14 +231,23 @@ def test_done_rows_stop_counting(kind, categorical):
     env_kwargs = {"categorical_action_encoding": categorical}
     encoder = _encoder(kind, CartPoleEnv)
     actor, _ = _recording_actor(policy)
-    # A context longer than any run, so the final z is the posterior of every counted tuple.
-    result = meta_test(_cartpole(**env_kwargs), encoder, actor, num_episodes=2, context_steps=500)
+    # A context longer than any episode, so a held z is the posterior of every counted tuple.
+    result = meta_test(
+        _cartpole(**env_kwargs),
+        encoder,
+        actor,
+        num_episodes=2,
+        context_steps=500,
+        protocol=protocol,
+    )
     episodes = _manual_episodes(_cartpole(**env_kwargs), policy, 2)
     lengths = [len(_until_done(ep, row)) for ep in episodes for row in range(4)]
     assert max(lengths) < CartPoleEnv.horizon  # every row terminated early
     assert torch.allclose(result.returns, _expected_returns(episodes), atol=1e-5)
+    # online: the last episode's own tuples; explore_exploit: the first (exploring) episode's.
+    source = episodes[-1] if protocol == "online" else episodes[0]
     final = torch.stack(
-        [_offline_posterior(encoder, _context(episodes, r))[0][-1] for r in range(4)]
+        [_offline_posterior(encoder, _until_done(source, r))[0][-1] for r in range(4)]
     )
     assert torch.allclose(result.latents, final, atol=1e-5)
     fixed = evaluate_fixed_latents(
@@ -268,7 +299,7 @@ def test_sampled_posterior_is_reproducible_and_a_posterior_sample():
     episodes = _manual_episodes(_navigation(), _wander, 1)
     noise = torch.randn(3, LATENT_DIM, generator=torch.Generator().manual_seed(0))
     for row in range(3):
-        loc, scale = _offline_posterior(encoder, _context(episodes, row)[:context_steps])
+        loc, scale = _offline_posterior(encoder, episodes[0][row, :context_steps])
         expected = loc + scale * noise[row]
         assert torch.allclose(used[row, 1 : context_steps + 1], expected, atol=1e-5)
         assert torch.allclose(used[row, context_steps + 1 :], expected[-1].expand(89, -1))

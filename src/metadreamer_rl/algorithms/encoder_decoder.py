@@ -38,6 +38,9 @@ class EncoderDecoderConfig:
     """Width of the decoder's layers."""
     physics: bool = True
     """Physics-informed transition model (False: plain MLP, the ablation)."""
+    physics_reward: bool = False
+    """Physics-informed reward model: the family's known reward form with its task parameters
+    read from z (`MetaEnv.reward_model`); False: the paper's plain network."""
     beta: float = 4.0
     """KL weight; 1 is a plain VAE."""
     beta_warmup_steps: int = 500
@@ -143,7 +146,11 @@ class EncoderDecoderTrainer:
             hidden_dim=c.encoder_hidden_dim,
         ).to(self.device)
         self.decoder = make_decoder(
-            env_class, latent_dim=c.latent_dim, physics=c.physics, hidden_dim=c.decoder_hidden_dim
+            env_class,
+            latent_dim=c.latent_dim,
+            physics=c.physics,
+            physics_reward=c.physics_reward,
+            hidden_dim=c.decoder_hidden_dim,
         ).to(self.device)
         self.loss = ContextVAELoss(
             self.encoder,

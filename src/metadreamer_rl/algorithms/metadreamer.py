@@ -23,6 +23,7 @@ the upper bound the paper's policies are compared with. Everything is resumable 
 
 from __future__ import annotations
 
+import copy
 import warnings
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -42,6 +43,7 @@ from metadreamer_rl.evaluation.adaptation import (
     evaluate_fixed_latents,
     meta_test,
 )
+from metadreamer_rl.evaluation.latent_quality import latent_quality
 from metadreamer_rl.families import get_env_class, make_meta_env
 from metadreamer_rl.imagination import (
     ImaginedMetaEnv,
@@ -55,6 +57,12 @@ from metadreamer_rl.modules.actor_critic import (
     make_sac_agent,
     make_sac_loss,
 )
+from metadreamer_rl.modules.latent import (
+    PROTOCOLS,
+    OnlinePosterior,
+    episode_latents,
+)
+from metadreamer_rl.modules.latent import normalised_factors as _normalised
 from metadreamer_rl.tasks import TaskSet
 
 __all__ = ["MetaDreamerConfig", "MetaDreamerTrainer", "normalised_factors"]
@@ -88,11 +96,26 @@ class MetaDreamerConfig:
     posterior_windows: int = 16
     """Context windows per task whose posteriors give the real transitions' z."""
     real_latent: str = "online"
-    """z of a real transition. "online": the posterior the policy acts on at meta-test, i.e.
-    after the transitions that precede it in its episode (at most the context length; zeros,
-    the prior mean, at an episode's first step). Or, from ``posterior_windows`` random context
-    windows of its task: "task", the mean of their posterior means; "mean", one window's
+    """z of a real transition. "online": the z of the meta-test ``protocol``, which real
+    episodes are also collected under (the behaviour acts on it; `modules.latent`). Or, from
+    ``posterior_windows`` random context windows of its task, with episodes collected on the
+    task's "task" z: "task", the mean of their posterior means; "mean", one window's
     posterior mean; "sample", a sample of it (PEARL's choice)."""
+    protocol: str = "online"
+    """Meta-test protocol, reproduced by collection: "online" (each episode's posterior,
+    updated online) or "explore_exploit" (a prior-z episode explores, later ones act on its
+    posterior; needs ``episodes_per_iteration`` >= 2)."""
+    relabel: bool = True
+    """With ``real_latent="online"`` and the online protocol, relabel stored episodes with the
+    label encoder before each round of policy updates (False: keep the z they acted on)."""
+    label_encoder_tau: float = 1.0
+    """Polyak rate, per iteration, of the label encoder toward the trained encoder. The label
+    encoder gives every z the policy sees (collection, labels, imagination's task latents,
+    meta-test); 1 uses the trained encoder itself, smaller values move the policy's inputs
+    slowly."""
+    fresh_imagination: bool = False
+    """Keep only the latest iteration's imagined transitions in B~ (their z are the current
+    label encoder's), rather than ``imagined_capacity`` of them."""
     imagined_rollouts_per_task: int = 4
     """Parallel decoder rollouts of each imagined task (IR and I)."""
     num_imaginary_tasks: int = 8
@@ -141,6 +164,15 @@ class MetaDreamerConfig:
             raise ValueError(f"the oracle learns from real data only; got sources {self.sources}")
         if self.real_latent not in REAL_LATENTS:
             raise ValueError(f"real_latent must be one of {REAL_LATENTS}, got {self.real_latent!r}")
+        if self.protocol not in PROTOCOLS:
+            raise ValueError(f"protocol must be one of {PROTOCOLS}, got {self.protocol!r}")
+        if self.protocol == "explore_exploit" and self.episodes_per_iteration < 2:
+            raise ValueError(
+                "protocol='explore_exploit' collects an exploration and an exploitation episode "
+                f"per task: episodes_per_iteration must be >= 2, got {self.episodes_per_iteration}"
+            )
+        if not 0 < self.label_encoder_tau <= 1:
+            raise ValueError(f"label_encoder_tau must lie in (0, 1], got {self.label_encoder_tau}")
         unknown = sorted(set(self.imaginary_kinds) - set(KINDS))
         if unknown or not self.imaginary_kinds:
             raise ValueError(
@@ -188,9 +220,7 @@ class MetaDreamerConfig:
 
 def normalised_factors(tasks: TaskSet) -> torch.Tensor:
     """The tasks' true factors mapped to [-1, 1] over the family's ranges: the oracle's latent."""
-    family = tasks.family
-    low, high = family.low(), family.high()
-    return (2 * (tasks.factors - low) / (high - low) - 1).float()
+    return _normalised(tasks.factors, tasks.family)
 
 
 class MetaDreamerTrainer:
@@ -229,6 +259,10 @@ class MetaDreamerTrainer:
         self.encoder_decoder = EncoderDecoderTrainer(
             self.env_class, self.model_config, device=self.device, seed=seed
         )
+        encoder = self.encoder_decoder.encoder
+        # The encoder every z the policy sees comes from (see `label_encoder_tau`).
+        self.label_encoder = copy.deepcopy(encoder) if c.label_encoder_tau < 1 else encoder
+        self.label_encoder.requires_grad_(c.label_encoder_tau == 1)
         horizon = self.env_class.horizon
         L = self.model_config.context_length
         per_task = (c.initial_episodes + c.iterations * c.episodes_per_iteration) * horizon
@@ -298,10 +332,18 @@ class MetaDreamerTrainer:
                 seed=self.seed + len(imagined_envs) + 1,
             )
             ratios[label] = rows * c.imagination_horizon / frames
+        provider = None
+        if self.online_latents:
+            provider = OnlinePosterior(
+                self.label_encoder,
+                context_steps=self.model_config.context_length,
+                protocol=c.protocol,
+            )
         return MixedSourceCollector(
             self.actor,
             real_env,
             torch.zeros(N, latent_dim),
+            real_latent_provider=provider,
             imagined_real_env=imagined_envs.get("IR"),
             imaginary_env=imagined_envs.get("I"),
             frames_per_batch=frames,
@@ -309,16 +351,36 @@ class MetaDreamerTrainer:
         )
 
     # ---- latents ------------------------------------------------------------------------------
+    @property
+    def online_latents(self) -> bool:
+        """Whether real episodes act on, and are labelled with, the protocol's online z."""
+        return not self.config.oracle and self.config.real_latent == "online"
+
     @torch.no_grad()
     def task_posteriors(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Posteriors of ``posterior_windows`` fresh context windows per task: ``[N, W, Z]``."""
+        """Label-encoder posteriors of ``posterior_windows`` windows per task: ``[N, W, Z]``."""
         if self.config.oracle:
             z = normalised_factors(self.tasks).to(self.device)[:, None]
             return z, torch.zeros_like(z)
         context = self.replay.sample_context(
             self.config.posterior_windows, self.tasks.task_ids.tolist()
         )
-        return self.encoder_decoder.infer(context)
+        loc, scale = self.label_encoder(
+            context.get(keys.OBSERVATION),
+            context.get(keys.ACTION),
+            context.get((keys.NEXT, keys.REWARD)),
+            context.get((keys.NEXT, keys.OBSERVATION)),
+        )
+        return loc[..., -1, :], scale[..., -1, :]
+
+    @torch.no_grad()
+    def _update_label_encoder(self) -> None:
+        tau = self.config.label_encoder_tau
+        if tau == 1:
+            return  # the label encoder is the trained encoder
+        trained = self.encoder_decoder.encoder.parameters()
+        for label, param in zip(self.label_encoder.parameters(), trained, strict=True):
+            label.lerp_(param, tau)
 
     def imaginary_latents(self, task_latents: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
         """``num_imaginary_tasks`` latents drawn from the Eq. 2 set of the task latents."""
@@ -363,6 +425,11 @@ class MetaDreamerTrainer:
             seed=self.seed,
             device=self.device,
         )
+        # The random policy acted on no z: the prior's, what an exploration episode acts on.
+        latent_dim = self.collector.real_latents.shape[-1]
+        prior = torch.zeros(*data.shape, latent_dim, device=data.device)
+        data.set(keys.LATENT_SAMPLE, prior)
+        data.set((keys.NEXT, *keys.LATENT_SAMPLE), prior.clone())
         self.replay.extend(data)
         self.real_frames += data.numel()
         if not c.oracle:
@@ -382,8 +449,12 @@ class MetaDreamerTrainer:
             # Each imaginary task starts from the real states of a randomly chosen real task.
             owner = torch.randint(len(real), (c.num_imaginary_tasks,), generator=self.generator)
             update["imaginary_starts"] = self._start_pool()[owner].repeat_interleave(rows, 0)
+        if self.online_latents:
+            self.collector.real_latent_provider.start_task()  # fresh contexts for every task
         self.collector.set_latents(**update)
         batch = self.collector.next()
+        if c.fresh_imagination:
+            self.imagined.empty()
         frames = {}
         for label in batch.keys():  # noqa: SIM118 (iterating a TensorDict walks its batch dim)
             data = batch[label].exclude("collector")
@@ -409,14 +480,13 @@ class MetaDreamerTrainer:
 
     @torch.no_grad()
     def online_posteriors(self) -> TensorDictBase:
-        """Every real transition with z as the policy would have it at meta-test: ``[n]``.
+        """Every real transition with z as the online protocol gives it: ``[n]``.
 
-        A transition ``t`` steps into its episode gets the posterior after the episode's first
-        ``min(t, L)`` tuples (zeros at ``t = 0``), its next state the one after ``min(t + 1,
-        L)``; one encoder pass over the first L tuples of every stored episode gives them all.
+        The label encoder's `episode_latents` over the first L tuples of every stored episode
+        (L the context length: z is held after them), so the labels are what collection under
+        the online protocol would have given with these weights.
         """
         L = self.model_config.context_length
-        encoder = self.encoder_decoder.encoder
         parts = []
         for task_id in self.tasks.task_ids.tolist():
             data = self.replay.transitions(task_id)
@@ -430,27 +500,25 @@ class MetaDreamerTrainer:
             window = (starts[:, None] + torch.arange(L, device=starts.device)).clamp(
                 max=len(steps) - 1
             )
-            context = data[window]
-            loc, _ = encoder(
-                context.get(keys.OBSERVATION),
-                context.get(keys.ACTION),
-                context.get((keys.NEXT, keys.REWARD)),
-                context.get((keys.NEXT, keys.OBSERVATION)),
-            )  # [episodes, L, Z]
+            z, next_z = episode_latents(self.label_encoder, data[window], context_steps=L)
             episode = torch.searchsorted(starts, start)
-            seen = steps.clamp(max=L)
-            z = torch.where((seen > 0)[:, None], loc[episode, (seen - 1).clamp(min=0)], 0.0)
-            data.set(keys.LATENT_SAMPLE, z)
-            data.set((keys.NEXT, *keys.LATENT_SAMPLE), loc[episode, (steps + 1).clamp(max=L) - 1])
+            step = steps.clamp(max=L - 1)
+            held = steps >= L
+            data.set(
+                keys.LATENT_SAMPLE,
+                torch.where(held[:, None], next_z[episode, -1], z[episode, step]),
+            )
+            data.set((keys.NEXT, *keys.LATENT_SAMPLE), next_z[episode, step])
             parts.append(data)
         return torch.cat(parts)
 
     def prepare_policy_data(self) -> None:
         """Computes the real transitions' latents for the next policy updates."""
-        if self.config.oracle or self.config.real_latent != "online":
+        c = self.config
+        self._posteriors, self._online_table = None, None
+        if not self.online_latents:
             self._posteriors = self.task_posteriors()
-            self._online_table = None
-        else:
+        elif c.relabel and c.protocol == "online":
             self._online_table = self.online_posteriors()
 
     def _real_batch(self) -> TensorDictBase:
@@ -458,8 +526,10 @@ class MetaDreamerTrainer:
         if self._online_table is not None:
             index = torch.randint(len(self._online_table), (c.batch_size,))
             return self._online_table[index]
-        loc, scale = self._posteriors
         real = self.replay.sample(c.batch_size)
+        if self._posteriors is None:
+            return real  # the z each transition's behaviour acted on, stored by collection
+        loc, scale = self._posteriors
         rows = self._row_of[real.get(keys.TASK_ID).reshape(-1).to(self.device)]
         if c.real_latent == "task" or c.oracle:
             z = loc.mean(1)[rows]
@@ -503,6 +573,7 @@ class MetaDreamerTrainer:
         if not self.config.oracle and self.config.encoder_steps_per_iteration > 0:
             target = self.encoder_decoder.step + self.config.encoder_steps_per_iteration
             ed_metrics = self.encoder_decoder.train(self.replay, target, progress=False)
+            self._update_label_encoder()
         self.prepare_policy_data()
         sac_metrics = TensorDict({}, [])
         for _ in range(self.config.policy_updates_per_iteration):
@@ -518,18 +589,65 @@ class MetaDreamerTrainer:
         return TensorDict(out, [])
 
     # ---- evaluation ---------------------------------------------------------------------------
-    def evaluate(self, tasks: TaskSet, *, num_episodes: int = 2, seed: int = 0) -> AdaptationResult:
-        """Meta-test on held-out tasks: online posterior (or the oracle's true factors)."""
+    def evaluate(
+        self,
+        tasks: TaskSet,
+        *,
+        num_episodes: int = 2,
+        seed: int = 0,
+        protocol: str | None = None,
+    ) -> AdaptationResult:
+        """Meta-test on held-out tasks (the oracle acts on the true factors).
+
+        ``protocol`` defaults to the one training reproduces (`MetaDreamerConfig.protocol`).
+        """
         env = make_meta_env(tasks, seed=seed, device=self.device)
         if self.config.oracle:
             latents = normalised_factors(tasks).to(self.device)
             return evaluate_fixed_latents(env, self.actor, latents, num_episodes=num_episodes)
         return meta_test(
             env,
-            self.encoder_decoder.encoder,
+            self.label_encoder,
             self.actor,
             num_episodes=num_episodes,
             context_steps=self.model_config.context_length,
+            protocol=protocol or self.config.protocol,
+        )
+
+    @torch.no_grad()
+    def own_latents(self, tasks: TaskSet, *, seed: int = 0) -> torch.Tensor:
+        """Each task's own z ``[M, Z]``, from plenty of its own data.
+
+        The label encoder's mean posterior over the windows of two random-policy episodes of
+        the task (the kind of data the encoder is pretrained on).
+        """
+        L = self.model_config.context_length
+        data = collect_transitions(
+            tasks, rollouts_per_task=2, policy="random", seed=seed, device=self.device
+        )
+        T = data.shape[1] // L * L
+        windows = data[:, :T].reshape(len(tasks), -1, L)
+        loc, _ = self.label_encoder(
+            windows.get(keys.OBSERVATION),
+            windows.get(keys.ACTION),
+            windows.get((keys.NEXT, keys.REWARD)),
+            windows.get((keys.NEXT, keys.OBSERVATION)),
+        )
+        return loc[..., -1, :].mean(1)
+
+    def latent_quality(
+        self, tasks: TaskSet, adapted: AdaptationResult, *, seed: int = 0
+    ) -> dict[str, float]:
+        """`evaluation.latent_quality` of meta-test's z on ``tasks`` (empty for the oracle)."""
+        if self.config.oracle or adapted.latents is None:
+            return {}
+        return latent_quality(
+            self.tasks.family,
+            self.task_posteriors()[0].mean(1),
+            self.tasks.factors,
+            adapted.latents,
+            tasks.factors,
+            self.own_latents(tasks, seed=seed),
         )
 
     def evaluate_prior(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:
@@ -546,6 +664,7 @@ class MetaDreamerTrainer:
             "model_config": asdict(self.model_config),
             "family": self.tasks.family.name,
             "encoder_decoder": self.encoder_decoder.state_dict(),
+            "label_encoder": self.label_encoder.state_dict(),
             "sac": self.objective.loss.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "replay": self.replay.state_dict(),
@@ -568,6 +687,7 @@ class MetaDreamerTrainer:
             configs={"config": self.config, "model_config": self.model_config},
         )
         self.encoder_decoder.load_state_dict(state["encoder_decoder"])
+        self.label_encoder.load_state_dict(state["label_encoder"])
         self.objective.loss.load_state_dict(state["sac"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.replay.load_state_dict(state["replay"])
@@ -588,6 +708,7 @@ class MetaDreamerTrainer:
             "model_config",
             "family",
             "encoder_decoder",
+            "label_encoder",
             "sac",
             "optimizer",
             "replay",

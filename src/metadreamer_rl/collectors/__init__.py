@@ -1,10 +1,13 @@
 """Collectors: real and imagined experience, tagged by source, for the policy's replay buffers."""
 
-from metadreamer_rl.collectors.mixed_source import (
-    SOURCE_DTYPE,
-    LatentContext,
-    MixedSourceCollector,
-    Source,
-)
+from metadreamer_rl.collectors.mixed_source import SOURCE_DTYPE, MixedSourceCollector, Source
+from metadreamer_rl.modules.latent import LatentContext, OnlinePosterior, OracleLatent
 
-__all__ = ["SOURCE_DTYPE", "LatentContext", "MixedSourceCollector", "Source"]
+__all__ = [
+    "SOURCE_DTYPE",
+    "LatentContext",
+    "MixedSourceCollector",
+    "OnlinePosterior",
+    "OracleLatent",
+    "Source",
+]

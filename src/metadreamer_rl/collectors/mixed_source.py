@@ -1,6 +1,7 @@
 """Mixing real (R), imagined-real (IR) and imaginary (I) experience in one TorchRL collector.
 
-`LatentContext` gives real envs their tasks' latents; `MixedSourceCollector` mixes sources by ratio.
+The real env's latent comes from a latent provider of `modules.latent` (`LatentContext`, a
+fixed latent per task, or `OnlinePosterior`); `MixedSourceCollector` mixes sources by ratio.
 """
 
 from __future__ import annotations
@@ -17,12 +18,12 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torchrl.collectors import BaseCollector, Collector
 from torchrl.collectors.utils import _TrajectoryPool
-from torchrl.data import Composite, Unbounded
 from torchrl.envs import EnvBase, Transform, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
 from metadreamer_rl import keys
 from metadreamer_rl.imagination.imagined_env import ImaginedMetaEnv
+from metadreamer_rl.modules.latent import LatentContext, checked_latents
 
 __all__ = [
     "SOURCE_DTYPE",
@@ -62,90 +63,6 @@ class Source(IntEnum):
 _LABELS = {Source.REAL: "R", Source.IMAGINED_REAL: "IR", Source.IMAGINARY: "I"}
 
 
-def _checked_latents(latents: Any, name: str) -> torch.Tensor:
-    if not isinstance(latents, torch.Tensor) or latents.ndim != 2 or 0 in latents.shape:
-        shape = tuple(latents.shape) if isinstance(latents, torch.Tensor) else type(latents)
-        raise ValueError(f"{name} must be a non-empty tensor [N, Z], got {shape}")
-    if not latents.is_floating_point():
-        raise ValueError(f"{name} must be floating point, got {latents.dtype}")
-    if not bool(torch.isfinite(latents).all()):
-        raise ValueError(f"{name} contain non-finite values")
-    return latents.detach()
-
-
-class LatentContext(Transform):
-    """Writes a per-row task latent into every output of a batched env (reset and step).
-
-    Row ``b`` of the env (one task per row, as in `MetaEnv`) gets ``latents[b]`` under
-    ``latent_key`` in the reset output and in ``"next"`` of every step, so a z-conditioned policy
-    can act on the real env and SAC finds the latent of ``s'`` for its target. The latent is
-    stored detached and written as a copy; `set_latents` replaces it (call ``reset`` after it so
-    that no transition mixes two latents). The table is a buffer: it moves with ``.to`` and is
-    part of ``state_dict``.
-
-    Args:
-        latents: ``[N, Z]``, N the env's batch size.
-        latent_key: where the latent is written.
-
-    Example:
-        >>> env = TransformedEnv(Navigation2DEnv(tasks), LatentContext(z))  # z: [len(tasks), Z]
-        >>> env.rollout(10, actor)["latent", "sample"].shape
-        torch.Size([N, 10, Z])
-    """
-
-    latents: torch.Tensor
-
-    def __init__(self, latents: torch.Tensor, *, latent_key: NestedKey = keys.LATENT_SAMPLE):
-        latents = _checked_latents(latents, "latents")
-        super().__init__(in_keys=[], out_keys=[latent_key])
-        self.latent_key = latent_key
-        self.register_buffer("latents", latents.clone())
-
-    def set_latents(self, latents: torch.Tensor) -> None:
-        """Replaces the latent table (same shape ``[N, Z]``)."""
-        latents = _checked_latents(latents, "latents")
-        if latents.shape != self.latents.shape:
-            raise ValueError(
-                f"set_latents needs latents of shape {tuple(self.latents.shape)} (one per env "
-                f"row; Z is fixed), got {tuple(latents.shape)}"
-            )
-        self.latents.copy_(latents)
-
-    def _check_batch(self, batch: torch.Size) -> None:
-        if tuple(batch) != tuple(self.latents.shape[:-1]):
-            raise ValueError(
-                f"LatentContext holds {self.latents.shape[0]} latents but the env has batch "
-                f"size {tuple(batch)}; give one latent per env row"
-            )
-
-    def _write(self, tensordict: TensorDictBase) -> TensorDictBase:
-        self._check_batch(tensordict.batch_size)
-        latents = self.latents
-        if tensordict.device is not None:
-            latents = latents.to(tensordict.device)
-        tensordict.set(self.latent_key, latents.clone())
-        return tensordict
-
-    def _reset(
-        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
-    ) -> TensorDictBase:
-        return self._write(tensordict_reset)
-
-    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return self._write(next_tensordict)
-
-    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        """Adds the latent's spec, ``Unbounded`` ``[N, Z]``."""
-        batch = observation_spec.shape
-        self._check_batch(batch)
-        observation_spec[self.latent_key] = Unbounded(
-            shape=(*batch, self.latents.shape[-1]),
-            dtype=self.latents.dtype,
-            device=observation_spec.device,
-        )
-        return observation_spec
-
-
 class MixedSourceCollector(BaseCollector):
     """A TorchRL collector over the three data sources of MetaDreamer (R, IR and I).
 
@@ -156,7 +73,8 @@ class MixedSourceCollector(BaseCollector):
     (root and ``"next"``), as well as ``("collector", "traj_ids")``, unique across sources.
     A ratio of 0 (or a missing one) disables a source: nothing of it is stepped or returned.
 
-    - R: ``real_env`` (one real task per row) wrapped in `LatentContext(real_latents)`.
+    - R: ``real_env`` (one real task per row) wrapped in `LatentContext(real_latents)`, or in
+      the latent provider given as ``real_latent_provider`` (e.g. `OnlinePosterior`).
     - IR: ``imagined_real_env``, an `ImaginedMetaEnv` whose rows are the real tasks, each
       repeated ``r`` times (row ``i`` is task ``i // r``); the collector sets its latents to
       ``real_latents.repeat_interleave(r)``, so they always match R's.
@@ -172,7 +90,10 @@ class MixedSourceCollector(BaseCollector):
     Args:
         policy: the z-conditioned policy (e.g. the actor of `make_sac_agent`).
         real_env: the real tasks' batched env, batch ``[N]``.
-        real_latents: ``[N, Z]``, the latent of each real task.
+        real_latents: ``[N, Z]``, the latent of each real task (the IR env's latents; with a
+            ``real_latent_provider``, the real env reads z from that instead).
+        real_latent_provider: a latent transform for the real env in place of
+            `LatentContext(real_latents)`.
         imagined_real_env: the IR env (batch a multiple of N), or None.
         imaginary_env: the I env, or None.
         frames_per_batch: frames of a source of ratio 1 per batch.
@@ -199,6 +120,7 @@ class MixedSourceCollector(BaseCollector):
         real_env: EnvBase,
         real_latents: torch.Tensor,
         *,
+        real_latent_provider: Transform | None = None,
         imagined_real_env: ImaginedMetaEnv | None = None,
         imaginary_env: ImaginedMetaEnv | None = None,
         frames_per_batch: int,
@@ -211,7 +133,7 @@ class MixedSourceCollector(BaseCollector):
         super().__init__()
         if int(frames_per_batch) != frames_per_batch or frames_per_batch < 1:
             raise ValueError(f"frames_per_batch must be a positive integer, got {frames_per_batch}")
-        real_latents = _checked_latents(real_latents, "real_latents")
+        real_latents = checked_latents(real_latents, "real_latents")
         if real_env.batch_size != real_latents.shape[:1]:
             raise ValueError(
                 f"real_latents must have one row per real env row: env batch size "
@@ -226,9 +148,10 @@ class MixedSourceCollector(BaseCollector):
         self.policy = policy
         self.latent_key = latent_key
         self.latent_context = LatentContext(real_latents, latent_key=latent_key)
+        self.real_latent_provider = real_latent_provider or self.latent_context
         self._real_base = real_env
         envs: dict[Source, EnvBase | None] = {
-            Source.REAL: TransformedEnv(real_env, self.latent_context),
+            Source.REAL: TransformedEnv(real_env, self.real_latent_provider),
             Source.IMAGINED_REAL: imagined_real_env,
             Source.IMAGINARY: imaginary_env,
         }
@@ -324,7 +247,7 @@ class MixedSourceCollector(BaseCollector):
 
     @property
     def real_env(self) -> TransformedEnv:
-        """The real env, wrapped in `LatentContext`."""
+        """The real env, wrapped in its latent provider."""
         return self._envs[Source.REAL]
 
     @property
@@ -358,13 +281,14 @@ class MixedSourceCollector(BaseCollector):
     ) -> None:
         """Replaces the latents (and, if given, the imagined envs' start pools).
 
-        ``real`` ``[N, Z]`` goes to the real env's `LatentContext` and, repeated, to the IR env;
+        ``real`` ``[N, Z]`` goes to the real env's `LatentContext` (which a ``real_latent_provider``
+        replaces: it then sets the IR env's latents only) and, repeated, to the IR env;
         ``imaginary`` to the I env (same shape as before: build a new collector to change the
         number of imaginary tasks). The sources whose latents change start new episodes.
         """
         changed: set[Source] = set()
         if real is not None:
-            real = _checked_latents(real, "real latents")
+            real = checked_latents(real, "real latents")
             self.latent_context.set_latents(real)
             changed.add(Source.REAL)
             if self.imagined_real_env is not None:

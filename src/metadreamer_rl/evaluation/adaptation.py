@@ -1,48 +1,42 @@
-"""Meta-test adaptation: PEARL's protocol of inferring a held-out task's z from its own data.
+"""Meta-test adaptation: inferring a held-out task's z from its own data, then acting on it.
 
 `meta_test` runs, for every task of a batched `MetaEnv` at once (one task per row),
-``num_episodes`` episodes of ``env.horizon`` steps with a z-conditioned actor:
+``num_episodes`` episodes of ``env.horizon`` steps with a z-conditioned actor, z given by a
+`LatentTracker` (`modules.latent`: the same implementation collection and relabelling use):
 
-* z starts at the prior mean (zeros): the first action knows nothing of the task.
-* After every transition the actor makes, the task's posterior q(z | c) is updated from the
-  context c of the task's transitions so far, and the next action uses the new z. The context
-  persists across episodes (the task is the same), so later episodes start with what earlier
-  ones learnt.
-* Only the first ``context_steps`` transitions of a task enter its context; after them z is held
-  for the rest of the run. The reading: the encoder is trained on context windows of that length,
-  so a posterior of a longer context is one it never saw in training, and holding z also makes
-  the later episodes a clean test of the inferred task rather than of further inference.
-* A row that is done (terminated or truncated) stops counting until the next episode's reset:
-  its later rewards are left out of its return and its later transitions out of its context.
-  The env keeps stepping it (the batch is stepped as one), which `MetaEnv` tolerates.
+* ``protocol="online"`` (the paper's online GRU update): each episode starts at the prior mean
+  (zeros) and z is the posterior of the episode's transitions so far, updated after each of its
+  first ``context_steps`` and then held.
+* ``protocol="explore_exploit"`` (PEARL's): the first episode acts on the prior while its first
+  ``context_steps`` transitions fill the task's context; later episodes act on that posterior.
+
+A row that is done (terminated or truncated) stops counting until the next episode's reset: its
+later rewards are left out of its return and its later transitions out of its context. The env
+keeps stepping it (the batch is stepped as one), which `MetaEnv` tolerates.
 
 The returned `AdaptationResult` holds the undiscounted return of every task and episode; the
 last episode's mean is the post-adaptation return. `evaluate_fixed_latents` runs the same
-episodes with a fixed z per task and no encoder, for the baselines: the prior (zeros) and an
-oracle latent (e.g. the normalised true factors).
+episodes with a fixed z per task and no encoder: the prior (zeros), a task's own z, or an
+oracle latent (the normalised true factors).
 """
 
 from __future__ import annotations
 
-import abc
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
-from torchrl.data import Categorical
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from metadreamer_rl import keys
 from metadreamer_rl.families.base import MetaEnv
-from metadreamer_rl.modules.encoders import ContextEncoder, GRUContextEncoder
+from metadreamer_rl.modules.encoders import ContextEncoder
+from metadreamer_rl.modules.latent import LatentTracker, PosteriorKind, Protocol
 
 __all__ = ["AdaptationResult", "evaluate_fixed_latents", "meta_test"]
-
-PosteriorKind = Literal["mean", "sample"]
-_POSTERIOR_KINDS = ("mean", "sample")
 
 
 @dataclass(frozen=True)
@@ -89,140 +83,28 @@ class AdaptationResult:
         return out
 
 
-# ---- the latent the actor reads ------------------------------------------------------------------
+# ---- a latent that no transition changes ---------------------------------------------------------
 class _FixedLatent:
-    """A latent per row that no transition changes."""
+    """The `LatentTracker` interface for a fixed latent per row."""
 
     def __init__(self, latents: torch.Tensor) -> None:
         self.latent = latents
 
+    def start_task(self) -> None:
+        """Nothing to forget."""
+
+    def start_episode(self) -> None:
+        """Nothing to reveal."""
+
     def observe(self, *transition: torch.Tensor, counting: torch.Tensor) -> None:
         """Nothing to learn from a transition."""
-
-
-class _Posterior(abc.ABC):
-    """The task posterior of each row, updated from its first ``context_steps`` transitions.
-
-    Subclasses give the encoder-specific update (`_update`): the posterior ``loc, scale``
-    ``[N, Z]`` after appending one transition to the context of the rows in ``rows``.
-    """
-
-    def __init__(
-        self,
-        env: MetaEnv,
-        encoder: ContextEncoder,
-        *,
-        context_steps: int,
-        posterior: PosteriorKind,
-        generator: torch.Generator | None,
-    ) -> None:
-        N, Z, device = env.batch_size[0], encoder.latent_dim, env.device
-        self.encoder = encoder
-        self.context_steps = context_steps
-        self.num_actions = env.action_dim
-        # A categorical env stores action indices; the encoders read one-hot rows.
-        self.one_hot_actions = isinstance(env.action_spec, Categorical)
-        self.count = torch.zeros(N, dtype=torch.int64, device=device)
-        self.latent = torch.zeros(N, Z, device=device)  # the prior mean
-        # "sample": one noise draw per task, z = loc + scale * noise. Each z is a sample of the
-        # current posterior, and z moves smoothly as the posterior sharpens rather than
-        # jumping with fresh noise at every step.
-        self.noise = (
-            torch.randn(N, Z, generator=generator, device=device) if posterior == "sample" else None
-        )
-
-    def observe(
-        self,
-        observation: torch.Tensor,
-        action: torch.Tensor,
-        reward: torch.Tensor,
-        next_observation: torch.Tensor,
-        *,
-        counting: torch.Tensor,
-    ) -> None:
-        """Adds the transition to the context of the rows that count it and whose is not full."""
-        rows = counting & (self.count < self.context_steps)
-        if not bool(rows.any()):
-            return
-        if self.one_hot_actions:
-            action = torch.nn.functional.one_hot(action.long(), self.num_actions)
-        loc, scale = self._update(rows, observation, action, reward, next_observation)
-        z = loc if self.noise is None else loc + scale * self.noise
-        self.latent = torch.where(rows.unsqueeze(-1), z.to(self.latent.dtype), self.latent)
-        self.count += rows
-
-    @abc.abstractmethod
-    def _update(
-        self,
-        rows: torch.Tensor,
-        observation: torch.Tensor,
-        action: torch.Tensor,
-        reward: torch.Tensor,
-        next_observation: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Posterior ``loc, scale`` ``[N, Z]`` after adding the transition to ``rows``."""
-
-
-class _RecurrentPosterior(_Posterior):
-    """The GRU's online update: one `GRUContextEncoder.step` per transition."""
-
-    encoder: GRUContextEncoder
-
-    def __init__(self, env: MetaEnv, encoder: GRUContextEncoder, **kwargs: Any) -> None:
-        super().__init__(env, encoder, **kwargs)
-        # Zeros, which is what the GRU starts from when given no state.
-        self.hidden = torch.zeros(1, env.batch_size[0], encoder.hidden_dim, device=env.device)
-
-    def _update(self, rows, observation, action, reward, next_observation):
-        loc, scale, hidden = self.encoder.step(
-            observation, action, reward, next_observation, self.hidden
-        )
-        # Rows that do not count this transition keep their state, as if it never happened.
-        self.hidden = torch.where(rows.view(1, -1, 1), hidden, self.hidden)
-        return loc, scale
-
-
-class _WindowPosterior(_Posterior):
-    """Any other encoder: the context kept in a ``[N, context_steps]`` buffer, re-encoded whole.
-
-    The encoders are causal (step t reads tuples 0..t), so the unfilled tail of a row's buffer
-    does not affect the posterior at its last filled index, which is the one read.
-    """
-
-    def __init__(self, env: MetaEnv, encoder: ContextEncoder, **kwargs: Any) -> None:
-        super().__init__(env, encoder, **kwargs)
-        N, C, device = env.batch_size[0], self.context_steps, env.device
-        S, A = encoder.observation_dim, encoder.action_dim
-        self.buffers = [
-            torch.zeros(N, C, S, device=device),
-            torch.zeros(N, C, A, device=device),
-            torch.zeros(N, C, 1, device=device),
-            torch.zeros(N, C, S, device=device),
-        ]
-
-    def _update(self, rows, observation, action, reward, next_observation):
-        index = rows.nonzero().squeeze(-1)
-        position = self.count[index]
-        for buffer, value in zip(
-            self.buffers, (observation, action, reward, next_observation), strict=True
-        ):
-            buffer[index, position] = value[index].to(buffer.dtype)
-        # Only the updated rows are re-encoded; the others keep their z in `observe`.
-        loc, scale = self.encoder(*(buffer[index] for buffer in self.buffers))
-        last = torch.arange(len(index), device=loc.device)
-        N, Z = rows.shape[0], loc.shape[-1]
-        full_loc = torch.zeros(N, Z, dtype=loc.dtype, device=loc.device)
-        full_scale = torch.ones(N, Z, dtype=scale.dtype, device=scale.device)
-        full_loc[index] = loc[last, position]
-        full_scale[index] = scale[last, position]
-        return full_loc, full_scale
 
 
 # ---- the shared episode loop ---------------------------------------------------------------------
 def _run_episodes(
     env: MetaEnv,
     actor: TensorDictModuleBase,
-    context: _FixedLatent | _Posterior,
+    context: _FixedLatent | LatentTracker,
     *,
     num_episodes: int,
     latent_key: NestedKey,
@@ -238,8 +120,10 @@ def _run_episodes(
     returns = torch.zeros(N, num_episodes, device=env.device)
     exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     with torch.no_grad(), set_exploration_type(exploration):
+        context.start_task()
         for episode in range(num_episodes):
             observation = env.reset().get(keys.OBSERVATION)
+            context.start_episode()
             counting = torch.ones(N, dtype=torch.bool, device=env.device)
             for _ in range(env.horizon):
                 policy_input = TensorDict(
@@ -307,6 +191,7 @@ def meta_test(
     *,
     num_episodes: int = 2,
     context_steps: int,
+    protocol: Protocol = "online",
     latent_key: NestedKey = keys.LATENT_SAMPLE,
     posterior: PosteriorKind = "mean",
     deterministic: bool = True,
@@ -314,44 +199,47 @@ def meta_test(
 ) -> AdaptationResult:
     """Adapts to every task of ``env`` from its own transitions and returns the episode returns.
 
-    See the module docstring for the protocol. A `GRUContextEncoder` is updated online with
-    `GRUContextEncoder.step`; any other encoder is re-run on the context buffer after each
-    transition. Put the encoder and actor in eval mode beforehand where that matters.
+    See the module docstring for the protocols. Put the encoder and actor in eval mode
+    beforehand where that matters.
 
     Args:
         env: the held-out tasks, one per row.
         encoder: the trained context encoder q(z | c).
         actor: a TensorDict policy reading ``"observation"`` and ``latent_key`` and writing
             ``"action"`` (e.g. from `make_sac_agent`).
-        num_episodes: episodes per task; the context carries over between them.
-        context_steps: counted transitions per task that update the posterior; z is held after.
+        num_episodes: episodes per task.
+        context_steps: transitions per context; z is held after them.
+        protocol: ``"online"`` or ``"explore_exploit"``.
         latent_key: where the actor reads z.
         posterior: ``"mean"`` (z = posterior mean) or ``"sample"`` (z = a posterior sample).
         deterministic: act with the policy's mode (else sample actions).
         generator: the noise of ``posterior="sample"``.
 
     Returns:
-        `AdaptationResult` with returns ``[N, num_episodes]`` and the held z per task.
+        `AdaptationResult` with returns ``[N, num_episodes]`` and each task's last z.
     """
     _check_env(env)
     _check_positive(num_episodes, "num_episodes")
     _check_positive(context_steps, "context_steps")
-    if posterior not in _POSTERIOR_KINDS:
-        raise ValueError(f"posterior must be one of {_POSTERIOR_KINDS}, got {posterior!r}")
     _check_encoder(env, encoder)
-    kind = _RecurrentPosterior if isinstance(encoder, GRUContextEncoder) else _WindowPosterior
-    context = kind(
-        env, encoder, context_steps=context_steps, posterior=posterior, generator=generator
+    tracker = LatentTracker(
+        encoder,
+        env.batch_size[0],
+        context_steps=context_steps,
+        protocol=protocol,
+        posterior=posterior,
+        generator=generator,
+        device=env.device,
     )
     returns = _run_episodes(
         env,
         actor,
-        context,
+        tracker,
         num_episodes=num_episodes,
         latent_key=latent_key,
         deterministic=deterministic,
     )
-    return AdaptationResult(returns, env.task_ids.clone(), context.latent.clone())
+    return AdaptationResult(returns, env.task_ids.clone(), tracker.latent.clone())
 
 
 def evaluate_fixed_latents(

@@ -49,8 +49,12 @@ CURVE_FIELDS = (
     "interpolation_return",
     "interpolation_first_episode",
     "prior_return",
+    "readout_error",
+    "readout_error_mean",
+    "latent_gap",
 )
-"""Columns of ``learning_curve.csv``."""
+"""Columns of ``learning_curve.csv`` (the latent-quality ones are empty for trainers without
+a ``latent_quality(tasks, adapted, seed=)`` method; see `evaluation.latent_quality`)."""
 
 
 class MetaTrainer(Protocol):
@@ -191,6 +195,7 @@ def held_out_metrics(trainer: MetaTrainer, tasks: TaskSet, seed: int) -> dict[st
 def _curve_row(trainer: MetaTrainer, tasks: TaskSet, seed: int) -> dict[str, Any]:
     adapted = trainer.evaluate(tasks, seed=seed)
     prior = trainer.evaluate_prior(tasks, seed=seed)
+    quality = getattr(trainer, "latent_quality", None)
     return {
         "iteration": trainer.iteration,
         "real_frames": trainer.real_frames,
@@ -198,6 +203,7 @@ def _curve_row(trainer: MetaTrainer, tasks: TaskSet, seed: int) -> dict[str, Any
         "interpolation_return": adapted.post_adaptation_return,
         "interpolation_first_episode": adapted.first_episode_return,
         "prior_return": prior.post_adaptation_return,
+        **(quality(tasks, adapted, seed=seed) if quality is not None else {}),
     }
 
 

@@ -12,6 +12,7 @@ from typing import Any, ClassVar, Protocol
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from torch import nn
 from torchrl.data import Bounded, Categorical, Composite, OneHot, TensorSpec, Unbounded
 from torchrl.envs import EnvBase
 
@@ -136,6 +137,25 @@ class MetaEnv(EnvBase, abc.ABC):
     @classmethod
     def physics_prior(cls) -> PhysicsPrior | None:
         """The known part of the transition, or None where the family gives none."""
+        return None
+
+    @classmethod
+    def transition_model(cls, latent_dim: int, hidden_dim: int) -> nn.Module | None:
+        """A whole physics-informed transition module ``(s, a, z) -> s'``, or None.
+
+        For a family whose known physics is more than a law with learned parameters (the
+        highway vehicle decoder); None (the default) builds one from `physics_prior`.
+        """
+        return None
+
+    @classmethod
+    def reward_model(cls, latent_dim: int, hidden_dim: int) -> nn.Module | None:
+        """A physics-informed reward module ``(s, a, s', z) -> r``, or None (the default).
+
+        The family's known reward form with its task parameters read from z, used when the
+        decoder is asked for it (`EncoderDecoderConfig.physics_reward`); the paper's reward
+        model is a plain network.
+        """
         return None
 
     def _observe(self, state: torch.Tensor) -> torch.Tensor:

@@ -120,15 +120,16 @@ def make_decoder(
     *,
     latent_dim: int,
     physics: bool = True,
+    physics_reward: bool = False,
     hidden_dim: int = 128,
 ) -> ContextDecoder:
     """The decoder of a family: physics-informed when ``physics`` and the family has a prior.
 
     A family whose physics-informed transition is more than a law with learned parameters (the
-    highway vehicle decoder) supplies the whole module instead: an optional classmethod
-    ``transition_model(latent_dim, hidden_dim) -> nn.Module`` on the env class, with the
-    transitions' ``forward(observation, action, latent)``. With ``physics`` it is used in place of
-    ``physics_prior``; ``physics=False`` still gives the plain `MLPTransition`.
+    highway vehicle decoder) gives the whole module through `MetaEnv.transition_model`; with
+    ``physics`` it is used in place of ``physics_prior``, and ``physics=False`` still gives the
+    plain `MLPTransition`. ``physics_reward`` uses the family's `MetaEnv.reward_model` (its
+    known reward form, task parameters read from z) instead of the plain `RewardModel`.
 
     Example:
         >>> from metadreamer_rl.families import CartPoleEnv
@@ -137,11 +138,12 @@ def make_decoder(
         >>> next_obs, reward = decoder(torch.zeros(5, 4), action, torch.zeros(5, 4))
     """
     S, A = env_class.state_dim, env_class.action_dim
-    # Looked up by name so that families.base needs no change for one family's hook.
-    transition_model = getattr(env_class, "transition_model", None)
-    if physics and transition_model is not None:
-        transition = transition_model(latent_dim=latent_dim, hidden_dim=hidden_dim)
-    else:
+    transition = (
+        env_class.transition_model(latent_dim=latent_dim, hidden_dim=hidden_dim)
+        if physics
+        else None
+    )
+    if transition is None:
         prior = env_class.physics_prior() if physics else None
         if physics and prior is None:
             raise ValueError(f"{env_class.__name__} gives no physics prior; use physics=False")
@@ -150,7 +152,14 @@ def make_decoder(
             if prior is not None
             else MLPTransition(S, A, latent_dim, hidden_dim=hidden_dim)
         )
-    return ContextDecoder(transition, RewardModel(S, A, latent_dim, hidden_dim=hidden_dim))
+    reward = RewardModel(S, A, latent_dim, hidden_dim=hidden_dim)
+    if physics_reward:
+        reward = env_class.reward_model(latent_dim=latent_dim, hidden_dim=hidden_dim)
+        if reward is None:
+            raise ValueError(
+                f"{env_class.__name__} gives no reward model; use physics_reward=False"
+            )
+    return ContextDecoder(transition, reward)
 
 
 def decoder_module(

@@ -9,6 +9,7 @@ from torchrl.data import Bounded, TensorSpec
 from metadreamer_rl.families.base import MetaEnv
 from metadreamer_rl.families.navigation2d.physics import (
     HALF_WIDTH,
+    GoalDistanceReward,
     Navigation2DPhysics,
     goal_reward,
     integrate_position,
@@ -69,6 +70,11 @@ class Navigation2DEnv(MetaEnv):
     def physics_prior(cls) -> Navigation2DPhysics:
         """Position integration, the known part of the transition."""
         return Navigation2DPhysics()
+
+    @classmethod
+    def reward_model(cls, latent_dim: int, hidden_dim: int) -> GoalDistanceReward:
+        """The goal-distance reward with the goal read from z (`GoalDistanceReward`)."""
+        return GoalDistanceReward(latent_dim)
 
     @classmethod
     def speculate_factors(cls, transitions: TensorDictBase) -> torch.Tensor:
