@@ -28,6 +28,7 @@ model:                      # fields of EncoderDecoderConfig (the variant's over
   encoder: null             # gru | mlp | attention
   physics: null
   physics_reward: null      # the family's reward form with its task parameters read from z
+  alpha_imagined: null      # weight of the encoder's imagined-context term (0: the paper's)
   beta: null
   alpha_transition: null
   alpha_reward: null

@@ -58,6 +58,7 @@ model:                      # fields of EncoderDecoderConfig
   decoder_hidden_dim: null
   physics: null
   physics_reward: null      # the family's reward form with its task parameters read from z
+  alpha_imagined: null      # weight of the encoder's imagined-context term (0: the paper's)
   beta: null
   beta_warmup_steps: null
   alpha_transition: null

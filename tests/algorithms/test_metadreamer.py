@@ -68,6 +68,19 @@ class TestConfig:
         with pytest.raises(ValueError, match=field):
             MetaDreamerConfig(**{field: value})
 
+    @pytest.mark.parametrize(
+        ("fields", "message"),
+        [
+            ({"protocol": "greedy"}, "protocol must be one of"),
+            ({"protocol": "explore_exploit"}, "episodes_per_iteration must be >= 2"),
+            ({"label_encoder_tau": 0.0}, "label_encoder_tau"),
+            ({"label_encoder_tau": 1.5}, "label_encoder_tau"),
+        ],
+    )
+    def test_latent_path_fields_are_checked(self, fields, message):
+        with pytest.raises(ValueError, match=message):
+            MetaDreamerConfig(**fields)
+
     def test_unknown_field_and_kind_are_named(self):
         with pytest.raises(ValueError, match="polcy_lr"):
             MetaDreamerConfig.from_dict({"polcy_lr": 1.0})
@@ -181,6 +194,55 @@ class TestPolicyUpdate:
             torch.testing.assert_close(z[1 : L + 1], loc)  # after 1..L tuples
             torch.testing.assert_close(z[L + 5], loc[-1])  # held after L
             torch.testing.assert_close(next_z[:L], loc)
+
+
+class TestLatentPath:
+    def test_collection_acts_on_the_online_posterior_it_stores(self):
+        """R transitions carry the online z their behaviour acted on; relabelling agrees."""
+        trainer = make_trainer(("R",))
+        trainer.pretrain()
+        trainer.collect()
+        task = trainer.tasks.task_ids[0].item()
+        collected = trainer.replay.transitions(task)[trainer.env_class.horizon :]
+        table = trainer.online_posteriors()
+        relabelled = table[table[keys.TASK_ID] == task][trainer.env_class.horizon :]
+        torch.testing.assert_close(collected[keys.LATENT_SAMPLE], relabelled[keys.LATENT_SAMPLE])
+        assert bool(collected[keys.LATENT_SAMPLE][5].abs().sum() > 0)
+
+    def test_label_encoder_moves_slowly_toward_the_trained_one(self):
+        trainer = make_trainer(("R",), label_encoder_tau=0.25)
+        label, trained = trainer.label_encoder, trainer.encoder_decoder.encoder
+        assert label is not trained
+        before = [p.clone() for p in label.parameters()]
+        trainer.pretrain()  # trains the encoder, leaves the label encoder
+        assert all(torch.equal(a, b) for a, b in zip(before, label.parameters(), strict=True))
+        trainer.train_iteration()
+        for old, new, target in zip(before, label.parameters(), trained.parameters(), strict=True):
+            # One iteration's lerp: new = old + tau * (target - old), target after the update.
+            torch.testing.assert_close(new, old + 0.25 * (target - old))
+
+    def test_without_relabelling_the_stored_z_are_used(self):
+        trainer = make_trainer(("R",), relabel=False)
+        trainer.pretrain()
+        trainer.collect()
+        trainer.prepare_policy_data()
+        batch = trainer._real_batch()
+        stored = trainer.replay.transitions(batch[keys.TASK_ID][0].item())
+        assert bool((stored[keys.LATENT_SAMPLE][: trainer.env_class.horizon] == 0).all())
+        assert batch[keys.LATENT_SAMPLE].shape == (TINY_LOOP["batch_size"], TINY_MODEL.latent_dim)
+
+    def test_explore_exploit_training_explores_on_the_prior(self):
+        trainer = make_trainer(("R",), protocol="explore_exploit", episodes_per_iteration=2)
+        trainer.pretrain()
+        trainer.collect()
+        T = trainer.env_class.horizon
+        stream = trainer.replay.transitions(trainer.tasks.task_ids[0].item())[T:]
+        assert bool((stream[keys.LATENT_SAMPLE][:T] == 0).all())  # the exploring episode
+        held = stream[keys.LATENT_SAMPLE][T:]
+        assert not bool((held == 0).all())
+        torch.testing.assert_close(held, held[:1].expand_as(held))  # revealed once, then held
+        result = trainer.evaluate(NAVIGATION2D.grid([2, 1]), num_episodes=2)
+        assert result.returns.shape == (2, 2)
 
 
 class TestOracle:

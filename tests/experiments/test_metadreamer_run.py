@@ -18,6 +18,8 @@ from metadreamer_rl.experiments.encoder_decoder import FAMILY_DEFAULTS
 from metadreamer_rl.experiments.metadreamer import (
     CHECKPOINT_KIND,
     CURVE_FIELDS,
+    FAMILY_MODEL_DEFAULTS,
+    HELD_OUT_TASKS,
     LOOP_DEFAULTS,
     MODEL_DEFAULTS,
     VARIANTS,
@@ -386,7 +388,7 @@ class TestVariants:
         assert torch.equal(r16.factors, family_.grid([4, 4]).factors)
         # R16's grid holds R8's tasks
         assert all(bool((r16.factors == task).all(-1).any()) for task in r8.factors)
-        assert len(splits.interpolation) == len(splits.extrapolation) == 16
+        assert len(splits.interpolation) == len(splits.extrapolation) == HELD_OUT_TASKS == 64
 
 
 class TestConfig:
@@ -394,7 +396,7 @@ class TestConfig:
         nav = MetaDreamerRunConfig.for_family("navigation2d")
         assert nav.variant == "R8"
         assert nav.loop == LOOP_DEFAULTS["navigation2d"]
-        assert nav.model == MODEL_DEFAULTS
+        assert nav.model == {**MODEL_DEFAULTS, **FAMILY_MODEL_DEFAULTS["navigation2d"]}
         assert nav.model_config().tasks_per_batch == 16
         assert nav.model_config().min_context_length == 4
         assert nav.loop_config().iterations == MetaDreamerRunConfig().loop_config().iterations

@@ -206,3 +206,25 @@ class TestPhysicsHelpsFitting:
         # For scale: predicting "no change" costs about 0.14 on these states.
         assert physics_error < 5e-4
         assert physics_error < mlp_error / 3
+
+
+def test_physics_reward_is_the_goal_distance_with_the_goal_read_from_z():
+    from metadreamer_rl.families.navigation2d.physics import GoalDistanceReward, goal_reward
+
+    decoder = make_decoder(Navigation2DEnv, latent_dim=2, physics_reward=True)
+    assert isinstance(decoder.reward, GoalDistanceReward)
+    with torch.no_grad():  # g(z) = z: the latent is the goal
+        decoder.reward.goal.weight.copy_(torch.eye(2))
+        decoder.reward.goal.bias.zero_()
+    state, action = torch.randn(6, 2), torch.rand(6, 2) * 2 - 1
+    goal = torch.tensor([[1.0, 0.5]]).expand(6, 2)
+    next_state, reward = decoder(state, action, goal)
+    torch.testing.assert_close(reward, goal_reward(next_state, goal), atol=1e-4, rtol=0)
+    # At initialisation the goal is the centre of the goal range, whatever z.
+    fresh = make_decoder(Navigation2DEnv, latent_dim=2, physics_reward=True)
+    torch.testing.assert_close(fresh.reward.goal.bias, torch.tensor([0.0, 1.0]))
+
+
+def test_a_family_without_a_reward_model_says_so():
+    with pytest.raises(ValueError, match="gives no reward model"):
+        make_decoder(CartPoleEnv, latent_dim=2, physics_reward=True)

@@ -526,3 +526,59 @@ class TestClusterLosses:
         inter.backward()
         # Descending the inter gradient moves task 3's latents away from task 7's mean (1, 0).
         assert latents.grad[3, 1] < 0
+
+
+class TestImaginedContext:
+    """The imagined-context term: encoder-only gradients, targets between the windows' means."""
+
+    def _loss(self, env_class, **weights):
+        torch.manual_seed(0)
+        encoder = make_context_encoder(
+            "gru",
+            observation_dim=env_class.state_dim,
+            action_dim=env_class.action_dim,
+            latent_dim=3,
+            hidden_dim=16,
+        )
+        decoder = make_decoder(env_class, latent_dim=3, hidden_dim=16)
+        return ContextVAELoss(encoder, decoder, **weights)
+
+    @pytest.mark.parametrize("env_class", ENV_CLASSES)
+    def test_term_trains_the_encoder_only(self, env_class):
+        loss = self._loss(env_class, alpha_imagined=2.0, min_context=2)
+        data = TestContextVAELoss()._create_mock_data(env_class)
+        out = loss(data)
+        expected = 2.0 * float(out["imagined_error"])
+        assert float(out["loss_imagined"].detach()) == pytest.approx(expected, rel=1e-5)
+        out["loss_imagined"].backward()
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in loss.encoder.parameters())
+        assert all(p.grad is None for p in loss.decoder.parameters())
+
+    def test_zero_weight_leaves_the_term_out(self):
+        out = self._loss(Navigation2DEnv)(TestContextVAELoss()._create_mock_data(Navigation2DEnv))
+        assert "loss_imagined" not in out
+
+    def test_targets_lie_on_lines_through_the_anchors(self, monkeypatch):
+        torch.manual_seed(0)
+        loss = self._loss(Navigation2DEnv, alpha_imagined=1.0)
+        anchors = torch.tensor([[[0.0, 0.0, 0.0]], [[1.0, 2.0, 3.0]]])  # [2, 1, Z]
+        seen = {}
+
+        class Recorder(torch.nn.Module):
+            def forward(self, state, action, latent):
+                seen["latent"] = latent
+                return state, torch.zeros(*state.shape[:-1], 1)
+
+        monkeypatch.setattr(loss, "decoder", Recorder())
+        observation = torch.zeros(2, 1, 4, 2)
+        loss.imagined_context_error(observation, torch.zeros(2, 1, 4, 2), anchors)
+        target = seen["latent"].reshape(-1, 3)
+        direction = torch.tensor([1.0, 2.0, 3.0])
+        # Every target is lambda * (1, 2, 3) with lambda in [-1.25, 1.25] (either order).
+        lam = target[:, 0]
+        assert torch.allclose(target, lam[:, None] * direction)
+        assert bool((lam.abs() <= 1.25).all())
+
+    def test_negative_weight_is_named(self):
+        with pytest.raises(ValueError, match="alpha_imagined"):
+            self._loss(Navigation2DEnv, alpha_imagined=-1.0)

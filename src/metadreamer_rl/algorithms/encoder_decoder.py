@@ -68,6 +68,10 @@ class EncoderDecoderConfig:
     min_context_length: int | None = None
     """If set, train posteriors after random prefixes of at least this many tuples (for online
     adaptation); None trains the whole-window posterior only."""
+    alpha_imagined: float = 0.0
+    """Weight of the imagined-context term of `ContextVAELoss` (0: the paper's objective): the
+    encoder also learns to infer latents drawn from the prior from windows the decoder imagines
+    under them, i.e. tasks between and beyond the real ones."""
     fit_terminal_transitions: bool = True
     """Whether the next-state error counts episode-ending transitions (see `ContextVAELoss`;
     Highway-Merging sets False: a crash's stop is no kinematics)."""
@@ -92,6 +96,7 @@ class EncoderDecoderConfig:
             "alpha_intra",
             "alpha_inter",
             "sigma",
+            "alpha_imagined",
         )
         bad += [
             f"{name}={getattr(self, name)}" for name in non_negative if not getattr(self, name) >= 0
@@ -162,6 +167,7 @@ class EncoderDecoderTrainer:
             alpha_inter=c.alpha_inter,
             sigma=c.sigma,
             min_context=c.min_context_length,
+            alpha_imagined=c.alpha_imagined,
             fit_terminal_transitions=c.fit_terminal_transitions,
         )
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=c.lr)

@@ -52,6 +52,8 @@ from metadreamer_rl.tasks import TaskFamily, TaskSet, TaskSplits, make_splits
 
 __all__ = [
     "CURVE_FIELDS",
+    "FAMILY_MODEL_DEFAULTS",
+    "HELD_OUT_TASKS",
     "LOOP_DEFAULTS",
     "MODEL_DEFAULTS",
     "VARIANTS",
@@ -67,6 +69,9 @@ __all__ = [
 CHECKPOINT_KIND = "metadreamer_run"
 HELD_OUT_GRID = (4, 2)
 """The training grid whose `make_splits` gives every variant's held-out tasks."""
+HELD_OUT_TASKS = 64
+"""Interpolation and extrapolation tasks each: enough that the mean return over them is not
+set by which few tasks were drawn."""
 
 
 @dataclass(frozen=True)
@@ -100,7 +105,16 @@ VARIANTS: dict[str, DataVariant] = {
 _VARIANT_FIELDS = ("sources", "oracle")
 
 # Per-family overrides of `MetaDreamerConfig` (being tuned).
-LOOP_DEFAULTS: dict[str, dict[str, Any]] = {"navigation2d": {}, "cartpole": {}}
+# Navigation-2D's encoder, trained on 8 goals' few episodes, memorises their trajectories
+# (docs/results.md, "Adaptation"): it learns more per iteration (150 steps), from the tasks its
+# decoder imagines between the real ones (`alpha_imagined`), and the policy reads z from a slow
+# label encoder so that those updates do not pull its inputs away.
+LOOP_DEFAULTS: dict[str, dict[str, Any]] = {
+    "navigation2d": {"label_encoder_tau": 0.2, "encoder_steps_per_iteration": 150},
+    "cartpole": {},
+}
+FAMILY_MODEL_DEFAULTS: dict[str, dict[str, Any]] = {"navigation2d": {"alpha_imagined": 10.0}}
+"""Per-family encoder-decoder fields of MetaDreamer runs, on top of `model_defaults`'s."""
 # The encoder-decoder run's model defaults, plus two the policy needs: posteriors trained on
 # short prefixes, since meta-test infers z online from the first transition on, and batches of
 # 16 tasks, so that every task of R16 is in every batch as every task of R8 is.
@@ -112,14 +126,20 @@ MODEL_DEFAULTS: dict[str, Any] = {
 
 
 def model_defaults(family: str) -> dict[str, Any]:
-    """`MODEL_DEFAULTS` with the encoder-decoder run's defaults for ``family`` on top."""
+    """`MODEL_DEFAULTS`, then the encoder-decoder run's and `FAMILY_MODEL_DEFAULTS`'s ones."""
     family_model = encoder_decoder.FAMILY_DEFAULTS.get(family, {}).get("model", {})
-    return {**MODEL_DEFAULTS, **family_model}
+    return {**MODEL_DEFAULTS, **family_model, **FAMILY_MODEL_DEFAULTS.get(family, {})}
 
 
 def held_out_splits(family: TaskFamily, seed: int) -> TaskSplits:
     """The splits whose interpolation and extrapolation sets every variant is tested on."""
-    return make_splits(family, train_grid=list(HELD_OUT_GRID), seed=seed)
+    return make_splits(
+        family,
+        train_grid=list(HELD_OUT_GRID),
+        num_interpolation=HELD_OUT_TASKS,
+        num_extrapolation=HELD_OUT_TASKS,
+        seed=seed,
+    )
 
 
 def _not_none(values: dict[str, Any] | None) -> dict[str, Any]:

@@ -79,6 +79,15 @@ class ContextVAELoss(LossModule):
             active in the diagnostics.
         min_context: if given, the shortest prefix whose posterior is trained (see above);
             None trains the whole-window posterior only.
+        alpha_imagined: weight of the imagined-context term (0, the paper's objective, leaves
+            it out): each window's actions are replayed from its first state through the
+            decoder (no gradient) under a latent z* on the line through the posterior means of
+            two random windows of the batch (``lambda`` uniform in [-0.25, 1.25]: between the
+            real tasks and a little beyond), and the encoder's posterior of that imagined
+            window, after every prefix of at least ``min_context`` tuples, is trained to have
+            z* as its mean (squared error). The encoder thus learns to infer the tasks between
+            the real ones that the decoder imagines, where the real tasks alone leave it to
+            memorise them.
         fit_terminal_transitions: whether the next-state error counts the transitions that end
             an episode (``("next", "terminated")``). False leaves them out (their reward still
             counts): on Highway-Merging a crash stops the vehicles within the decision, a jump
@@ -88,7 +97,8 @@ class ContextVAELoss(LossModule):
     Returns (``forward``): ``loss_transition``, ``loss_reward``, ``loss_kl``, ``loss_intra``,
     ``loss_inter`` (weighted; their sum is Eq. 6), and detached diagnostics: the unweighted
     ``transition_error``, ``reward_error``, ``reconstruction_error`` (their sum), ``kl``,
-    ``intra``, ``inter``, ``kl_per_dim [Z]`` and ``active_dims [Z]``.
+    ``intra``, ``inter``, ``kl_per_dim [Z]`` and ``active_dims [Z]``; with ``alpha_imagined``
+    also ``loss_imagined`` and the unweighted ``imagined_error``.
     """
 
     @dataclass
@@ -125,6 +135,7 @@ class ContextVAELoss(LossModule):
         sigma: float = 1.0,
         active_kl_threshold: float = 0.1,
         min_context: int | None = None,
+        alpha_imagined: float = 0.0,
         fit_terminal_transitions: bool = True,
     ) -> None:
         super().__init__()
@@ -137,6 +148,7 @@ class ContextVAELoss(LossModule):
             "alpha_intra": alpha_intra,
             "alpha_inter": alpha_inter,
             "sigma": sigma,
+            "alpha_imagined": alpha_imagined,
         }
         bad = {k: v for k, v in weights.items() if not (v >= 0 and torch.isfinite(torch.tensor(v)))}
         if bad:
@@ -151,6 +163,7 @@ class ContextVAELoss(LossModule):
         self.sigma = sigma
         self.active_kl_threshold = active_kl_threshold
         self.min_context = min_context
+        self.alpha_imagined = alpha_imagined
         self.fit_terminal_transitions = bool(fit_terminal_transitions)
 
     @property
@@ -196,6 +209,39 @@ class ContextVAELoss(LossModule):
         index = last[..., None, None].expand(*last.shape, 1, loc.shape[-1])
         return loc.gather(-2, index).squeeze(-2), scale.gather(-2, index).squeeze(-2)
 
+    def imagined_context_error(
+        self, observation: torch.Tensor, action: torch.Tensor, anchors: torch.Tensor
+    ) -> torch.Tensor:
+        """Mean squared error of the posterior means of imagined windows from their z*.
+
+        Each window ``[..., L]`` keeps its first state and its actions; the decoder, under a
+        latent z* per window drawn around ``anchors`` ``[..., Z]`` (the windows' posterior
+        means; see ``alpha_imagined``) and without gradient, imagines its states and rewards.
+        """
+        start, L = observation[..., 0, :], observation.shape[-2]
+        flat = anchors.detach().reshape(-1, anchors.shape[-1])
+        n = len(flat)
+        first_end = flat[torch.randint(n, (n,), device=flat.device)]
+        second_end = flat[torch.randint(n, (n,), device=flat.device)]
+        lam = torch.empty(n, 1, device=flat.device).uniform_(-0.25, 1.25)
+        target = (first_end + lam * (second_end - first_end)).reshape(anchors.shape)
+        states, rewards, state = [], [], start
+        with torch.no_grad():
+            for t in range(L):
+                next_state, reward = self.decoder(state, action[..., t, :], target)
+                states.append(state)
+                rewards.append(reward)
+                state = next_state
+            states.append(state)
+        imagined = torch.stack(states, dim=-2)  # [..., L + 1, S]
+        loc, _ = self.encoder(
+            imagined[..., :-1, :], action, torch.stack(rewards, dim=-2), imagined[..., 1:, :]
+        )
+        first = 0 if self.min_context is None else min(self.min_context, L) - 1
+        # The squared error of the posterior mean, not the likelihood: a learnt scale lets the
+        # encoder shrink it on imagined windows alone, which it was seen to do.
+        return (loc[..., first:, :] - target.unsqueeze(-2)).square().sum(-1).mean()
+
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Loss terms and diagnostics for context windows ``[..., L]`` (at least two dims)."""
         if tensordict.ndim < 2:
@@ -236,8 +282,13 @@ class ContextVAELoss(LossModule):
         intra, inter = cluster_losses(
             loc.reshape(-1, loc.shape[-1]), window_task.reshape(-1), sigma=self.sigma
         )
+        terms = {}
+        if self.alpha_imagined > 0:
+            nll = self.imagined_context_error(observation, action, loc)
+            terms = {"loss_imagined": self.alpha_imagined * nll, "imagined_error": nll.detach()}
         return TensorDict(
             {
+                **terms,
                 "loss_transition": self.alpha_transition * L * transition_error,
                 "loss_reward": self.alpha_reward * L * reward_error,
                 "loss_kl": self.beta * kl,
