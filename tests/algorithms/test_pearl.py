@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 
 import pytest
 import torch
@@ -162,3 +163,16 @@ class TestResume:
             make_trainer(family=CARTPOLE).load_state_dict(state)
         with pytest.raises(ValueError, match="lacks"):
             make_trainer().load_state_dict({"config": state["config"]})
+
+
+@pytest.mark.parametrize("family", [NAVIGATION2D, CARTPOLE], ids=["navigation2d", "cartpole"])
+def test_latent_quality_is_logged_and_leaves_training_streams_alone(family):
+    trainer = make_trainer(family)
+    trainer.pretrain()
+    tasks = family.grid([2, 1])
+    adapted = trainer.evaluate(tasks)
+    state = trainer.generator.get_state()
+    quality = trainer.latent_quality(tasks, adapted)
+    assert set(quality) == {"readout_error", "readout_error_mean", "latent_gap"}
+    assert all(math.isfinite(v) for v in quality.values())
+    assert torch.equal(trainer.generator.get_state(), state)

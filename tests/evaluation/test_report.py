@@ -338,6 +338,8 @@ def _curve_rows(means: tuple[float, ...], seed: int) -> list[dict]:
             "interpolation_return": mean + (10.0 * seed - 5.0),
             "interpolation_first_episode": mean - 30.0,
             "prior_return": mean - 60.0,
+            # A trainer without latent_quality (the fakes here) leaves its columns empty.
+            **dict.fromkeys(("readout_error", "readout_error_mean", "latent_gap")),
         }
         for i, mean in enumerate(means)
     ]
@@ -683,3 +685,22 @@ class TestPolicyCommand:
         markdown = (tmp_path / "docs" / "results.md").read_text()
         assert "## Encoder-generative model" in markdown
         assert "| R8I8 final − R8 final | +20.0 |" in markdown
+
+
+def test_policy_section_reports_the_latent_quality_of_the_last_curve_point():
+    from metadreamer_rl.evaluation.report import _latent_lines
+
+    def curve(readout, mean, gap):
+        early = {"readout_error": 9.0, "readout_error_mean": 9.0, "latent_gap": 9.0}
+        return [early, {"readout_error": readout, "readout_error_mean": mean, "latent_gap": gap}]
+
+    curves = {
+        "navigation2d__R8I8__0": curve(0.4, 0.7, 0.2),
+        "navigation2d__R8I8__1": curve(0.6, 0.7, 0.4),
+        "navigation2d__oracle__0": [{"readout_error": None}],
+    }
+    lines = _latent_lines("navigation2d", {"R8I8": [0, 1], "oracle": [0]}, curves)
+    rows = [line for line in lines if line.startswith("| R8I8")]
+    assert rows == ["| R8I8 | 2 | 0.50 ± 0.14 | 0.70 ± 0.00 | 0.30 ± 0.14 |"]
+    assert not any(line.startswith("| oracle") for line in lines)  # it logs no latent
+    assert _latent_lines("navigation2d", {"oracle": [0]}, curves) == []

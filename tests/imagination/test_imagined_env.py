@@ -305,7 +305,7 @@ def test_start_observation_pool_from_rollout_and_replay():
 def test_bad_shapes_raise_clear_errors():
     decoder = _decoder(Navigation2DEnv)
     z, starts = torch.zeros(3, Z), torch.zeros(3, 2)
-    with pytest.raises(ValueError, match=r"latents must be a non-empty tensor \[B, Z\]"):
+    with pytest.raises(ValueError, match=r"latents must be a non-empty tensor \[N, Z\]"):
         ImaginedMetaEnv(Navigation2DEnv, decoder, torch.zeros(Z), starts)
     with pytest.raises(ValueError, match=r"start_observations must be \[3, 2\]"):
         ImaginedMetaEnv(Navigation2DEnv, decoder, z, torch.zeros(3, 4))

@@ -1,8 +1,8 @@
 """Learning test: a short PEARL run on two Navigation-2D goals learns to reach them from context.
 
 About half a minute on one core: 3 iterations of 250 updates, small networks, goals (-1.5, 1.5)
-and (1.5, 1.5). Measured with this config (one thread): seed 0 (the test's) adapted -158,
-untrained -219, prior z -189, random actions -218; seed 2 adapted -166, untrained -240, prior z
+and (1.5, 1.5). Measured with this config (one thread): seed 0 (the test's) adapted -159,
+untrained -219, prior z -189, random actions -218; seed 2 adapted -167, untrained -240, prior z
 -196. Seed 1 has not learnt yet at 3 iterations (adapted -179, untrained -178), and longer runs
 of this small config are unstable (one goal's return collapses after 5+ iterations): PEARL's
 learning here is slow and seed-dependent, which docs/results.md shows at full size too. The

@@ -35,10 +35,10 @@ Where this differs from oyster, and why:
   value network), temperature fixed at 1 as in PEARL. oyster has no discrete version.
 * Tasks are drawn without replacement within an iteration and for a meta-batch of at most the
   number of tasks (with replacement beyond it: 16 from 8 training tasks).
-* Meta-test (`evaluate`) is the library's `meta_test`: z starts at the prior mean and is
-  re-inferred from all of the task's transitions after every step for the first
-  ``eval_context_steps`` (default: one episode), then held; the second episode is the
-  post-adaptation one, as oyster's evaluation after its one exploration trajectory.
+* Meta-test (`evaluate`) is the library's `meta_test` under its ``explore_exploit``
+  protocol, oyster's: the first episode acts on the prior mean while its first
+  ``eval_context_steps`` transitions (default: the whole episode) fill the task's context; the
+  second, post-adaptation episode acts on that posterior.
 """
 
 from __future__ import annotations
@@ -54,14 +54,15 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from metadreamer_rl import keys
 from metadreamer_rl.checkpoint import check_trainer_state
-from metadreamer_rl.collectors.mixed_source import LatentContext
+from metadreamer_rl.collectors import LatentContext
 from metadreamer_rl.config import from_checked_dict
-from metadreamer_rl.data import TaskReplay
+from metadreamer_rl.data import TaskReplay, collect_transitions
 from metadreamer_rl.evaluation.adaptation import (
     AdaptationResult,
     evaluate_fixed_latents,
     meta_test,
 )
+from metadreamer_rl.evaluation.latent_quality import latent_quality
 from metadreamer_rl.families import get_env_class, make_meta_env
 from metadreamer_rl.modules.actor_critic import (
     make_discrete_sac_agent,
@@ -415,8 +416,31 @@ class PEARLTrainer:
             self.actor,
             num_episodes=num_episodes,
             context_steps=self.config.eval_context_steps,
+            protocol="explore_exploit",
             posterior=self.config.eval_posterior,
             generator=torch.Generator(device=self.device).manual_seed(seed),
+        )
+
+    @torch.no_grad()
+    def latent_quality(
+        self, tasks: TaskSet, adapted: AdaptationResult, *, seed: int = 0
+    ) -> dict[str, float]:
+        """`evaluation.latent_quality` of meta-test's z on ``tasks``.
+
+        Training tasks' z: the posterior means of a context from their encoder replay; a
+        held-out task's own z: the posterior of two random-policy episodes of it.
+        """
+        generator = torch.Generator().manual_seed(seed)  # leaves the training streams alone
+        context = self.encoder_replay.sample_per_task(
+            self.config.embedding_batch_size, self.tasks.task_ids.tolist(), generator=generator
+        )
+        train, _ = task_posterior(self.encoder, context)
+        own_data = collect_transitions(
+            tasks, rollouts_per_task=2, policy="random", seed=seed, device=self.device
+        )
+        own, _ = task_posterior(self.encoder, own_data.reshape(len(tasks), -1))
+        return latent_quality(
+            self.tasks.family, train, self.tasks.factors, adapted.latents, tasks.factors, own
         )
 
     def evaluate_prior(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:

@@ -406,12 +406,23 @@ One MetaDreamer run per family, data variant and seed, with the library's defaul
 (`MetaDreamerRunConfig.for_family`). Every variant of a seed is tested on the same held-out
 tasks: the interpolation-test and extrapolation-test sets of
 `make_splits(family, train_grid=[4, 2], seed=seed)`. Post-adaptation return: the mean over those
-tasks of the last meta-test episode's undiscounted return, z inferred online from the task's own
-transitions (the oracle is given the normalised true factors instead); first episode: the first
-meta-test episode's. Baselines, on the same tasks: the runs' policy with z fixed at the prior
+tasks of the last meta-test episode's undiscounted return, z inferred under the run's meta-test
+protocol (`MetaDreamerConfig.protocol`; by default each episode's own posterior, updated online,
+which is also how training collects its real episodes) from the task's own transitions (the
+oracle is given the normalised true factors instead); first episode: the first meta-test
+episode's. Baselines, on the same tasks: the runs' policy with z fixed at the prior
 mean (z = 0), and one episode of uniformly random actions. Cells are mean ± std over seeds
 (sample std); real transitions and train time are per run.
 """
+_LATENT_TEXT = """\
+The latent's quality on the interpolation-test tasks at the last learning-curve point
+(`evaluation.latent_quality`): read-out error, the mean error in normalised factor units of an
+affine read-out of the factors from z fitted on the training tasks, applied to meta-test's z;
+beside it the error of predicting the training tasks' mean (a read-out above it knows nothing of
+the held-out tasks); latent gap, the distance from meta-test's z to the task's own z (its
+posterior of random-policy episodes) over the mean distance between training tasks' z.
+"""
+_LATENT_COLUMNS = ("readout_error", "readout_error_mean", "latent_gap")
 _CURVE_TEXT = """\
 From the learning curves: the interpolation-test post-adaptation return against real
 transitions, mean over seeds at each curve point; final: the last point.
@@ -429,6 +440,24 @@ def _policy_row(
     cells = [_number(*_mean_std(v)) if v is not None else "-" for v in returns]
     cells += [_number(*_mean_std(v), digits=0) for v in costs] or ["-", "-"]
     return f"| {label} | {seeds} | " + " | ".join(cells) + " |"
+
+
+def _latent_lines(
+    family: str, variants: dict[str, list[int]], curves: dict[str, list[dict]]
+) -> list[str]:
+    """The latent-quality table of one family (none where no run logged it)."""
+    rows = []
+    for variant, seeds in variants.items():
+        finals = [curves.get(_policy_run_name(family, variant, seed)) for seed in seeds]
+        finals = [curve[-1] for curve in finals if curve]
+        columns = [[row[c] for row in finals if row.get(c) is not None] for c in _LATENT_COLUMNS]
+        if all(columns):
+            cells = " | ".join(_number(*_mean_std(v), digits=2) for v in columns)
+            rows.append(f"| {variant} | {len(columns[0])} | {cells} |")
+    if not rows:
+        return []
+    header = "| policy | seeds | read-out error | mean-predictor error | latent gap |"
+    return [*_LATENT_TEXT.splitlines(), "", header, "|---|---|---|---|---|", *rows, ""]
 
 
 def _comparison_lines(curve: dict[str, tuple[int, list]]) -> list[str]:
@@ -516,7 +545,8 @@ def _policy_lines(
                     column(variant, f"extrapolation/{kind}_return"),
                 ]
                 lines.append(_policy_row(label, len(variants[variant]), returns))
-        lines += ["", *_comparison_lines(mean_curves[family])]
+        lines += ["", *_latent_lines(family, variants, curves)]
+        lines += [*_comparison_lines(mean_curves[family])]
         figure = FIGURES / f"{family}{POLICY_FIGURE}"
         if figure.exists():
             lines += [f"![{figure.stem}](figures/{figure.name})", ""]

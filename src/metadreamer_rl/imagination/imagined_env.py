@@ -18,6 +18,7 @@ from metadreamer_rl import keys
 from metadreamer_rl.data.replay import TaskReplay
 from metadreamer_rl.families.base import MetaEnv, checked_action
 from metadreamer_rl.modules.decoders import ContextDecoder, decoder_module
+from metadreamer_rl.modules.latent import checked_latents
 
 __all__ = ["ImaginedMetaEnv", "start_observation_pool"]
 
@@ -118,7 +119,7 @@ class ImaginedMetaEnv(ModelBasedEnvBase):
     ) -> None:
         if not (isinstance(env_class, type) and issubclass(env_class, MetaEnv)):
             raise TypeError(f"env_class must be a MetaEnv subclass, got {env_class!r}")
-        latents = self._checked_latents(latents)
+        latents = checked_latents(latents, "latents")
         horizon = env_class.horizon if horizon is None else horizon
         if int(horizon) != horizon or horizon < 1:
             raise ValueError(f"horizon must be a positive integer, got {horizon}")
@@ -164,7 +165,7 @@ class ImaginedMetaEnv(ModelBasedEnvBase):
 
         Call `reset` (or `rollout`, which resets) afterwards to start episodes of the new tasks.
         """
-        latents = self._checked_latents(latents)
+        latents = checked_latents(latents, "latents")
         if latents.shape != self._latents.shape:
             raise ValueError(
                 f"set_latents needs latents of shape {tuple(self._latents.shape)} (batch size "
@@ -176,17 +177,6 @@ class ImaginedMetaEnv(ModelBasedEnvBase):
         )
         self._latents = latents.to(self.device)
         self._pool = pool
-
-    @staticmethod
-    def _checked_latents(latents: Any) -> torch.Tensor:
-        if not isinstance(latents, torch.Tensor) or latents.ndim != 2 or 0 in latents.shape:
-            shape = tuple(latents.shape) if isinstance(latents, torch.Tensor) else type(latents)
-            raise ValueError(f"latents must be a non-empty tensor [B, Z], got {shape}")
-        if not latents.is_floating_point():
-            raise ValueError(f"latents must be floating point, got {latents.dtype}")
-        if not bool(torch.isfinite(latents).all()):
-            raise ValueError("latents contain non-finite values")
-        return latents.detach()
 
     def _checked_starts(self, starts: Any) -> torch.Tensor:
         B, S = self.batch_size[0], self._obs_spec.shape[-1]
