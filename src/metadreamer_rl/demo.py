@@ -1,4 +1,4 @@
-"""The README's main job: MetaDreamer on Navigation-2D, end to end, in a few minutes on a CPU.
+"""The README's main job: MetaDreamer on Navigation-2D, end to end, in minutes on a CPU.
 
 Meta-trains MetaDreamer (variant R8I8: 8 real goals plus 8 imaginary ones per iteration, the
 library's defaults) with a progress bar, meta-tests it on held-out goals (interpolation and

@@ -231,6 +231,13 @@ class TestLatentPath:
         assert bool((stored[keys.LATENT_SAMPLE][: trainer.env_class.horizon] == 0).all())
         assert batch[keys.LATENT_SAMPLE].shape == (TINY_LOOP["batch_size"], TINY_MODEL.latent_dim)
 
+    def test_fresh_imagination_keeps_only_the_latest_rollouts(self):
+        trainer = make_trainer(("R", "I"), fresh_imagination=True)
+        trainer.pretrain()
+        first = trainer.collect()["I"]
+        assert trainer.collect()["I"] == first
+        assert len(trainer.imagined) == first  # the first round's rollouts are gone
+
     def test_explore_exploit_training_explores_on_the_prior(self):
         trainer = make_trainer(("R",), protocol="explore_exploit", episodes_per_iteration=2)
         trainer.pretrain()

@@ -1,9 +1,11 @@
 """Learning test: a short MetaDreamer run on Navigation-2D learns to adapt to its tasks.
 
-A couple of minutes on one core. The test compares the policy acting on the posterior it infers
-online (PEARL's meta-test protocol) with the same policy given the prior mean z = 0 and with a
+A few minutes on one core. The test compares the policy acting on the posterior it infers
+online (the meta-test protocol, which training collects under) with the same policy given each
+task's own z (its mean posterior over stored context windows), the prior mean z = 0 and a
 random policy, on the 8 meta-training goals; the full-length runs on held-out goals and the
-other variants are in docs/results.md.
+other variants are in docs/results.md. Measured with these defaults (seed 0, one thread):
+adapted -72.5, own z -61.9, prior z -176.7, random -192.9.
 """
 
 from __future__ import annotations
@@ -12,11 +14,13 @@ import pytest
 import torch
 
 from metadreamer_rl.algorithms import MetaDreamerTrainer
+from metadreamer_rl.evaluation import evaluate_fixed_latents
 from metadreamer_rl.experiments.metadreamer import (
     MetaDreamerRunConfig,
     held_out_splits,
     random_policy_result,
 )
+from metadreamer_rl.families import make_meta_env
 from metadreamer_rl.families.navigation2d import NAVIGATION2D
 
 ITERATIONS = 15
@@ -37,16 +41,25 @@ def returns():
         adapted = trainer.evaluate(tasks).post_adaptation_return
         prior = trainer.evaluate_prior(tasks).post_adaptation_return
         random = random_policy_result(tasks, seed=0, device=trainer.device)
-    return adapted, prior, random.post_adaptation_return
+        own_z = trainer.task_posteriors()[0].mean(1)
+        own = evaluate_fixed_latents(make_meta_env(tasks), trainer.actor, own_z)
+    return adapted, prior, random.post_adaptation_return, own.post_adaptation_return
 
 
 @pytest.mark.slow
 def test_adapted_policy_clearly_beats_the_prior_z_policy(returns):
-    adapted, prior, _ = returns
+    adapted, prior, _, _ = returns
     assert adapted > prior + 30, f"adapted {adapted:.1f}, prior z {prior:.1f}"
 
 
 @pytest.mark.slow
 def test_adapted_policy_clearly_beats_a_random_policy(returns):
-    adapted, _, random = returns
+    adapted, _, random, _ = returns
     assert adapted > random + 50, f"adapted {adapted:.1f}, random {random:.1f}"
+
+
+@pytest.mark.slow
+def test_online_adaptation_comes_near_each_tasks_own_z(returns):
+    """The closed loop meta-test runs is one training has seen: it costs little return."""
+    adapted, _, _, own = returns
+    assert adapted > own - 25, f"adapted {adapted:.1f}, own z {own:.1f}"
