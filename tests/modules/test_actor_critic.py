@@ -178,3 +178,12 @@ def test_value_network_reads_observation_and_detached_latent():
     assert encoder.weight.grad is None  # z enters detached
     with pytest.raises(ValueError, match="latent_dim"):
         make_value_network(Navigation2DEnv, latent_dim=0)
+
+
+def test_discrete_actor_acts_one_hot_where_its_logits_tie():
+    """TorchRL's OneHotCategorical mode marks every tied maximum; the actor's must not."""
+    from metadreamer_rl.modules.actor_critic import OneHotArgmax
+
+    tied = OneHotArgmax(logits=torch.tensor([[0.3, 0.3], [0.1, 0.5]]))
+    assert torch.equal(tied.mode, torch.tensor([[1, 0], [0, 1]]))
+    assert torch.equal(tied.deterministic_sample, tied.mode)

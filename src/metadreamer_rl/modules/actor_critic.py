@@ -193,6 +193,25 @@ def make_sac_agent(
     return actor.to(device), qvalue.to(device)
 
 
+class OneHotArgmax(OneHotCategorical):
+    """TorchRL's `OneHotCategorical` whose mode is one-hot even where logits tie.
+
+    TorchRL's mode marks every tied maximum (``[1, 1]`` for equal logits), which no one-hot
+    action spec accepts; this one takes the first maximum, as ``argmax`` does.
+    """
+
+    @property
+    def mode(self) -> torch.Tensor:
+        """The first most likely action, one-hot."""
+        scores = self.logits if hasattr(self, "logits") else self.probs
+        return nn.functional.one_hot(scores.argmax(-1), scores.shape[-1]).to(torch.long)
+
+    @property
+    def deterministic_sample(self) -> torch.Tensor:
+        """The mode (deterministic exploration reads this)."""
+        return self.mode
+
+
 def make_discrete_sac_agent(
     env_class: type[MetaEnv],
     *,
@@ -228,7 +247,7 @@ def make_discrete_sac_agent(
         raise ValueError(f"latent_dim must be positive, got {latent_dim}")
     n = action_spec.space.n
     distribution = (
-        OneHotCategorical if isinstance(action_spec, OneHot) else torch.distributions.Categorical
+        OneHotArgmax if isinstance(action_spec, OneHot) else torch.distributions.Categorical
     )
     actor = ProbabilisticActor(
         TensorDictSequential(
