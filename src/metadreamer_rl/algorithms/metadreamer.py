@@ -44,6 +44,7 @@ from metadreamer_rl.evaluation.adaptation import (
     meta_test,
 )
 from metadreamer_rl.evaluation.latent_quality import latent_quality
+from metadreamer_rl.evaluation.metrics import window_posterior
 from metadreamer_rl.families import get_env_class, make_meta_env
 from metadreamer_rl.imagination import (
     ImaginedMetaEnv,
@@ -365,13 +366,7 @@ class MetaDreamerTrainer:
         context = self.replay.sample_context(
             self.config.posterior_windows, self.tasks.task_ids.tolist()
         )
-        loc, scale = self.label_encoder(
-            context.get(keys.OBSERVATION),
-            context.get(keys.ACTION),
-            context.get((keys.NEXT, keys.REWARD)),
-            context.get((keys.NEXT, keys.OBSERVATION)),
-        )
-        return loc[..., -1, :], scale[..., -1, :]
+        return window_posterior(self.label_encoder, context)
 
     @torch.no_grad()
     def _update_label_encoder(self) -> None:
@@ -627,13 +622,7 @@ class MetaDreamerTrainer:
         )
         T = data.shape[1] // L * L
         windows = data[:, :T].reshape(len(tasks), -1, L)
-        loc, _ = self.label_encoder(
-            windows.get(keys.OBSERVATION),
-            windows.get(keys.ACTION),
-            windows.get((keys.NEXT, keys.REWARD)),
-            windows.get((keys.NEXT, keys.OBSERVATION)),
-        )
-        return loc[..., -1, :].mean(1)
+        return window_posterior(self.label_encoder, windows)[0].mean(1)
 
     def latent_quality(
         self, tasks: TaskSet, adapted: AdaptationResult, *, seed: int = 0
