@@ -1,5 +1,5 @@
-"""Highway-Merging v0/v1: the batched torch simulator against the highway-env reference backend,
-and the family contract (specs, errors, reward terms, rear models, factor speculation)."""
+"""Highway-Merging v0/v1: the family contract (specs, errors, reward terms, rear models, factor
+speculation). The two backends are compared in test_highway_merge_fidelity.py."""
 
 from __future__ import annotations
 
@@ -36,12 +36,6 @@ VERSIONS = [
     pytest.param(HighwayMergeV0Env, "v0", id="v0"),
     pytest.param(HighwayMergeV1Env, "v1", id="v1"),
 ]
-# Fidelity tolerances: float32 (batched) against float64 (highway-env) over <= 20 decisions of
-# 15 substeps; positions are ~300 m, where float32's spacing alone is 3e-5 m.
-POSITION_TOL = 2e-3  # m
-SPEED_TOL = 2e-3  # m/s
-ACCELERATION_TOL = 2e-3  # m/s^2
-REWARD_TOL = 2e-3
 
 
 def _step(env, action: torch.Tensor) -> TensorDict:
@@ -56,7 +50,7 @@ def _state_with(env, **fields) -> None:
     """Overwrites named fields of every row of the env's simulator state."""
     st_ = sim.unpack(env._state.clone())
     for name, value in fields.items():
-        st_[name] = torch.as_tensor(value, dtype=torch.float32).expand_as(st_[name]).clone()
+        st_[name] = torch.as_tensor(value, dtype=st_[name].dtype).expand_as(st_[name]).clone()
     env._state = sim.pack(st_)
 
 
@@ -65,64 +59,6 @@ def _policy(generator: torch.Generator, rows: int, t: int) -> torch.Tensor:
     action = torch.randint(5, (rows,), generator=generator)
     eager = torch.arange(rows) % 2 == 0
     return torch.where(eager & (t == 0), 1, action)
-
-
-class TestFidelity:
-    """Same start state, same actions: the two backends produce the same trajectories."""
-
-    @pytest.mark.parametrize(("env_cls", "version"), VERSIONS)
-    def test_random_scenarios_match_highway_env(self, env_cls, version):
-        rows = 10
-        tasks = env_cls.family.sample_uniform(rows, seed=7)
-        env = env_cls(tasks, seed=7, categorical_action_encoding=True)
-        env.reset()
-        refs = []
-        for n in range(rows):
-            ref = gymnasium.make(
-                REFERENCE_ID, config={"version": version, "factors": tasks.factors[n].tolist()}
-            )
-            obs, _ = ref.reset(options={"state": env._state[n].double().numpy()})
-            np.testing.assert_allclose(obs, env._observe(env._state)[n].numpy(), atol=1e-5)
-            refs.append(ref)
-        generator = torch.Generator().manual_seed(3)
-        alive = [True] * rows
-        crashed = merged = yielded = compared = 0
-        for t in range(int(SCENARIO["horizon"])):
-            action = _policy(generator, rows, t)
-            out = _step(env, action)
-            ours = sim.unpack(env._state.double())
-            for n in [n for n in range(rows) if alive[n]]:
-                obs, reward, terminated, truncated, info = refs[n].step(int(action[n]))
-                theirs = sim.unpack(torch.from_numpy(info["state"]))
-                for name in ("ego_s", "ego_l", "veh_s"):
-                    torch.testing.assert_close(
-                        ours[name][n], theirs[name], atol=POSITION_TOL, rtol=0
-                    )
-                for name in ("ego_v", "ego_vlat", "veh_v"):
-                    torch.testing.assert_close(ours[name][n], theirs[name], atol=SPEED_TOL, rtol=0)
-                # Every vehicle's acceleration, the interactive rear vehicle's included.
-                torch.testing.assert_close(
-                    ours["veh_acc"][n], theirs["veh_acc"], atol=ACCELERATION_TOL, rtol=0
-                )
-                for name in ("ego_crashed", "veh_crashed", "rear_idx", "coop"):
-                    assert torch.equal(ours[name][n], theirs[name]), (name, n, t)
-                assert reward == pytest.approx(out[keys.REWARD][n].item(), abs=REWARD_TOL)
-                assert terminated == bool(out[keys.TERMINATED][n])
-                assert truncated == bool(out[keys.TRUNCATED][n])
-                np.testing.assert_allclose(obs, out[keys.OBSERVATION][n].numpy(), atol=1e-4)
-                crashed += bool(info["crashed"])
-                merged += bool(theirs["ego_l"] < 6)
-                yielded += bool(theirs["coop"] > 0.5)
-                compared += 1
-                alive[n] = not (terminated or truncated)
-            if not any(alive):
-                break
-        # The scenarios exercised crashes, merges and (v1) the yielding rear vehicle.
-        assert crashed > 0
-        assert merged > 0
-        assert compared > 3 * rows
-        if version == "v1":
-            assert yielded > 0
 
 
 class TestSpecsAndErrors:
@@ -244,6 +180,22 @@ class TestDynamics:
             checked += 1
         assert checked == 3
 
+    def test_v0_rear_vehicle_follows_a_stopped_ego_not_its_command(self):
+        p = torch.tensor([-1.0, 1.0])
+        env = HighwayMergeV0Env(torch.stack([p, torch.full((2,), 25.0)], -1), seed=1)
+        env.reset()
+        # Stops within the first braking decision; the traffic 140-170 m behind passes it late.
+        _state_with(env, ego_v=1.0, veh_s=sim.unpack(env._state)["veh_s"] - 80.0)
+        for _ in range(3):
+            _step(env, _one_hot(torch.full((2,), 4)))
+            st_ = sim.unpack(env._state)
+            rear = st_["rear_idx"].long()
+            assert (rear >= 0).all()
+            # The stopped ego's realised acceleration is ~0, not the commanded -1.5.
+            assert (st_["ego_acc"].abs() < 0.2).all()
+            a_rear = st_["veh_acc"].gather(1, rear[:, None])[:, 0]
+            torch.testing.assert_close(a_rear, p * st_["ego_acc"], atol=1e-6, rtol=0)
+
     def test_v1_yielding_rear_respects_its_limits(self):
         factors = torch.tensor([[5.0, 1.0], [15.0, 3.5], [10.0, 2.0], [5.0, 3.5]])
         env = HighwayMergeV1Env(factors, seed=2)
@@ -320,10 +272,42 @@ class TestDynamics:
         s_f, s_r = offset[front], -offset[rear]
         want_f, want_r = desired_gap(ego_v, ego_v - v_f), desired_gap(v_r, v_r - ego_v)
         cost = max(want_f - s_f, 0) / want_f + max(want_r - s_r, 0) / want_r
-        a_now = nxt["veh_acc"][0, rear]
-        bonus = 20.0 * float(a_now < nxt["a_rear_prev"][0] - 1e-3)
+        prev = sim.unpack(before)
+        prev_offset = prev["veh_s"][0] - prev["ego_s"][0]
+        assert int(torch.where(prev_offset < 0, -prev_offset, torch.inf).argmin()) == rear
+        a_now, a_before = nxt["veh_acc"][0, rear], prev["veh_acc"][0, rear]
+        bonus = 20.0 * float(a_now < a_before - 1e-3)
         assert terms["merging"].item() == pytest.approx(-cost.item() + bonus, abs=1e-5)
         assert terms["action"].item() == pytest.approx(-0.2)
+
+    def test_give_way_bonus_reads_one_vehicle(self):
+        env = HighwayMergeV0Env(torch.tensor([[0.0, 25.0]]), seed=0)
+        env.reset()
+        base = sim.unpack(env._state[0].clone())
+        base["ego_s"] = torch.tensor(200.0)
+
+        def state(veh_s: list[float], veh_acc: list[float]) -> torch.Tensor:
+            return sim.pack(
+                {**base, "veh_s": torch.tensor(veh_s), "veh_acc": torch.tensor(veh_acc)}
+            )
+
+        def bonus(before: torch.Tensor, after: torch.Tensor) -> float:
+            # The gap costs depend on `after` only; (after, after) pays no bonus.
+            merging = [reward_terms(b, torch.tensor(0), after)["merging"] for b in (before, after)]
+            return float(merging[0] - merging[1])
+
+        rear_is_1 = [150.0, 180.0, 230.0, 270.0, 310.0, 350.0, 390.0, 430.0]
+        rear_is_2 = [150.0, 170.0, 195.0, 270.0, 310.0, 350.0, 390.0, 430.0]
+        all_ahead = [210.0 + 40.0 * k for k in range(8)]
+        calm, brakes_1 = [0.0] * 8, [0.0, -1.0, 0, 0, 0, 0, 0, 0]
+        # Vehicle 1 is right behind the ego at both ends and brakes harder: the bonus.
+        assert bonus(state(rear_is_1, calm), state(rear_is_1, brakes_1)) == pytest.approx(20.0)
+        # The vehicle behind changed (vehicle 2 was, and accelerated hard): nothing.
+        assert bonus(state(rear_is_2, [0, 0, 5.0, 0, 0, 0, 0, 0]), state(rear_is_1, brakes_1)) == 0
+        # No vehicle behind the ego afterwards (its acceleration would read 0): nothing.
+        assert bonus(state(rear_is_1, [1.0] * 8), state(all_ahead, calm)) == 0
+        # None behind before: nothing.
+        assert bonus(state(all_ahead, [1.0] * 8), state(rear_is_1, brakes_1)) == 0
 
     @pytest.mark.parametrize(("env_cls", "version"), VERSIONS)
     def test_is_terminal_matches_env(self, env_cls, version):
@@ -384,7 +368,8 @@ class TestDynamics:
         dy = obs[0, [5, 9, 13, 17]]
         assert dy[0] <= dy[1]
         assert dy[2] >= dy[3]
-        assert (obs[0, [4, 8, 12, 16]] == normalise(torch.full((20,), -4.0))[4]).all()
+        lateral = normalise(torch.full((20,), -4.0))[4].expand(4)
+        torch.testing.assert_close(obs[0, [4, 8, 12, 16]], lateral)
 
     @pytest.mark.parametrize(("env_cls", "version"), VERSIONS)
     def test_observations_are_normalised(self, env_cls, version):

@@ -110,28 +110,24 @@ def action_commands(action: torch.Tensor, target_lateral: torch.Tensor) -> tuple
     return acc, target
 
 
-@functools.cache
-def _min_speeds(N: int, device: torch.device) -> torch.Tensor:
-    """Minimum speeds ``[N + 1]``: highway-env's for the traffic, 0 for the ego (column N)."""
-    return torch.tensor([C["min_speed"]] * N + [C["ego_min_speed"]], device=device)
-
-
-def _clip_acceleration(
-    acc: torch.Tensor, speed: torch.Tensor, min_speed: torch.Tensor
-) -> torch.Tensor:
-    """highway-env's `Vehicle.clip_actions` speed limits."""
+def _clip_acceleration(acc: torch.Tensor, speed: torch.Tensor, min_speed: float) -> torch.Tensor:
+    """highway-env's `Vehicle.clip_actions` speed limits (with `SCENARIO["speed_limit_slack"]`)."""
+    above, below = C["max_speed"] + C["speed_limit_slack"], min_speed - C["speed_limit_slack"]
     # Speeds rarely leave the limits: two reductions (cheaper than boolean masks) then spare
     # the clipping ops, with the same result.
-    if speed.amax() <= C["max_speed"] and (speed - min_speed).amin() >= 0:
+    if speed.amax() <= above and speed.amin() >= below:
         return acc
-    acc = torch.where(speed > C["max_speed"], torch.minimum(acc, C["max_speed"] - speed), acc)
-    return torch.where(speed < min_speed, torch.maximum(acc, min_speed - speed), acc)
+    acc = torch.where(speed > above, torch.minimum(acc, C["max_speed"] - speed), acc)
+    return torch.where(speed < below, torch.maximum(acc, min_speed - speed), acc)
 
 
 def proportional_rear_acceleration(
     rear: dict[str, torch.Tensor], ego_acc: torch.Tensor, factors: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """v0: ``a_rear = p * a_ego`` (``p = factors[:, 0]``); no memory."""
+    """v0: ``a_rear = p * a_ego``, the ego's realised acceleration; no memory.
+
+    ``p = factors[:, 0]``; ``a_ego`` is the ego's held command within its speed limits.
+    """
     return factors[:, 0] * ego_acc, rear["coop"], rear["v_ref"]
 
 
@@ -198,7 +194,6 @@ def _neighbours(
 
 def substep(
     st: dict[str, torch.Tensor],
-    ego_acc_cmd: torch.Tensor,
     traffic_speed: torch.Tensor,
     factors: torch.Tensor,
     rear_model: RearModel,
@@ -209,6 +204,8 @@ def substep(
     ``all_s``, ``all_v`` and ``all_crashed`` ``[B, N + 1]`` (the ego in column N, so one
     kinematic update serves all). All vehicles decide from the substep's start state, then all
     move (highway-env's ``road.act(); road.step(dt)``), then the ego's collisions are checked.
+    ``st["ego_acc"]`` is the ego's held acceleration: highway-env's `clip_actions` overwrites the
+    ego's action in place, so a speed-limited acceleration holds until the next decision.
     """
     all_s, all_v, all_crashed = st["all_s"], st["all_v"], st["all_crashed"]
     N = all_s.shape[1] - 1
@@ -226,6 +223,10 @@ def substep(
     rear_s, rear_v = veh_s.gather(1, rear_column)[:, 0], veh_v.gather(1, rear_column)[:, 0]
     a_own = acc.gather(1, rear_column)[:, 0]
 
+    # The ego's realised acceleration (its held command within the speed limits; a crashed
+    # vehicle's is -speed = 0), the one the proportional rear vehicle responds to.
+    ego_acc = _clip_acceleration(st["ego_acc"], ego_v, C["ego_min_speed"])
+    ego_acc = ego_acc.masked_fill(ego_crashed, 0.0)
     same_rear = interactive & (st["rear_idx"] == rear)
     rear_state = {
         "speed": rear_v,
@@ -236,20 +237,17 @@ def substep(
         "coop": same_rear & st["coop"],
         "v_ref": st["v_ref"],
     }
-    rear_acc, coop, v_ref = rear_model(
-        rear_state, ego_acc_cmd.masked_fill(ego_crashed, 0.0), factors
-    )
+    rear_acc, coop, v_ref = rear_model(rear_state, ego_acc, factors)
     coop &= interactive  # the memory only lives while the model acts
     v_ref = v_ref.masked_fill(~coop, 0.0)
     rear_acc = rear_acc.clamp(-C["idm_acc_max"], C["idm_acc_max"])
-    # The rear model's acceleration replaces the rear vehicle's own where it acts; the ego's
-    # command joins as column N (written into place: cheaper than a concatenation).
+    # The rear model's acceleration replaces the rear vehicle's own where it acts.
     acc.scatter_(1, rear_column, torch.where(interactive, rear_acc, a_own)[:, None])
-    all_acc = torch.empty_like(all_v)
-    all_acc[:, :N], all_acc[:, N] = acc, ego_acc_cmd
     # A crashed vehicle's speed is 0 (see below), so its acceleration -speed is 0 too.
-    acc = _clip_acceleration(all_acc, all_v, _min_speeds(N, all_s.device))
-    acc = acc.masked_fill(all_crashed, 0.0)
+    acc = _clip_acceleration(acc, veh_v, C["min_speed"]).masked_fill(all_crashed[:, :N], 0.0)
+    # The ego joins as column N (written into place: cheaper than a concatenation).
+    all_acc = torch.empty_like(all_v)
+    all_acc[:, :N], all_acc[:, N] = acc, ego_acc
     lateral = ((st["ego_target_l"] - ego_l) / SUB_DT).clamp(
         -C["lane_change_speed"], C["lane_change_speed"]
     )
@@ -258,8 +256,9 @@ def substep(
     # Motion: highway-env's Euler step (position with the old speed, then the speed).
     new = dict(st)
     new["all_s"] = new_s = torch.add(all_s, all_v, alpha=SUB_DT)
-    new["all_v"] = torch.add(all_v, acc, alpha=SUB_DT)
-    new["veh_acc"] = acc[:, :N]
+    new["all_v"] = torch.add(all_v, all_acc, alpha=SUB_DT)
+    new["veh_acc"] = acc
+    new["ego_acc"] = ego_acc
     new["ego_l"] = new_l = torch.add(ego_l, lateral, alpha=SUB_DT)
     new["ego_vlat"] = lateral
 
@@ -297,7 +296,6 @@ def simulate(
     acc_cmd, target = action_commands(action, st["ego_target_l"])
     st["ego_target_l"] = target
     st["ego_acc"] = acc_cmd
-    st["a_rear_prev"] = sim.rear_acceleration(state)
     # Inside the loop: the ego as column N of the vehicles' positions, speeds and crash flags;
     # flags and indices as bool / long (the state row stores them as floats).
     st["all_s"] = torch.cat([st.pop("veh_s"), st.pop("ego_s")[:, None]], 1)
@@ -310,7 +308,7 @@ def simulate(
     # that dominates these small tensors. The clone returns an ordinary tensor.
     with torch.inference_mode():
         for _ in range(SUBSTEPS):
-            st = substep(st, acc_cmd, traffic_speed, factors, rear_model)
+            st = substep(st, traffic_speed, factors, rear_model)
         N = st["all_s"].shape[1] - 1
         for name in ("s", "v", "crashed"):
             values = st.pop(f"all_{name}").to(state.dtype)

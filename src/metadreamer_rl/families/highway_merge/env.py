@@ -54,7 +54,9 @@ class HighwayMergeEnv(MetaEnv):
     Observation: the appendix's 20 normalised dimensions (layout.py) ``[B, 20]``, not clipped
     (typical values lie in [-1, 1]; a vehicle beyond the dy range reads beyond it); action one-hot
     ``[B, 5]`` (idle, lane left, lane right, accelerate, decelerate) or an index ``[B]`` with
-    ``categorical_action_encoding=True``. The simulator state (``_state``, `state.py`) is wider.
+    ``categorical_action_encoding=True``. The simulator state (``_state``, `state.py`) is wider
+    and float64, as highway-env's: in float32 positions of 300-600 m drift from highway-env's by
+    millimetres within an episode (costing no speed on CPU, where per-op overhead dominates).
     Episodes end on a crash or when the ego passes the end of the merging area; truncation at
     20 decisions.
     """
@@ -87,7 +89,7 @@ class HighwayMergeEnv(MetaEnv):
         )
 
     def _initial_state(self, num: int) -> torch.Tensor:
-        return initial_states(self.traffic_speed(self._factors), self._generator)
+        return initial_states(self.traffic_speed(self._factors).double(), self._generator)
 
     def _transition(self, state, action, factors) -> torch.Tensor:
         index = action_indices(action, self.categorical_action_encoding)
@@ -95,14 +97,14 @@ class HighwayMergeEnv(MetaEnv):
 
     def _reward(self, state, action, next_state, factors) -> torch.Tensor:
         index = action_indices(action, self.categorical_action_encoding)
-        with torch.inference_mode():  # less per-op overhead; the clone is an ordinary tensor
+        with torch.inference_mode():  # less per-op overhead; the cast is an ordinary tensor
             reward = total_reward(state, index, next_state)
-        return reward.clone()
+        return reward.float()
 
     def _observe(self, state: torch.Tensor) -> torch.Tensor:
         with torch.inference_mode():
             observation = observe(state)
-        return observation.clone()
+        return observation.float()
 
     @classmethod
     def is_terminal(cls, observation: torch.Tensor) -> torch.Tensor:

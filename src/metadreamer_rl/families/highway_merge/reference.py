@@ -31,10 +31,23 @@ Deliberate differences from highway-env's own merge-v0 (in both backends alike):
   overlap it unchecked); a crash stops both vehicles at once (highway-env brakes them with
   ``a = -v`` and pushes them apart), so a crash stays visible in the observation.
 - The ego does not reverse (its minimum speed is 0, highway-env's is -40 m/s).
+- Speed limits bind once a speed is beyond them by more than 1e-4 m/s
+  (``SCENARIO["speed_limit_slack"]``), not at once: highway-env's `clip_actions` overwrites a
+  vehicle's held action in place, so an ego braking to a stop (or accelerating into 40 m/s)
+  lands its speed exactly on the limit at the end of every decision, where a strict comparison
+  decides on float rounding. Both backends keep the in-place overwrite.
 
-Differences between the two backends: float64 (here) against float32 (batched), and ties in the
-leader search (equal positions) are broken differently; neither shows in the fidelity tests'
-tolerances.
+Remaining differences between the two backends, measured by
+``tests/families/test_highway_merge_fidelity.py`` (every corner and the centre of both factor
+boxes; braking to a stop, accelerating into the limit, lane changes back and forth, random
+merges; drawn starts and a vehicle 6-15 m behind the ego; 20 decisions):
+
+- Rounding: both simulate in float64 but in a different order of operations; positions differ by
+  at most about 5e-13 m, speeds and accelerations by 6e-14. The batched env returns float32
+  observations and rewards: rewards differ by up to 2e-6 (float32 rounding), observations not
+  at all.
+- Ties in the leader search (two vehicles at one position) are broken differently; no tested
+  scenario meets one.
 """
 
 from __future__ import annotations
@@ -78,8 +91,28 @@ REAR_MODELS = {"v0": proportional_rear_acceleration, "v1": hidas_rear_accelerati
 _ROAD_LENGTH = 5000.0
 
 
-class _Ego(Vehicle):
-    """The ego: the appendix's actions as a held acceleration and a lateral target."""
+class _SpeedLimits:
+    """highway-env's `Vehicle.clip_actions` with the scenario's slack in its two comparisons."""
+
+    def clip_actions(self) -> None:
+        """Overwrites the held action in place, as highway-env's does."""
+        if self.crashed:
+            self.action["steering"] = 0
+            self.action["acceleration"] = -1.0 * self.speed
+        self.action["steering"] = float(self.action["steering"])
+        self.action["acceleration"] = float(self.action["acceleration"])
+        if self.speed > self.MAX_SPEED + C["speed_limit_slack"]:
+            self.action["acceleration"] = min(
+                self.action["acceleration"], 1.0 * (self.MAX_SPEED - self.speed)
+            )
+        elif self.speed < self.MIN_SPEED - C["speed_limit_slack"]:
+            self.action["acceleration"] = max(
+                self.action["acceleration"], 1.0 * (self.MIN_SPEED - self.speed)
+            )
+
+
+class _Ego(_SpeedLimits, Vehicle):
+    """The ego: the appendix's actions as a held acceleration (``action``) and a lateral target."""
 
     MIN_SPEED = C["ego_min_speed"]
 
@@ -87,7 +120,6 @@ class _Ego(Vehicle):
         super().__init__(road, position, heading=0.0, speed=speed)
         self.target_lateral = float(position[1])
         self.lateral_speed = 0.0
-        self.command = 0.0
 
     def step(self, dt: float) -> None:
         """highway-env's kinematics along the road, plus the lane change's lateral motion."""
@@ -105,7 +137,7 @@ class _Ego(Vehicle):
         self.lateral_speed = lateral
 
 
-class _MainLaneVehicle(IDMVehicle):
+class _MainLaneVehicle(_SpeedLimits, IDMVehicle):
     """A main-lane vehicle: highway-env's IDM on the nearest occupant ahead, no lane change."""
 
     def act(self, action: Any = None) -> None:
@@ -225,8 +257,7 @@ class HighwayMergeReferenceEnv(MergeEnv):
         ego.target_lateral = float(st["ego_target_l"])
         ego.lateral_speed = float(st["ego_vlat"])
         ego.crashed = bool(st["ego_crashed"] > 0.5)
-        ego.command = float(st["ego_acc"])
-        ego.action = {"steering": 0.0, "acceleration": ego.command}
+        ego.action = {"steering": 0.0, "acceleration": float(st["ego_acc"])}
         self.road.vehicles = [ego]
         for s_, v_, crashed, acc in zip(
             st["veh_s"], st["veh_v"], st["veh_crashed"], st["veh_acc"], strict=True
@@ -243,7 +274,6 @@ class HighwayMergeReferenceEnv(MergeEnv):
             self.road.vehicles.append(vehicle)
         self.vehicle = ego
         self._rear_memory = (float(st["rear_idx"]), float(st["coop"]), float(st["v_ref"]))
-        self._a_rear_prev = float(st["a_rear_prev"])
 
     def state(self) -> np.ndarray:
         """The simulator state row (`state.py`'s columns), float64."""
@@ -256,7 +286,7 @@ class HighwayMergeReferenceEnv(MergeEnv):
             "ego_vlat": ego.lateral_speed,
             "ego_target_l": ego.target_lateral,
             "ego_crashed": float(ego.crashed),
-            "ego_acc": ego.command,
+            "ego_acc": ego.action["acceleration"],
             "veh_s": [v.position[0] for v in others],
             "veh_v": [v.speed for v in others],
             "veh_crashed": [float(v.crashed) for v in others],
@@ -264,7 +294,6 @@ class HighwayMergeReferenceEnv(MergeEnv):
             "rear_idx": rear_idx,
             "coop": coop,
             "v_ref": v_ref,
-            "a_rear_prev": self._a_rear_prev,
         }
         return sim.pack(
             {k: torch.as_tensor(v, dtype=torch.float64) for k, v in fields.items()}
@@ -302,9 +331,9 @@ class HighwayMergeReferenceEnv(MergeEnv):
         acc, target = action_commands(
             torch.tensor(int(action)), torch.tensor(ego.target_lateral, dtype=torch.float64)
         )
-        ego.command, ego.target_lateral = float(acc), float(target)
-        ego.action = {"steering": 0.0, "acceleration": ego.command}
-        self._a_rear_prev = float(sim.rear_acceleration(before))
+        ego.target_lateral = float(target)
+        # Held for the whole decision; highway-env's `clip_actions` may overwrite it in place.
+        ego.action = {"steering": 0.0, "acceleration": float(acc)}
         self._simulate()
         self.decisions += 1
         after = torch.as_tensor(self.state())
@@ -354,7 +383,11 @@ class HighwayMergeReferenceEnv(MergeEnv):
             "coop": torch.tensor([rear_idx == index and coop > 0.5]),
             "v_ref": t(v_ref),
         }
-        acc, new_coop, new_v_ref = self.rear_model(rear_state, t(ego.command), self.factors)
+        # highway-env's own speed-limit clipping gives the ego's realised acceleration (it also
+        # runs in the ego's step; clipping twice changes nothing).
+        ego.clip_actions()
+        ego_acc = ego.action["acceleration"]
+        acc, new_coop, new_v_ref = self.rear_model(rear_state, t(ego_acc), self.factors)
         rear.action = {"steering": 0.0, "acceleration": float(np.clip(float(acc), -6.0, 6.0))}
         self._rear_memory = (float(index), float(new_coop), float(new_v_ref))
 

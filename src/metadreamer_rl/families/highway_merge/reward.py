@@ -10,9 +10,11 @@ Readings of the appendix's terms (its prose fixes what its formula leaves open):
 - Gap terms: ``relu(s* - s) / s*`` for the ego and its first front vehicle and for the first
   rear vehicle and the ego, with highway-env's IDM ``s*(v, dv)`` and its centre-to-centre gap
   ``s``; a missing vehicle, or ``s* <= 0`` (a fast-opening gap needs no margin), costs nothing.
-- ``+20 x (da_rear/dt < 0)``: a bonus when the rear vehicle's acceleration at the end of this
-  decision is below its value at the end of the previous one (by more than 1e-3 m/s^2, above
-  float rounding), i.e. the rear vehicle starts to give way, which makes room for the merge.
+- ``+20 x (da_rear/dt < 0)``: a bonus when the vehicle right behind the ego brakes more at the
+  end of this decision than at its start (by more than 1e-3 m/s^2, above float rounding), i.e.
+  it starts to give way, which makes room for the merge. Both readings are of one vehicle: the
+  bonus needs the same vehicle right behind the ego at both ends of the decision, so a rear
+  vehicle that appears, disappears or changes (the ego passes one) pays nothing.
 - ``R_c = -50`` once, on the decision in which the ego crashes (into a vehicle, or into the end
   of the merging lane).
 """
@@ -37,6 +39,16 @@ def _gap_cost(speed: torch.Tensor, difference: torch.Tensor, gap: torch.Tensor) 
     return torch.where(wanted > 0, cost, torch.zeros_like(cost))
 
 
+def _rear_gives_way(st: dict[str, torch.Tensor], nx: dict[str, torch.Tensor]) -> torch.Tensor:
+    """Whether the same vehicle is right behind the ego at both ends and its acceleration fell."""
+    before, was_there = sim.rear_index(st["veh_s"], st["ego_s"])
+    after, is_there = sim.rear_index(nx["veh_s"], nx["ego_s"])
+    a_before = st["veh_acc"].gather(-1, after[..., None])[..., 0]
+    a_after = nx["veh_acc"].gather(-1, after[..., None])[..., 0]
+    same = was_there & is_there & (before == after)
+    return same & (a_after < a_before - C["rear_jerk_threshold"])
+
+
 def reward_terms(
     state: torch.Tensor, action: torch.Tensor, next_state: torch.Tensor
 ) -> dict[str, torch.Tensor]:
@@ -45,8 +57,7 @@ def reward_terms(
     Args:
         state: simulator states before the decision, ``[..., STATE_DIM]``.
         action: action indices ``[...]``.
-        next_state: simulator states after it (its ``a_rear_prev`` holds the rear vehicle's
-            acceleration at the end of the previous decision).
+        next_state: simulator states after it.
     """
     st, nx = sim.unpack(state), sim.unpack(next_state)
     ego_v = nx["ego_v"]
@@ -65,7 +76,7 @@ def reward_terms(
     )
     front_cost = _gap_cost(ego_v, ego_v - front_v, front_s - nx["ego_s"])
     rear_cost = _gap_cost(rear_v, rear_v - ego_v, nx["ego_s"] - rear_s)
-    jerk_down = sim.rear_acceleration(next_state) < nx["a_rear_prev"] - C["rear_jerk_threshold"]
+    jerk_down = _rear_gives_way(st, nx)
     r_m = (
         -torch.where(f_present, front_cost, 0.0)
         - torch.where(r_present, rear_cost, 0.0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 
 from metadreamer_rl.families.highway_merge import state as sim
+from metadreamer_rl.families.highway_merge.dynamics import idm_acceleration
 from metadreamer_rl.families.highway_merge.task import SCENARIO
 
 __all__ = ["initial_states"]
@@ -17,7 +18,9 @@ def initial_states(traffic_speed: torch.Tensor, generator: torch.Generator) -> t
 
     The ego starts on the merging lane 100-140 m before its end, up to 5 m/s slower than the
     traffic; `NUM_VEHICLES` main-lane vehicles, rearmost 60-90 m behind the ego, follow one
-    another 35-55 m apart (centre to centre) at the traffic speed +-1 m/s.
+    another 35-55 m apart (centre to centre) at the traffic speed +-1 m/s. Their accelerations
+    are IDM's on their leaders, so the reward's give-way term has a value to compare with at the
+    first decision.
     """
     B, N = len(traffic_speed), sim.NUM_VEHICLES
     device, dtype = traffic_speed.device, traffic_speed.dtype
@@ -32,6 +35,16 @@ def initial_states(traffic_speed: torch.Tensor, generator: torch.Generator) -> t
     spacing = uniform(C["vehicle_spacing_low"], C["vehicle_spacing_high"], B, N)
     spacing[:, 0] = 0.0
     spread = C["vehicle_speed_spread"]
+    veh_s = first[:, None] + spacing.cumsum(-1)
+    veh_v = traffic_speed[:, None] + uniform(-spread, spread, B, N)
+    has_leader = (torch.arange(N, device=device) < N - 1).expand(B, N)
+    veh_acc = idm_acceleration(
+        veh_v,
+        traffic_speed[:, None],
+        torch.cat([veh_s[:, 1:], veh_s[:, -1:]], 1) - veh_s,
+        torch.cat([veh_v[:, 1:], veh_v[:, -1:]], 1),
+        has_leader,
+    )
     zeros, zeros_n = torch.zeros_like(ego_s), torch.zeros(B, N, device=device, dtype=dtype)
     merge_l = torch.full_like(ego_s, C["merge_lane_lateral"])
     return sim.pack(
@@ -43,13 +56,12 @@ def initial_states(traffic_speed: torch.Tensor, generator: torch.Generator) -> t
             "ego_target_l": merge_l.clone(),
             "ego_crashed": zeros,
             "ego_acc": zeros,
-            "veh_s": first[:, None] + spacing.cumsum(-1),
-            "veh_v": traffic_speed[:, None] + uniform(-spread, spread, B, N),
+            "veh_s": veh_s,
+            "veh_v": veh_v,
             "veh_crashed": zeros_n,
-            "veh_acc": zeros_n,
+            "veh_acc": veh_acc,
             "rear_idx": torch.full_like(ego_s, -1.0),
             "coop": zeros,
             "v_ref": zeros,
-            "a_rear_prev": zeros,
         }
     )

@@ -16,7 +16,6 @@ __all__ = [
     "NUM_VEHICLES",
     "STATE_DIM",
     "pack",
-    "rear_acceleration",
     "rear_index",
     "unpack",
 ]
@@ -27,8 +26,8 @@ NUM_VEHICLES = int(SCENARIO["num_vehicles"])
 # substep, target lateral position, crashed flag and commanded acceleration of the current
 # decision; per main-lane vehicle (all on the main lane, lateral position fixed) position, speed,
 # crashed flag and acceleration of the last substep; the rear model's memory: index of the rear
-# vehicle it last acted on (-1: none), whether that vehicle yields, its speed when it accepted,
-# and the rear vehicle's acceleration at the end of the previous decision (for R_m's jerk term).
+# vehicle it last acted on (-1: none), whether that vehicle yields, and its speed when it
+# accepted. The ego's acceleration is the one it holds (highway-env's clipped action).
 FIELDS: tuple[tuple[str, int], ...] = (
     ("ego_s", 1),
     ("ego_l", 1),
@@ -44,7 +43,6 @@ FIELDS: tuple[tuple[str, int], ...] = (
     ("rear_idx", 1),
     ("coop", 1),
     ("v_ref", 1),
-    ("a_rear_prev", 1),
 )
 _OFFSETS: dict[str, slice] = {}
 _start = 0
@@ -77,11 +75,3 @@ def rear_index(veh_s: torch.Tensor, ego_s: torch.Tensor) -> tuple[torch.Tensor, 
     behind = torch.where(veh_s < ego_s[..., None], veh_s, -torch.inf)
     best, index = behind.max(dim=-1)
     return index, torch.isfinite(best)
-
-
-def rear_acceleration(state: torch.Tensor) -> torch.Tensor:
-    """Acceleration ``[...]`` of the main-lane vehicle right behind the ego (0 if none)."""
-    st = unpack(state)
-    index, exists = rear_index(st["veh_s"], st["ego_s"])
-    acc = st["veh_acc"].gather(-1, index[..., None])[..., 0]
-    return torch.where(exists, acc, torch.zeros_like(acc))

@@ -34,6 +34,11 @@ SCENARIO: dict[str, float] = {
     "max_speed": 40.0,  # highway-env's Vehicle.MAX_SPEED
     "min_speed": -40.0,  # highway-env's Vehicle.MIN_SPEED (main-lane vehicles)
     "ego_min_speed": 0.0,  # the ego does not reverse
+    # Speed limits bind once a speed is beyond them by more than this. highway-env's strict
+    # comparison decides on float rounding when a held, clipped acceleration lands a speed
+    # exactly on its limit (an ego braking to a stop does at every decision); the slack makes
+    # float32 and float64 take the same branch.
+    "speed_limit_slack": 1e-4,
     # highway-env's IDMVehicle parameters. Its gaps are centre-to-centre distances, hence the
     # jam distance 5 m + one vehicle length.
     "idm_acc_max": 6.0,
