@@ -266,6 +266,22 @@ class TestOracle:
         trainer.train_iteration()
         assert trainer.evaluate(NAVIGATION2D.grid([2, 1])).returns.shape == (2, 2)
 
+    def test_blind_twin_sees_zeros_everywhere(self):
+        with pytest.raises(ValueError, match="oracle=True"):
+            MetaDreamerConfig(blind=True)
+        trainer = make_trainer(("R",), oracle=True, blind=True)
+        loc, _ = trainer.task_posteriors()
+        assert loc.shape[-1] == NAVIGATION2D.num_factors
+        assert bool((loc == 0).all())
+        trainer.pretrain()
+        trainer.train_iteration()
+        # Collection stored zeros as every transition's latent.
+        stored = trainer.replay.sample_context(4, trainer.tasks.task_ids.tolist())
+        assert bool((stored.get(keys.LATENT_SAMPLE) == 0).all())
+        # Meta-test: the same zeros for two different goals.
+        result = trainer.evaluate(NAVIGATION2D.grid([2, 1]))
+        assert bool((result.latents == 0).all())
+
 
 def test_no_interpolation_yet_falls_back_to_the_mean_latent():
     trainer = make_trainer(("R", "I"), interpolation_tolerance=1e6)  # every task one instance

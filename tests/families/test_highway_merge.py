@@ -21,7 +21,7 @@ from metadreamer_rl.families.highway_merge import (
     HighwayMergeV1Env,
 )
 from metadreamer_rl.families.highway_merge import state as sim
-from metadreamer_rl.families.highway_merge.dynamics import desired_gap
+from metadreamer_rl.families.highway_merge.dynamics import desired_gap, hidas_rear_acceleration
 from metadreamer_rl.families.highway_merge.layout import normalise
 from metadreamer_rl.families.highway_merge.reference import (
     REFERENCE_ID,
@@ -200,21 +200,60 @@ class TestDynamics:
         factors = torch.tensor([[5.0, 1.0], [15.0, 3.5], [10.0, 2.0], [5.0, 3.5]])
         env = HighwayMergeV1Env(factors, seed=2)
         env.reset()
-        # A slow ego beside the traffic: the rear vehicle must brake to let it in.
-        _state_with(env, ego_v=15.0)
+        # A slow ego signals beside the traffic: the rear vehicle must brake to let it in.
+        _state_with(env, ego_v=21.0)
         b_f, dv = factors[:, 1], factors[:, 0] * MPH
-        for _ in range(4):
-            _step(env, _one_hot(torch.zeros(4, dtype=torch.long)))
-            st_ = sim.unpack(env._state)
-            rear = st_["rear_idx"].long().clamp_min(0)
-            a_rear = st_["veh_acc"].gather(1, rear[:, None])[:, 0]
-            coop = st_["coop"] > 0.5
-            assert (a_rear[coop] >= -b_f[coop] - 1e-5).all()
-            speed = st_["veh_v"].gather(1, rear[:, None])[:, 0]
-            # The speed floor v_ref - Dv may be overshot by one substep's braking, b_f / 15 s.
-            floor = st_["v_ref"] - dv - b_f / SCENARIO["simulation_frequency"] - 1e-4
-            assert (speed[coop] >= floor[coop]).all()
+        # The lane change (8 m -> 5 m at 2.2 m/s) is under way at the end of the first decision.
+        _step(env, _one_hot(torch.ones(4, dtype=torch.long)))
+        st_ = sim.unpack(env._state)
+        rear = st_["rear_idx"].long().clamp_min(0)
+        a_rear = st_["veh_acc"].gather(1, rear[:, None])[:, 0]
+        coop = st_["coop"] > 0.5
         assert coop.any()
+        assert (a_rear[coop] >= -b_f[coop] - 1e-5).all()
+        speed = st_["veh_v"].gather(1, rear[:, None])[:, 0]
+        # The speed floor v_ref - Dv may be overshot by one substep's braking, b_f / 15 s.
+        floor = st_["v_ref"] - dv - b_f / SCENARIO["simulation_frequency"] - 1e-4
+        assert (speed[coop] >= floor[coop]).all()
+        # The lane change done, the memory is gone.
+        _step(env, _one_hot(torch.zeros(4, dtype=torch.long)))
+        assert (sim.unpack(env._state)["coop"] == 0).all()
+
+    def test_v1_rear_ignores_an_ego_that_does_not_signal(self):
+        env = HighwayMergeV1Env(torch.tensor([[15.0, 3.5]]).expand(8, 2), seed=3)
+        env.reset()
+        _state_with(env, ego_v=21.0)
+        for _ in range(3):
+            _step(env, _one_hot(torch.zeros(8, dtype=torch.long)))
+            assert (sim.unpack(env._state)["coop"] == 0).all()
+
+    def test_v1_acceptance_thresholds(self):
+        # Rows: needed b = (v - v_e)^2 / (2 (s - 10)); speed given up v - v_e.
+        speed = torch.tensor([25.0, 25.0, 25.0, 25.0, 25.0, 25.0, 20.0])
+        ego_speed = torch.tensor([20.0, 20.0, 15.0, 20.0, 20.0, 20.0, 25.0])
+        gap = torch.tensor([20.0, 15.0, 40.0, 20.0, 20.0, 70.0, 12.0])
+        target = torch.tensor([4.0, 4.0, 4.0, 8.0, 4.0, 4.0, 4.0])
+        factors = torch.tensor([[15.0, 1.3], [15.0, 3.5], [15.0, 3.5], [15.0, 3.5],
+                                [10.0, 1.2], [15.0, 3.5], [5.0, 1.0]])  # fmt: skip
+        rear = {
+            "speed": speed,
+            "ego_speed": ego_speed,
+            "ego_l": torch.full((7,), 7.0),
+            "ego_target_l": target,
+            "gap": gap,
+            "a_own": torch.full((7,), 0.5),
+            "a_free": torch.full((7,), 0.7),
+            "coop": torch.zeros(7, dtype=torch.bool),
+            "v_ref": torch.zeros(7),
+        }
+        acc, coop, v_ref = hidas_rear_acceleration(rear, torch.zeros(7), factors)
+        # 0: b = 1.25 <= 1.3, 5 m/s <= 6.7: yields at -1.25. 1: b = 2.5 <= 3.5: yields.
+        # 2: 10 m/s > Dv = 6.7 m/s: ignores the ego. 3: no signal: plain IDM (a_own).
+        # 4: b = 1.25 > 1.2: ignores. 5: beyond the interaction range: plain IDM.
+        # 6: slower than the ego: needs nothing, yields (follows its leader at a_own).
+        assert coop.tolist() == [True, True, False, False, False, False, True]
+        torch.testing.assert_close(acc, torch.tensor([-1.25, -2.5, 0.7, 0.5, 0.7, 0.5, 0.0]))
+        assert v_ref[coop].tolist() == speed[coop].tolist()
 
     def test_crash_into_a_car_and_into_the_lane_end(self):
         env = HighwayMergeV0Env(torch.tensor([[0.0, 25.0], [0.0, 25.0], [0.0, 25.0]]), seed=0)
@@ -415,14 +454,14 @@ class TestSpeculation:
         env = HighwayMergeV1Env(tasks, seed=1)
         td = env.reset()
         # Sparse traffic (120 m apart), so braking comes from yielding only; the rear vehicle
-        # 55 m behind a slightly slower ego yields where b_f allows it.
+        # 25 m behind an ego 5 m/s slower needs b = 25 / 30 m/s^2 and Dv = 5 m/s to yield.
         ego_s = sim.unpack(env._state)["ego_s"]
-        offsets = torch.tensor([-55.0 - 120.0 * k for k in range(sim.NUM_VEHICLES)])
-        _state_with(env, ego_v=24.0, veh_s=ego_s[:, None] + offsets, veh_v=25.0)
+        offsets = torch.tensor([-25.0 - 120.0 * k for k in range(sim.NUM_VEHICLES)])
+        _state_with(env, ego_v=20.0, veh_s=ego_s[:, None] + offsets, veh_v=25.0)
         td.set(keys.OBSERVATION, env._observe(env._state))
         steps = []
-        for _ in range(3):
-            td = env.step(td.set(keys.ACTION, _one_hot(torch.zeros(16, dtype=torch.long))))
+        for action in (1, 0, 0):  # the lane change is under way through the first decision
+            td = env.step(td.set(keys.ACTION, _one_hot(torch.full((16,), action))))
             steps.append(td.clone())
             td = step_mdp(td)
         estimate = HighwayMergeV1Env.speculate_factors(torch.stack(steps, dim=1))
@@ -433,7 +472,7 @@ class TestSpeculation:
         # A yielding rear vehicle brakes no harder than b_f and gives up no more than Dv (its
         # speed floor may be overshot by one substep's braking, b_f / 15 s); rows whose rear
         # vehicle never brakes get the defaults.
-        samples = rear_samples(torch.stack(steps, dim=1))
+        samples = rear_samples(torch.stack(steps, dim=1), window="lane_change")
         braked = (samples["valid"] & (samples["rear_acc"] < 0)).any(-1)
         assert 4 <= braked.sum() <= 12
         truth = tasks.factors[braked]

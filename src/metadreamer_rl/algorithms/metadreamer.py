@@ -80,6 +80,8 @@ class MetaDreamerConfig:
     """Data sources: "R" always, plus "IR" (MDP-imagination of the real tasks) and/or "I"."""
     oracle: bool = False
     """Condition on the normalised true factors instead of z (the oracle; R only)."""
+    blind: bool = False
+    """With ``oracle``: condition on zeros instead, the task-blind SAC trained on every task."""
     iterations: int = 30
     """Meta-training iterations after pretraining."""
     initial_episodes: int = 4
@@ -161,6 +163,8 @@ class MetaDreamerConfig:
             raise ValueError(
                 f"sources must hold 'R' and optionally 'IR' and 'I', each once; got {self.sources}"
             )
+        if self.blind and not self.oracle:
+            raise ValueError("blind=True is the oracle's task-blind twin: it needs oracle=True")
         if self.oracle and self.sources != ("R",):
             raise ValueError(f"the oracle learns from real data only; got sources {self.sources}")
         if self.real_latent not in REAL_LATENTS:
@@ -357,11 +361,16 @@ class MetaDreamerTrainer:
         """Whether real episodes act on, and are labelled with, the protocol's online z."""
         return not self.config.oracle and self.config.real_latent == "online"
 
+    def _oracle_latents(self, tasks: TaskSet) -> torch.Tensor:
+        """The oracle's input: the normalised true factors, or zeros for the blind twin."""
+        z = normalised_factors(tasks).to(self.device)
+        return torch.zeros_like(z) if self.config.blind else z
+
     @torch.no_grad()
     def task_posteriors(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Label-encoder posteriors of ``posterior_windows`` windows per task: ``[N, W, Z]``."""
         if self.config.oracle:
-            z = normalised_factors(self.tasks).to(self.device)[:, None]
+            z = self._oracle_latents(self.tasks)[:, None]
             return z, torch.zeros_like(z)
         context = self.replay.sample_context(
             self.config.posterior_windows, self.tasks.task_ids.tolist()
@@ -598,7 +607,7 @@ class MetaDreamerTrainer:
         """
         env = make_meta_env(tasks, seed=seed, device=self.device)
         if self.config.oracle:
-            latents = normalised_factors(tasks).to(self.device)
+            latents = self._oracle_latents(tasks)
             return evaluate_fixed_latents(env, self.actor, latents, num_episodes=num_episodes)
         return meta_test(
             env,

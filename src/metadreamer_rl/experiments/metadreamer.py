@@ -14,6 +14,7 @@ R8IR8    8 = [4, 2]   R, IR       plus MDP-imagination of the real tasks
 R8I8     8 = [4, 2]   R, I        plus imaginary (interpolated) tasks
 R16I8    16 = [4, 4]  R, I        plus imaginary tasks, on 16 real tasks
 oracle   8 = [4, 2]   R           SAC given the normalised true factors, not z
+blind    8 = [4, 2]   R           the same SAC given zeros: task-blind, trained on every task
 ======== ============ =========== =============================================
 
 ``[a, b]`` is ``family.grid([a, b])``: a values of the first factor times b of the second (both
@@ -84,6 +85,8 @@ class DataVariant:
     """The `MetaDreamerConfig.sources` it sets."""
     oracle: bool = False
     """The `MetaDreamerConfig.oracle` it sets."""
+    blind: bool = False
+    """The `MetaDreamerConfig.blind` it sets (the oracle's task-blind twin)."""
 
     def train_tasks(self, family: TaskFamily) -> TaskSet:
         """The real meta-training tasks of ``family``."""
@@ -91,7 +94,7 @@ class DataVariant:
 
     def loop_overrides(self) -> dict[str, Any]:
         """The loop-config fields the variant owns."""
-        return {"sources": self.sources, "oracle": self.oracle}
+        return {"sources": self.sources, "oracle": self.oracle, "blind": self.blind}
 
 
 VARIANTS: dict[str, DataVariant] = {
@@ -101,8 +104,9 @@ VARIANTS: dict[str, DataVariant] = {
     "R8I8": DataVariant((4, 2), ("R", "I")),
     "R16I8": DataVariant((4, 4), ("R", "I")),
     "oracle": DataVariant((4, 2), ("R",), oracle=True),
+    "blind": DataVariant((4, 2), ("R",), oracle=True, blind=True),
 }
-_VARIANT_FIELDS = ("sources", "oracle")
+_VARIANT_FIELDS = ("sources", "oracle", "blind")
 
 # Per-family overrides of `MetaDreamerConfig` (being tuned).
 # Navigation-2D's encoder, trained on 8 goals' few episodes, memorises their trajectories

@@ -40,6 +40,9 @@ MAIN_L, MERGE_L = C["main_lane_lateral"], C["merge_lane_lateral"]
 # half a lane width plus the on-lane margin away (highway-env's Road.neighbour_vehicles).
 MERGED_BELOW = (MAIN_L + MERGE_L) / 2
 OCCUPIES_MAIN_WITHIN = C["lane_width"] / 2 + C["on_lane_margin"]
+# The ego's lane change is done within the on-lane margin of the main lane's centre; the rear
+# models act until then.
+LANE_CHANGE_DONE = MAIN_L + C["on_lane_margin"]
 _HALF_INV_SQRT_AB = 0.5 / math.sqrt(-C["idm_comfort_acc_max"] * C["idm_comfort_acc_min"])
 if C["idm_delta"] != 4.0:  # `idm_acceleration` writes the free-road term as a fourth power
     raise ValueError(f"SCENARIO['idm_delta'] must be 4 (highway-env's), got {C['idm_delta']}")
@@ -124,11 +127,17 @@ def _clip_acceleration(acc: torch.Tensor, speed: torch.Tensor, min_speed: float)
 def proportional_rear_acceleration(
     rear: dict[str, torch.Tensor], ego_acc: torch.Tensor, factors: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """v0: ``a_rear = p * a_ego``, the ego's realised acceleration; no memory.
+    """v0: ``a_rear = p * a_ego`` until the ego has merged (the paper's law); no memory.
 
-    ``p = factors[:, 0]``; ``a_ego`` is the ego's held command within its speed limits.
+    ``p = factors[:, 0]``; ``a_ego`` is the ego's realised acceleration (its held command within
+    its speed limits). Once the ego has merged the rear vehicle follows IDM (``a_own``).
     """
-    return factors[:, 0] * ego_acc, rear["coop"], rear["v_ref"]
+    unmerged = rear["ego_l"] >= MERGED_BELOW
+    return (
+        torch.where(unmerged, factors[:, 0] * ego_acc, rear["a_own"]),
+        rear["coop"],
+        rear["v_ref"],
+    )
 
 
 def hidas_rear_acceleration(
@@ -136,21 +145,42 @@ def hidas_rear_acceleration(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """v1: our reading of Hidas' (2005) courtesy yielding, with ``(Dv [mph], b_f)`` factors.
 
-    Hidas' lag vehicle yields to a merging vehicle when the speed it must give up and the
-    deceleration it must apply are both acceptable. Read here, per substep while the ego has not
-    merged: the rear vehicle accepts to yield when following the ego as its leader (IDM) needs at
-    most ``b_f`` of braking and its speed exceeds the ego's by at most ``Dv``; once it has
-    accepted (memory: ``coop``, and ``v_ref``, its speed at acceptance) it follows the more
-    restrictive of the ego and its own leader, braking no harder than ``b_f`` and never below
-    ``v_ref - Dv``. Before accepting it follows its own leader (IDM), ignoring the ego.
+    Hidas' lag vehicle responds to a merging vehicle that signals: it yields when the speed it
+    must give up and the deceleration it must apply are both acceptable, and otherwise ignores it
+    until the merge is done. Read here, per substep:
+
+    - The rear vehicle considers the ego once the ego signals (its lane change toward the main
+      lane is under way: its target is the main lane) and is at most
+      ``SCENARIO["v1_interaction_range"]`` ahead, until the ego is within the on-lane margin
+      of the main lane's centre (the lane change is done; IDM takes over).
+    - It must slow from its speed ``v`` to the ego's ``v_e`` before closing to IDM's jam gap
+      ``s0`` from the gap ``s``: it needs the deceleration ``b = (v - v_e)^2 / (2 (s - s0))``
+      (0 when it is not faster) and gives up ``v - v_e`` of speed. It accepts to yield when
+      ``b <= b_f`` and ``v - v_e <= Dv``; the acceptance holds for the rest of the merge
+      (memory: ``coop``, and ``v_ref``, its speed at acceptance).
+    - Yielding, it brakes at ``b`` (or follows its leader where that is harder), never harder
+      than ``b_f`` and never below ``v_ref - Dv``. Not yielding, it follows its own leader
+      (IDM) as if the ego were not there.
     """
     max_decrease, b_f = factors[:, 0] * MPH, factors[:, 1]
-    accept = (-rear["a_yield"] <= b_f) & (rear["speed"] - rear["ego_speed"] <= max_decrease)
-    coop = rear["coop"] | accept
-    v_ref = torch.where(rear["coop"], rear["v_ref"], rear["speed"])
-    yielding = torch.minimum(rear["a_yield"], rear["a_own"]).clamp_min(-b_f)
-    yielding = torch.where(rear["speed"] <= v_ref - max_decrease, yielding.clamp_min(0.0), yielding)
-    acc = torch.where(coop, yielding, rear["a_own"])
+    speed, gap = rear["speed"], rear["gap"]
+    engaged = (
+        (rear["ego_target_l"] <= MAIN_L)
+        & (rear["ego_l"] > LANE_CHANGE_DONE)
+        & (gap <= C["v1_interaction_range"])
+    )
+    closing = (speed - rear["ego_speed"]).clamp_min(0.0)
+    room = gap - C["idm_distance_wanted"]
+    needed = torch.where(
+        closing > 0, closing * closing / (2.0 * room.clamp_min(1e-9)), torch.zeros_like(closing)
+    )
+    needed = torch.where((room <= 0) & (closing > 0), torch.full_like(needed, math.inf), needed)
+    accept = (needed <= b_f) & (speed - rear["ego_speed"] <= max_decrease)
+    coop = engaged & (rear["coop"] | accept)
+    v_ref = torch.where(rear["coop"], rear["v_ref"], speed)
+    yielding = torch.minimum(-needed, rear["a_own"]).clamp_min(-b_f)
+    yielding = torch.where(speed <= v_ref - max_decrease, yielding.clamp_min(0.0), yielding)
+    acc = torch.where(coop, yielding, torch.where(engaged, rear["a_free"], rear["a_own"]))
     return acc, coop, torch.where(coop, v_ref, torch.zeros_like(v_ref))
 
 
@@ -192,6 +222,24 @@ def _neighbours(
     return all_s.gather(1, leader), all_v.gather(1, leader), exists, rear, has_rear
 
 
+def _acceleration_ignoring_ego(
+    veh_s: torch.Tensor, veh_v: torch.Tensor, rear: torch.Tensor, traffic_speed: torch.Tensor
+) -> torch.Tensor:
+    """IDM acceleration ``[B]`` of vehicle ``rear`` on its nearest main-lane leader, not the ego."""
+    index = _index_constants(veh_s.shape[1], veh_s.device)[0]
+    rear_s = veh_s.gather(1, rear[:, None])
+    ahead = (veh_s >= rear_s) & (index != rear[:, None])
+    leader_s, leader = torch.where(ahead, veh_s, math.inf).min(-1)
+    has_leader = torch.isfinite(leader_s)
+    return idm_acceleration(
+        veh_v.gather(1, rear[:, None])[:, 0],
+        traffic_speed,
+        torch.where(has_leader, leader_s - rear_s[:, 0], 0.0),
+        veh_v.gather(1, leader[:, None])[:, 0],
+        has_leader,
+    )
+
+
 def substep(
     st: dict[str, torch.Tensor],
     traffic_speed: torch.Tensor,
@@ -217,7 +265,7 @@ def substep(
     # so distances to the main lane's centre need no abs().
     in_lane = ego_l <= MAIN_L + OCCUPIES_MAIN_WITHIN
     leader_s, leader_v, has_lead, rear, has_rear = _neighbours(all_s, all_v, in_lane)
-    interactive = has_rear & (ego_l >= MERGED_BELOW) & ~ego_crashed
+    interactive = has_rear & (ego_l > LANE_CHANGE_DONE) & ~ego_crashed
     veh_v, rear_column = all_v[:, :N], rear[:, None]
     acc = idm_acceleration(veh_v, traffic_speed[:, None], leader_s - veh_s, leader_v, has_lead)
     rear_s, rear_v = veh_s.gather(1, rear_column)[:, 0], veh_v.gather(1, rear_column)[:, 0]
@@ -231,9 +279,11 @@ def substep(
     rear_state = {
         "speed": rear_v,
         "ego_speed": ego_v,
+        "ego_l": ego_l,
+        "ego_target_l": st["ego_target_l"],
+        "gap": ego_s - rear_s,
         "a_own": a_own,
-        # The rear vehicle following the ego (IDM), what yielding would ask of it.
-        "a_yield": idm_acceleration(rear_v, traffic_speed, ego_s - rear_s, ego_v, interactive),
+        "a_free": _acceleration_ignoring_ego(veh_s, veh_v, rear, traffic_speed),
         "coop": same_rear & st["coop"],
         "v_ref": st["v_ref"],
     }

@@ -66,6 +66,7 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from metadreamer_rl.families.highway_merge import state as sim
 from metadreamer_rl.families.highway_merge.dynamics import (
+    LANE_CHANGE_DONE,
     MERGED_BELOW,
     OCCUPIES_MAIN_WITHIN,
     action_commands,
@@ -147,17 +148,18 @@ class _MainLaneVehicle(_SpeedLimits, IDMVehicle):
         acc = self.acceleration(ego_vehicle=self, front_vehicle=self.leader())
         self.action = {"steering": 0.0, "acceleration": float(np.clip(acc, -6.0, 6.0))}
 
-    def leader(self) -> Vehicle | None:
+    def leader(self, ignore_ego: bool = False) -> Vehicle | None:
         """The nearest other main-lane occupant at or ahead of this vehicle.
 
-        The ego counts from within half a lane width plus highway-env's on-lane margin.
+        The ego counts from within half a lane width plus highway-env's on-lane margin (never
+        with ``ignore_ego``).
         """
         best, best_s = None, np.inf
         for other in self.road.vehicles:
             if other is self:
                 continue
-            if isinstance(other, _Ego) and abs(other.position[1] - C["main_lane_lateral"]) > (
-                OCCUPIES_MAIN_WITHIN
+            if isinstance(other, _Ego) and (
+                ignore_ego or abs(other.position[1] - C["main_lane_lateral"]) > OCCUPIES_MAIN_WITHIN
             ):
                 continue
             if self.position[0] <= other.position[0] < best_s:
@@ -364,13 +366,13 @@ class HighwayMergeReferenceEnv(MergeEnv):
         behind = [
             (v.position[0], i) for i, v in enumerate(others) if v.position[0] < ego.position[0]
         ]
-        if not behind or ego.position[1] < MERGED_BELOW or ego.crashed:
+        if not behind or ego.position[1] <= LANE_CHANGE_DONE or ego.crashed:
             self._rear_memory = (-1.0, 0.0, 0.0)
             return
         _, index = max(behind)
         rear = others[index]
         rear_idx, coop, v_ref = self._rear_memory
-        a_yield = float(np.clip(rear.acceleration(ego_vehicle=rear, front_vehicle=ego), -6.0, 6.0))
+        a_free = rear.acceleration(ego_vehicle=rear, front_vehicle=rear.leader(ignore_ego=True))
 
         def t(x: float) -> torch.Tensor:
             return torch.tensor([x], dtype=torch.float64)
@@ -378,8 +380,11 @@ class HighwayMergeReferenceEnv(MergeEnv):
         rear_state = {
             "speed": t(rear.speed),
             "ego_speed": t(ego.speed),
+            "ego_l": t(ego.position[1]),
+            "ego_target_l": t(ego.target_lateral),
+            "gap": t(ego.position[0] - rear.position[0]),
             "a_own": t(rear.action["acceleration"]),
-            "a_yield": t(a_yield),
+            "a_free": t(float(np.clip(a_free, -6.0, 6.0))),
             "coop": torch.tensor([rear_idx == index and coop > 0.5]),
             "v_ref": t(v_ref),
         }

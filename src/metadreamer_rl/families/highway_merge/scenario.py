@@ -16,11 +16,11 @@ C = SCENARIO
 def initial_states(traffic_speed: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
     """Start states ``[B, STATE_DIM]`` for per-row traffic speeds ``[B]``.
 
-    The ego starts on the merging lane 100-140 m before its end, up to 5 m/s slower than the
-    traffic; `NUM_VEHICLES` main-lane vehicles, rearmost 60-90 m behind the ego, follow one
-    another 35-55 m apart (centre to centre) at the traffic speed +-1 m/s. Their accelerations
-    are IDM's on their leaders, so the reward's give-way term has a value to compare with at the
-    first decision.
+    The ego starts on the merging lane 100-140 m before its end, 3-9 m/s slower than the
+    traffic; `NUM_VEHICLES` main-lane vehicles follow one another 35-55 m apart (centre to
+    centre) at the traffic speed +-1 m/s, the one right behind the ego 12-30 m behind it with
+    two more behind that one. Their accelerations are IDM's on their leaders, so the reward's
+    give-way term has a value to compare with at the first decision.
     """
     B, N = len(traffic_speed), sim.NUM_VEHICLES
     device, dtype = traffic_speed.device, traffic_speed.dtype
@@ -30,12 +30,16 @@ def initial_states(traffic_speed: torch.Tensor, generator: torch.Generator) -> t
         return low + (high - low) * u
 
     ego_s = C["merge_end"] - uniform(C["ego_distance_low"], C["ego_distance_high"], B)
-    ego_v = (traffic_speed - uniform(0.0, C["ego_speed_deficit_high"], B)).clamp_min(0)
-    first = ego_s - uniform(C["first_vehicle_behind_low"], C["first_vehicle_behind_high"], B)
+    ego_v = (
+        traffic_speed - uniform(C["ego_speed_deficit_low"], C["ego_speed_deficit_high"], B)
+    ).clamp_min(0)
+    rear_s = ego_s - uniform(C["rear_gap_low"], C["rear_gap_high"], B)
     spacing = uniform(C["vehicle_spacing_low"], C["vehicle_spacing_high"], B, N)
     spacing[:, 0] = 0.0
+    offsets = spacing.cumsum(-1)
+    rear = int(C["vehicles_behind_rear"])
     spread = C["vehicle_speed_spread"]
-    veh_s = first[:, None] + spacing.cumsum(-1)
+    veh_s = rear_s[:, None] + offsets - offsets[:, rear : rear + 1]
     veh_v = traffic_speed[:, None] + uniform(-spread, spread, B, N)
     has_leader = (torch.arange(N, device=device) < N - 1).expand(B, N)
     veh_acc = idm_acceleration(

@@ -1,9 +1,10 @@
 """Highway-Merging factor speculators: the rear model's parameters from transitions (for SFI).
 
 Both read ``"observation"``, ``"action"`` and ``("next", "observation")`` of transitions
-``[..., T]``. The rear vehicle's mean acceleration over a decision is the change of its absolute
-speed (ego speed + relative speed of the rear slot); a transition counts when the ego stays on
-the merging lane throughout (the rear model is active), the episode goes on, and the rear slot
+``[..., T]``. The mean acceleration of a vehicle over a decision is the change of its absolute
+speed (for the rear vehicle: ego speed + relative speed of the rear slot); a transition counts
+when the rear model acts throughout (v0: the ego stays on the merging lane; v1: the ego's lane
+change toward the main lane is under way at both ends), the episode goes on, and the rear slot
 holds the same vehicle at both ends (its relative position moves as its relative speed says),
 more than a vehicle length behind the ego.
 """
@@ -14,10 +15,9 @@ import torch
 from tensordict import TensorDictBase
 
 from metadreamer_rl import keys
-from metadreamer_rl.families.highway_merge.dynamics import MERGED_BELOW, action_commands
+from metadreamer_rl.families.highway_merge.dynamics import LANE_CHANGE_DONE, MERGED_BELOW
 from metadreamer_rl.families.highway_merge.layout import (
     DT,
-    NUM_ACTIONS,
     RELATIVE_RANGES,
     denormalise,
     slot_slice,
@@ -37,29 +37,30 @@ _ALONGSIDE = SCENARIO["vehicle_length"]
 _REAR = slot_slice("rear1")
 
 
-def rear_samples(transitions: TensorDictBase) -> dict[str, torch.Tensor]:
+def rear_samples(
+    transitions: TensorDictBase, window: str = "merging_lane"
+) -> dict[str, torch.Tensor]:
     """The rear vehicle's samples of each transition ``[..., T]``.
 
-    ``valid`` (see the module docstring), the ego's commanded (``ego_acc``) and the rear
-    vehicle's mean (``rear_acc``) acceleration, the rear vehicle's speeds at both ends, and the
-    first observation (``first_obs``).
+    ``valid`` (see the module docstring; ``window`` is ``"merging_lane"`` for v0's rear model,
+    ``"lane_change"`` for v1's), the ego's (``ego_acc``) and the rear vehicle's (``rear_acc``)
+    mean accelerations, the rear vehicle's speeds at both ends, and the first observation
+    (``first_obs``).
     """
+    if window not in ("merging_lane", "lane_change"):
+        raise ValueError(f"window must be 'merging_lane' or 'lane_change', got {window!r}")
     obs = denormalise(transitions.get(keys.OBSERVATION).double())
     nxt_obs = transitions.get((keys.NEXT, keys.OBSERVATION))
     nxt = denormalise(nxt_obs.double())
-    action = transitions.get(keys.ACTION)
-    index = (
-        action.argmax(-1)
-        if action.shape[-1:] == (NUM_ACTIONS,) and action.ndim == obs.ndim
-        else action.long()
-    )
-    ego_acc, _ = action_commands(index, torch.zeros_like(obs[..., 0]))
+    if window == "merging_lane":
+        acting = (obs[..., 0] >= MERGED_BELOW) & (nxt[..., 0] >= MERGED_BELOW)
+    else:
+        acting = (nxt[..., 0] < obs[..., 0] - 1e-6) & (nxt[..., 0] > LANE_CHANGE_DONE)
     rear, rear_next = obs[..., _REAR], nxt[..., _REAR]
     far = -RELATIVE_RANGES[1][1] + 1e-3
     drift = rear_next[..., 1] - rear[..., 1] - DT * (rear[..., 3] + rear_next[..., 3]) / 2
     valid = (
-        (obs[..., 0] >= MERGED_BELOW)
-        & (nxt[..., 0] >= MERGED_BELOW)
+        acting
         & (rear[..., 1] > far)
         & (rear_next[..., 1] > far)
         & (drift.abs() < _SAME_VEHICLE_TOLERANCE)
@@ -72,7 +73,7 @@ def rear_samples(transitions: TensorDictBase) -> dict[str, torch.Tensor]:
     speed, speed_next = obs[..., 3] + rear[..., 3], nxt[..., 3] + rear_next[..., 3]
     return {
         "valid": valid,
-        "ego_acc": ego_acc,
+        "ego_acc": (nxt[..., 3] - obs[..., 3]) / DT,
         "rear_acc": (speed_next - speed) / DT,
         "rear_speed": speed,
         "rear_speed_next": speed_next,
@@ -95,8 +96,8 @@ def _neighbour_speed(obs: torch.Tensor) -> torch.Tensor:
 def speculate_proportional_factors(transitions: TensorDictBase) -> torch.Tensor:
     """v0's ``(p, traffic_speed)`` ``[..., 2]`` of each task from its transitions ``[..., T]``.
 
-    ``p``: least squares of the rear vehicle's acceleration on the ego's commanded one over the
-    valid transitions (exact on clean data: both accelerations are constant over a decision);
+    ``p``: least squares of the rear vehicle's mean acceleration on the ego's over the valid
+    transitions (exact on clean data: ``a_rear = p * a_ego`` holds at every substep);
     0 (the default) where the ego never accelerated or braked beside a rear vehicle.
     ``traffic_speed``: the mean speed of the observed neighbours at the first transition (the
     start states draw them uniformly around the traffic speed, and the IDM has not yet slowed
@@ -122,6 +123,7 @@ def speculate_proportional_factors(transitions: TensorDictBase) -> torch.Tensor:
 def speculate_hidas_factors(transitions: TensorDictBase) -> torch.Tensor:
     """v1's ``(Dv [mph], b_f)`` ``[..., 2]``: rough lower bounds from the rear's braking.
 
+    Valid decisions are those of a lane change under way (v1's rear model acts only then).
     ``b_f``: the hardest mean deceleration of the rear vehicle over a valid decision (a yielding
     rear vehicle brakes no harder than ``b_f``, so this is a lower bound, tight when it brakes at
     its limit for a whole decision). ``Dv``: the largest drop of the rear vehicle's speed seen
@@ -132,7 +134,7 @@ def speculate_hidas_factors(transitions: TensorDictBase) -> torch.Tensor:
     factor's default is returned. Honest but weak: a rear vehicle that never had to yield shows
     neither parameter.
     """
-    s = rear_samples(transitions)
+    s = rear_samples(transitions, window="lane_change")
     valid = s["valid"]
     braking = torch.where(valid, -s["rear_acc"], 0.0).amax(-1)
     hi = torch.where(valid, torch.maximum(s["rear_speed"], s["rear_speed_next"]), -torch.inf)

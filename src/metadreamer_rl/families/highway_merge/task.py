@@ -53,14 +53,24 @@ SCENARIO: dict[str, float] = {
     # Start states (uniform draws from the env's generator).
     "ego_distance_low": 100.0,  # initial distance to the merge end
     "ego_distance_high": 140.0,
-    "ego_speed_deficit_high": 5.0,  # the ego starts up to this much slower than the traffic
-    "first_vehicle_behind_low": 60.0,  # the rearmost main-lane vehicle, behind the ego
-    "first_vehicle_behind_high": 90.0,
+    # The ego starts this much slower than the traffic, so that the rear vehicle closes in on it
+    # and must brake by 0-4 m/s^2 to let it in (what v1's b_f and Dv decide).
+    "ego_speed_deficit_low": 3.0,
+    "ego_speed_deficit_high": 9.0,
+    # The vehicle right behind the ego (the one the rear models move) starts this far behind it,
+    # centre to centre: close enough that how it responds decides the merge (IDM at 25 m/s wants
+    # 47.5 m); `vehicles_behind_rear` more follow it.
+    "rear_gap_low": 12.0,
+    "rear_gap_high": 30.0,
+    "vehicles_behind_rear": 2,
     "vehicle_spacing_low": 35.0,  # centre-to-centre spacing of consecutive main-lane vehicles
     "vehicle_spacing_high": 55.0,
     "vehicle_speed_spread": 1.0,  # main-lane speeds are the traffic speed +/- this
     # v1 keeps the traffic speed fixed (the middle of v0's range).
     "v1_traffic_speed": 25.0,
+    # v1's rear vehicle considers a signalling ego this far ahead of it (centre to centre; a
+    # little beyond IDM's desired gap at the fastest traffic speed).
+    "v1_interaction_range": 60.0,
     # Reward (appendix A): the crash penalty, lane-change and acceleration costs, the bonus of
     # the rear vehicle's decreasing acceleration, and the jerk threshold that defines
     # "decreasing" (above float rounding, so both backends agree).

@@ -1,0 +1,125 @@
+"""What the rear model's factors do to a merge: outcomes of a scripted merge per factor value.
+
+`merge_outcomes` runs one fixed merging script from many drawn start states at each of a set of
+factor values (the corners and the centre of the factor box by default) and reports, per
+value: how often the rear vehicle accepted to yield (v1's ``coop``), how hard it braked while
+the ego changed lanes, the gap to it when the ego merged, the crash rate and the script's
+return. Rows that differ clearly are what makes the factors worth inferring.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDict
+
+from metadreamer_rl import keys
+from metadreamer_rl.families.highway_merge import state as sim
+from metadreamer_rl.families.highway_merge.dynamics import MERGED_BELOW
+from metadreamer_rl.families.highway_merge.env import HighwayMergeEnv
+from metadreamer_rl.families.highway_merge.layout import DT
+from metadreamer_rl.families.highway_merge.task import SCENARIO
+
+__all__ = ["OUTCOME_FIELDS", "SCRIPT", "box_points", "merge_outcomes"]
+
+SCRIPT = (1,)
+"""The merging script: lane change at the first decision, then idle (action 0) to the end."""
+
+OUTCOME_FIELDS = (
+    "accepted",
+    "rear_braking",
+    "gap_at_merge",
+    "crash_rate",
+    "return",
+)
+
+
+def box_points(env_cls: type[HighwayMergeEnv]) -> torch.Tensor:
+    """The corners and the centre of the family's factor box, ``[2^K + 1, K]``."""
+    family = env_cls.family
+    low, high = family.low().tolist(), family.high().tolist()
+    corners = [list(c) for c in itertools.product(*zip(low, high, strict=True))]
+    centre = [(lo + hi) / 2 for lo, hi in zip(low, high, strict=True)]
+    return torch.tensor([*corners, centre])
+
+
+def _rear_gap_and_speed(state: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    st = sim.unpack(state)
+    index, present = sim.rear_index(st["veh_s"], st["ego_s"])
+    rear_s = st["veh_s"].gather(-1, index[:, None])[:, 0]
+    rear_v = st["veh_v"].gather(-1, index[:, None])[:, 0]
+    return st["ego_s"] - rear_s, rear_v, index, present
+
+
+def merge_outcomes(
+    env_cls: type[HighwayMergeEnv],
+    factors: torch.Tensor | None = None,
+    *,
+    starts: int = 256,
+    seed: int = 0,
+    script: Sequence[int] = SCRIPT,
+) -> list[dict[str, float | list[float]]]:
+    """Outcomes of ``script`` from ``starts`` drawn start states at each factor row.
+
+    Args:
+        env_cls: `HighwayMergeV0Env` or `HighwayMergeV1Env`.
+        factors: factor values ``[P, K]``; default `box_points`.
+        starts: start states per factor value (drawn with ``seed``).
+        seed: seed of the start states.
+        script: actions of the first decisions; idle afterwards.
+
+    Returns:
+        One dict per factor value: ``factors`` and the `OUTCOME_FIELDS` (means over the
+        starts; ``gap_at_merge`` [m] and ``rear_braking`` [m/s^2] over the starts with a
+        vehicle behind the ego at both ends of the merging decision).
+    """
+    if starts < 1:
+        raise ValueError(f"starts must be >= 1, got {starts}")
+    factors = box_points(env_cls) if factors is None else torch.as_tensor(factors)
+    points = len(factors)
+    env = env_cls(factors.repeat_interleave(starts, 0), seed=seed, categorical_action_encoding=True)
+    env.reset()
+    B = points * starts
+    alive = torch.ones(B, dtype=torch.bool)
+    crashed = torch.zeros(B, dtype=torch.bool)
+    accepted = torch.zeros(B, dtype=torch.bool)
+    returns = torch.zeros(B, dtype=torch.float64)
+    gap = torch.full((B,), torch.nan, dtype=torch.float64)
+    braking = torch.full((B,), torch.nan, dtype=torch.float64)
+    for t in range(int(SCENARIO["horizon"])):
+        action = script[t] if t < len(script) else 0
+        before = env._state.clone()
+        _, speed_0, rear_0, present_0 = _rear_gap_and_speed(before)
+        td = TensorDict({keys.ACTION: torch.full((B,), action)}, batch_size=[B])
+        out = env.step(td)[keys.NEXT]
+        after = sim.unpack(env._state)
+        returns += torch.where(alive, out[keys.REWARD][:, 0].double(), 0.0)
+        accepted |= alive & (after["coop"] > 0.5)
+        crashed |= alive & (after["ego_crashed"] > 0.5)
+        gap_1, speed_1, rear_1, present_1 = _rear_gap_and_speed(env._state)
+        merging = (
+            alive & (sim.unpack(before)["ego_l"] >= MERGED_BELOW) & (after["ego_l"] < MERGED_BELOW)
+        )
+        same = merging & present_0 & present_1 & (rear_0 == rear_1)
+        gap = torch.where(same, gap_1, gap)
+        braking = torch.where(same, -(speed_1 - speed_0) / DT, braking)
+        alive &= ~out[keys.DONE][:, 0]
+        if not alive.any():
+            break
+    rows = []
+    for k in range(points):
+        part = slice(k * starts, (k + 1) * starts)
+        known = ~torch.isnan(gap[part])
+        rows.append(
+            {
+                "factors": factors[k].tolist(),
+                "accepted": accepted[part].double().mean().item(),
+                "rear_braking": braking[part][known].mean().item() if known.any() else float("nan"),
+                "gap_at_merge": gap[part][known].mean().item() if known.any() else float("nan"),
+                "crash_rate": crashed[part].double().mean().item(),
+                "return": returns[part].mean().item(),
+            }
+        )
+    return rows
