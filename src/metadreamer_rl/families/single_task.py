@@ -20,9 +20,16 @@ from metadreamer_rl import keys
 from metadreamer_rl.families.base import MetaEnv
 from metadreamer_rl.families.cartpole import CartPoleEnv
 from metadreamer_rl.families.navigation2d import Navigation2DEnv
+from metadreamer_rl.families.walker2d import Walker2DEnv
 from metadreamer_rl.tasks import TaskSet
 
-__all__ = ["CartPoleGymEnv", "Navigation2DGymEnv", "SingleTaskGymEnv", "register_gymnasium_envs"]
+__all__ = [
+    "CartPoleGymEnv",
+    "Navigation2DGymEnv",
+    "SingleTaskGymEnv",
+    "Walker2DGymEnv",
+    "register_gymnasium_envs",
+]
 
 
 def _to_gym_space(spec: TensorSpec) -> gymnasium.Space:
@@ -111,9 +118,17 @@ class CartPoleGymEnv(SingleTaskGymEnv):
         super().__init__(CartPoleEnv, [gravity, force_mag], **kwargs)
 
 
+class Walker2DGymEnv(SingleTaskGymEnv):
+    """One Walker-2D task with the given gravity (m/s^2) and goal velocity (m/s)."""
+
+    def __init__(self, gravity: float = 9.81, v_goal: float = 0.0, **kwargs: Any) -> None:
+        super().__init__(Walker2DEnv, [gravity, v_goal], **kwargs)
+
+
 GYM_IDS = {
     "metadreamer_rl/Navigation2D-v0": Navigation2DGymEnv,
     "metadreamer_rl/CartPole-v0": CartPoleGymEnv,
+    "metadreamer_rl/Walker2D-v0": Walker2DGymEnv,
 }
 
 
