@@ -18,12 +18,14 @@ from metadreamer_rl.families import (
     CartPoleEnv,
     MetaEnv,
     Navigation2DEnv,
+    Walker2DEnv,
     get_env_class,
     get_family,
     make_meta_env,
 )
 from metadreamer_rl.families.cartpole import CARTPOLE
 from metadreamer_rl.families.navigation2d import NAVIGATION2D
+from metadreamer_rl.families.walker2d import WALKER2D
 from metadreamer_rl.tasks import TaskSet, make_splits
 
 # (env class, constructor kwargs): every test below runs on each.
@@ -32,6 +34,8 @@ ENV_CASES = [
     pytest.param(Navigation2DEnv, {"init_noise": 0.5}, id="navigation2d-noisy"),
     pytest.param(CartPoleEnv, {}, id="cartpole"),
     pytest.param(CartPoleEnv, {"categorical_action_encoding": True}, id="cartpole-categorical"),
+    # The paper's other families end at 100 steps, the horizon these tests assume.
+    pytest.param(Walker2DEnv, {"horizon": 100}, id="walker2d"),
 ]
 
 
@@ -50,16 +54,27 @@ def _valid_action(env: MetaEnv) -> torch.Tensor:
         if env.categorical_action_encoding:
             return torch.ones(B, dtype=torch.int64)
         return torch.tensor([[0, 1]]).expand(B, 2).clone()
+    if isinstance(env, Walker2DEnv):
+        return torch.tensor([[0.5, -0.25, 0.1, -0.5, 0.25, 0.0]]).expand(B, 6).clone()
     return torch.tensor([[0.5, -0.25]]).expand(B, 2).clone()
 
 
 def _keep_alive_action(env: MetaEnv, obs: torch.Tensor) -> torch.Tensor:
-    """An action that never ends a CartPole episode early (a balancing controller)."""
+    """An action that never ends an episode early (a balancing or standing controller)."""
+    if isinstance(env, Walker2DEnv):  # holds every joint near zero: in-range walkers stay up
+        return (-obs[..., 2:8] - 0.1 * obs[..., 11:17]).clamp(-1, 1)
     if not isinstance(env, CartPoleEnv):
         return torch.rand(env.action_spec.shape) * 2 - 1
     x, x_dot, theta, theta_dot = obs.unbind(-1)
     index = (10 * theta + theta_dot + 0.1 * x + 0.5 * x_dot > 0).long()
     return index if env.categorical_action_encoding else torch.nn.functional.one_hot(index, 2)
+
+
+def _start_offset(env: MetaEnv, obs: torch.Tensor) -> torch.Tensor:
+    """Start observations minus the family's noise-free start (the walker stands at 1.25 m)."""
+    if isinstance(env, Walker2DEnv):
+        return obs - torch.eye(env.state_dim)[0] * 1.25
+    return obs
 
 
 def _rollout(env: MetaEnv, steps: int, policy_seed: int) -> TensorDict:
@@ -110,6 +125,7 @@ class TestSpecs:
             "cartpole",
             "highway_merge_v0",
             "highway_merge_v1",
+            "walker2d",
         }
         assert get_env_class("navigation2d") is Navigation2DEnv
         assert get_env_class("cartpole") is CartPoleEnv
@@ -118,7 +134,7 @@ class TestSpecs:
         with pytest.raises(KeyError, match=r"unknown task family 'ant'; known: \['cartpole'"):
             get_env_class("ant")
 
-    @pytest.mark.parametrize("family", [NAVIGATION2D, CARTPOLE], ids=lambda f: f.name)
+    @pytest.mark.parametrize("family", [NAVIGATION2D, CARTPOLE, WALKER2D], ids=lambda f: f.name)
     def test_make_meta_env(self, family):
         tasks = family.grid([2, 3])
         env = make_meta_env(tasks, seed=0)
@@ -214,12 +230,14 @@ class TestPartialReset:
         assert torch.equal(obs[keep], before[keep])
         assert not torch.equal(obs[~keep], before[~keep])
         # Reset rows start afresh: inside the start distribution.
-        start_bound = 0.05 if env_class is CartPoleEnv else kwargs.get("init_noise", 0.0)
-        assert (obs[~keep].abs() <= start_bound).all()
+        start_bound = {CartPoleEnv: 0.05, Walker2DEnv: 5e-3 + 1e-7}.get(
+            env_class, kwargs.get("init_noise", 0.0)
+        )
+        assert (_start_offset(env, obs[~keep]).abs() <= start_bound).all()
         if start_bound > 0:
             assert not torch.equal(obs[~keep], start[~keep])
         # The env's own state agrees with what reset returned, row by row.
-        assert torch.equal(env._state, obs)
+        assert torch.equal(env._observe(env._state), obs)
         # The kept rows go on with their own count and state, as in a twin env never reset.
         twin = _make_env(env_class, kwargs, 5, seed=1)
         twin_td = twin.reset()
