@@ -261,16 +261,18 @@ class TestBadInputs:
 
 
 class TestSpeculate:
-    def test_recovers_v_goal(self):
+    def test_recovers_both_factors(self):
         factors = torch.cat([CORNER_FACTORS, WALKER2D.sample_uniform(5, seed=2).factors])
         env = Walker2DEnv(factors, seed=0, horizon=100)
         torch.manual_seed(0)
         td = env.rollout(100, break_when_any_done=False)
         speculated = Walker2DEnv.speculate_factors(td)
         assert speculated.shape == (10, 2)
+        assert speculated.dtype == torch.float32
         torch.testing.assert_close(speculated[:, 1], factors[:, 1], atol=0.05, rtol=0)
-        # Gravity is not speculated: the family default stands in.
-        assert (speculated[:, 0] == 9.81).all()
+        # Random torques topple the walkers and the auto-resets start them in the air again:
+        # free flight shows gravity.
+        torch.testing.assert_close(speculated[:, 0], factors[:, 0], atol=0, rtol=0.01)
 
     def test_leading_dims_and_few_transitions(self):
         factors = WALKER2D.sample_uniform(6, seed=3).factors
@@ -279,9 +281,24 @@ class TestSpeculate:
         td = env.rollout(40, break_when_any_done=False).reshape(2, 3, 40)
         speculated = Walker2DEnv.speculate_factors(td[..., :8])
         assert speculated.shape == (2, 3, 2)
-        torch.testing.assert_close(
-            speculated[..., 1], factors[:, 1].reshape(2, 3), atol=0.1, rtol=0
+        expected = factors.reshape(2, 3, 2)
+        torch.testing.assert_close(speculated[..., 1], expected[..., 1], atol=0.1, rtol=0)
+        # The first steps of an episode are in the air, unless random torques spin a joint past
+        # the observation's velocity clip at once: such a task shows no gravity (the default).
+        gravity = speculated[..., 0]
+        shown = gravity != 9.81
+        assert shown.sum() >= 3
+        torch.testing.assert_close(gravity[shown], expected[..., 0][shown], atol=0, rtol=0.01)
+
+    def test_gravity_defaults_without_free_flight(self):
+        env = Walker2DEnv(torch.tensor([[0.98, 1.0], [19.6, -1.0]]), seed=0)
+        td = env.rollout(
+            60, policy=lambda td: td.set(keys.ACTION, _standing_action(td[keys.OBSERVATION]))
         )
+        assert td.shape == (2, 60)  # both stand throughout
+        # Standing on the floor from step 40 on: no transition shows gravity.
+        assert (Walker2DEnv.speculate_factors(td[:, 40:])[:, 0] == 9.81).all()
+        assert not (Walker2DEnv.speculate_factors(td)[:, 0] == 9.81).any()
 
 
 class TestGymnasiumId:

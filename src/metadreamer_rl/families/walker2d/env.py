@@ -98,5 +98,5 @@ class Walker2DEnv(MetaEnv):
 
     @classmethod
     def speculate_factors(cls, transitions: TensorDictBase) -> torch.Tensor:
-        """Gravity (the default: not identifiable here) and v_goal ``[..., 2]`` (SFI)."""
+        """Gravity and v_goal ``[..., 2]`` from transitions ``[..., T]`` (see `speculate`)."""
         return speculate_walker_factors(transitions)

@@ -10,9 +10,8 @@ summed distance to the nearer root of every transition (a median over transition
 the steps where the constant-acceleration guess is poor, such as foot impacts). Where the
 speed never changes, ``v_goal`` and its mirror image about that speed fit equally well.
 
-Gravity: the paper leaves it out of the Walker-2D SFI error, and it is not recoverable from
-the observations by a closed form (joint torques and contacts also accelerate the torso);
-following the family convention for factors with no evidence, the default is returned.
+Gravity comes from free-flight transitions (`speculate_gravity`), an addition: the paper leaves
+gravity out of the Walker-2D SFI error.
 """
 
 from __future__ import annotations
@@ -21,6 +20,7 @@ import torch
 from tensordict import TensorDictBase
 
 from metadreamer_rl import keys
+from metadreamer_rl.families.walker2d.gravity import speculate_gravity
 from metadreamer_rl.families.walker2d.reward import is_healthy
 from metadreamer_rl.families.walker2d.task import WALKER2D
 
@@ -56,7 +56,7 @@ def speculate_goal_velocity(transitions: TensorDictBase) -> torch.Tensor:
 
 
 def speculate_walker_factors(transitions: TensorDictBase) -> torch.Tensor:
-    """``(gravity, v_goal)`` ``[..., 2]``: gravity is the family default (see module doc)."""
+    """``(gravity, v_goal)`` ``[..., 2]`` of each task from its transitions ``[..., T]``."""
+    gravity = speculate_gravity(transitions)
     v_goal = speculate_goal_velocity(transitions)
-    gravity = torch.full_like(v_goal, WALKER2D.factors[0].default_value)
-    return torch.stack([gravity, v_goal], dim=-1).float()
+    return torch.stack([gravity.to(v_goal), v_goal], dim=-1).float()
