@@ -24,7 +24,9 @@ _C = WALKER2D.constants
 def is_healthy(observation: torch.Tensor) -> torch.Tensor:
     """Walker2d-v5's rule: torso height and angle strictly inside their ranges, ``[..., 1]``.
 
-    Reads the observation's first two entries, the torso height z and angle.
+    Reads the observation's first two entries, the torso height z and angle. The env judges
+    its float32 observation (the rule imagined rollouts use too); gymnasium judges float64
+    qpos, so the two can disagree only within float32 rounding of a limit.
     """
     z, angle = observation[..., 0:1], observation[..., 1:2]
     return (
