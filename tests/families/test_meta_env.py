@@ -110,6 +110,7 @@ class TestSpecs:
             "cartpole",
             "highway_merge_v0",
             "highway_merge_v1",
+            "pick_place",
         }
         assert get_env_class("navigation2d") is Navigation2DEnv
         assert get_env_class("cartpole") is CartPoleEnv

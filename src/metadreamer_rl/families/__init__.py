@@ -11,6 +11,7 @@ from metadreamer_rl.families.base import MetaEnv, PhysicsPrior
 from metadreamer_rl.families.cartpole import CartPoleEnv
 from metadreamer_rl.families.highway_merge import HighwayMergeV0Env, HighwayMergeV1Env
 from metadreamer_rl.families.navigation2d import Navigation2DEnv
+from metadreamer_rl.families.pick_place import PickPlaceEnv
 from metadreamer_rl.tasks import TaskFamily, TaskSet
 
 __all__ = [
@@ -21,6 +22,7 @@ __all__ = [
     "MetaEnv",
     "Navigation2DEnv",
     "PhysicsPrior",
+    "PickPlaceEnv",
     "get_env_class",
     "get_family",
     "make_meta_env",
@@ -28,7 +30,13 @@ __all__ = [
 
 ENV_CLASSES: dict[str, type[MetaEnv]] = {
     cls.family.name: cls
-    for cls in (Navigation2DEnv, CartPoleEnv, HighwayMergeV0Env, HighwayMergeV1Env)
+    for cls in (
+        Navigation2DEnv,
+        CartPoleEnv,
+        HighwayMergeV0Env,
+        HighwayMergeV1Env,
+        PickPlaceEnv,
+    )
 }
 
 

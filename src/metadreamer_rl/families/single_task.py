@@ -20,9 +20,16 @@ from metadreamer_rl import keys
 from metadreamer_rl.families.base import MetaEnv
 from metadreamer_rl.families.cartpole import CartPoleEnv
 from metadreamer_rl.families.navigation2d import Navigation2DEnv
+from metadreamer_rl.families.pick_place import PickPlaceEnv
 from metadreamer_rl.tasks import TaskSet
 
-__all__ = ["CartPoleGymEnv", "Navigation2DGymEnv", "SingleTaskGymEnv", "register_gymnasium_envs"]
+__all__ = [
+    "CartPoleGymEnv",
+    "Navigation2DGymEnv",
+    "PickPlaceGymEnv",
+    "SingleTaskGymEnv",
+    "register_gymnasium_envs",
+]
 
 
 def _to_gym_space(spec: TensorSpec) -> gymnasium.Space:
@@ -111,9 +118,17 @@ class CartPoleGymEnv(SingleTaskGymEnv):
         super().__init__(CartPoleEnv, [gravity, force_mag], **kwargs)
 
 
+class PickPlaceGymEnv(SingleTaskGymEnv):
+    """One Pick-Place task: Meta-World's pick-place-v3 with the goal at ``x_goal`` (hidden)."""
+
+    def __init__(self, x_goal: float = 0.0, **kwargs: Any) -> None:
+        super().__init__(PickPlaceEnv, [x_goal], **kwargs)
+
+
 GYM_IDS = {
     "metadreamer_rl/Navigation2D-v0": Navigation2DGymEnv,
     "metadreamer_rl/CartPole-v0": CartPoleGymEnv,
+    "metadreamer_rl/PickPlace-v0": PickPlaceGymEnv,
 }
 
 
