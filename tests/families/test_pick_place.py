@@ -12,6 +12,7 @@ import metaworld
 import numpy as np
 import pytest
 import torch
+from gymnasium.utils.env_checker import check_env
 from metaworld.policies import SawyerPickPlaceV3Policy
 from metaworld.types import Task
 from tensordict import TensorDict
@@ -439,3 +440,6 @@ class TestContract:
         assert np.isfinite(reward)
         assert not terminated
         assert not truncated
+        with warnings.catch_warnings():  # it warns that the observation box is unbounded
+            warnings.simplefilter("ignore", UserWarning)
+            check_env(env.unwrapped, skip_render_check=True)
