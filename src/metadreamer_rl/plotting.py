@@ -23,6 +23,7 @@ __all__ = [
     "plot_navigation_layout",
     "plot_navigation_reward_sweeps",
     "plot_rear_acceleration_profiles",
+    "plot_reward_over_velocity",
     "save_figure",
 ]
 
@@ -167,6 +168,56 @@ def plot_navigation_reward_sweeps(
             if d == 0:
                 ax.set_title(f"{value:+.1f}", fontsize=8)
     fig.suptitle("decoder reward as one latent dimension sweeps (low to high)")
+    fig.tight_layout()
+    return fig
+
+
+def plot_reward_over_velocity(
+    reward_model: torch.nn.Module,
+    base_state: torch.Tensor,
+    base_latent: torch.Tensor,
+    *,
+    action_dim: int,
+    velocity_index: int,
+    velocities: torch.Tensor,
+    values: torch.Tensor,
+) -> plt.Figure:
+    """Heatmaps of the decoder's reward over one velocity as each latent dimension sweeps.
+
+    Panel d: rows are latent dimension d set to each of ``values`` (the others at
+    ``base_latent``), columns the state's ``velocity_index`` set to each of ``velocities``
+    (``base_state`` otherwise, zero action, next state = state). A task with a goal velocity
+    shows as a bright column that moves with the latent.
+    """
+    Z = base_latent.shape[-1]
+    state = base_state.expand(len(velocities), -1).clone()
+    state[:, velocity_index] = velocities
+    fig, axes = plt.subplots(1, Z, figsize=(2.6 * Z, 2.4), squeeze=False)
+    for d in range(Z):
+        image = []
+        for value in values.tolist():
+            latent = base_latent.clone()
+            latent[d] = value
+            action = torch.zeros(len(state), action_dim)
+            with torch.no_grad():
+                reward = reward_model(state, action, state, latent.expand(len(state), Z))
+            image.append(reward.reshape(-1))
+        ax = axes[0, d]
+        ax.imshow(
+            torch.stack(image),
+            origin="lower",
+            aspect="auto",
+            cmap="magma",
+            extent=(
+                float(velocities[0]),
+                float(velocities[-1]),
+                float(values[0]),
+                float(values[-1]),
+            ),
+        )
+        ax.set_xlabel("forward velocity [m/s]")
+        ax.set_ylabel(f"z{d}")
+    fig.suptitle("decoder reward over velocity as one latent dimension sweeps")
     fig.tight_layout()
     return fig
 

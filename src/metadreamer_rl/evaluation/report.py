@@ -82,7 +82,23 @@ PAPER_TABLE1 = {
         "sfi_error": None,
         "sci_error": (0.53, 0.21),
     },
+    # Footnote [2]: the paper's Walker-2D SFI is on v_goal only (gravity not speculated).
+    "walker2d": {
+        "disentanglement_score": (0.907, 0.047),
+        "intra_cluster_variance": (0.41, 0.17),
+        "reconstruction_error": (1.22, 0.17),
+        "sfi_error": (0.25, 0.14),
+        "sci_error": (0.44, 0.18),
+    },
+    "pick_place": {
+        "disentanglement_score": (0.934, 0.053),
+        "intra_cluster_variance": (0.38, 0.22),
+        "reconstruction_error": (1.09, 0.08),
+        "sfi_error": (0.31, 0.20),
+        "sci_error": (0.72, 0.25),
+    },
 }
+
 # The paper's ablation table (Navigation-2D rows of its appendix), same metrics.
 PAPER_ABLATION = {
     "metadreamer": (0.983, 0.36, 0.08, 0.41, 0.47),

@@ -16,6 +16,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict
 
+from metadreamer_rl import keys
 from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTrainer
 from metadreamer_rl.checkpoint import load_checkpoint, save_checkpoint
 from metadreamer_rl.config import from_checked_dict
@@ -24,11 +25,13 @@ from metadreamer_rl.evaluation.metrics import evaluate_encoder_decoder, posterio
 from metadreamer_rl.evaluation.rear_profiles import rear_acceleration_profiles
 from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
 from metadreamer_rl.families import get_env_class
+from metadreamer_rl.families.walker2d.speculate import VELOCITY_INDEX
 from metadreamer_rl.imagination import active_dimensions
 from metadreamer_rl.plotting import (
     plot_latents_vs_factors,
     plot_navigation_reward_sweeps,
     plot_rear_acceleration_profiles,
+    plot_reward_over_velocity,
     save_figure,
 )
 
@@ -39,6 +42,8 @@ PROFILES_FILE = "rear_profiles.json"
 """Highway-Merging-v0 runs write their `rear_acceleration_profiles` here..."""
 PROFILES_PLOT = "rear_acceleration_profiles.png"
 """...and plot them here."""
+REWARD_VELOCITY_PLOT = "reward_over_velocity.png"
+"""Walker-2D runs draw the decoder's reward over velocity per swept latent dimension here."""
 VARIANTS: dict[str, dict[str, Any]] = {
     # The paper's ablation table, as overrides of the model config.
     "metadreamer": {},
@@ -71,6 +76,9 @@ FAMILY_DEFAULTS: dict[str, dict[str, Any]] = {
         }
         for name in ("highway_merge_v0", "highway_merge_v1")
     },
+    # Walker-2D and Pick-Place: the paper's decoder is a plain network for these two.
+    "walker2d": {"exploration": "random", "model": {"physics": False}},
+    "pick_place": {"exploration": "random", "model": {"physics": False}},
 }
 MODEL_DEFAULTS: dict[str, Any] = {
     "beta": 4.0,
@@ -297,6 +305,19 @@ def _write_figures(
             trainer.decoder.reward.cpu(), base, values=torch.linspace(-2.0, 2.0, 7)
         )
         save_figure(fig, run_dir / "reward_sweeps.png")
+        trainer.decoder.reward.to(trainer.device)
+    if tasks.family.name == "walker2d":
+        base = posterior_mean(trainer.encoder, context).mean((0, 1)).cpu()
+        fig = plot_reward_over_velocity(
+            trainer.decoder.reward.cpu(),
+            context.get(keys.OBSERVATION).flatten(0, -2).mean(0).cpu(),
+            base,
+            action_dim=trainer.env_class.action_dim,
+            velocity_index=VELOCITY_INDEX,
+            velocities=torch.linspace(-4.0, 4.0, 81),
+            values=torch.linspace(-2.0, 2.0, 41),
+        )
+        save_figure(fig, run_dir / REWARD_VELOCITY_PLOT)
         trainer.decoder.reward.to(trainer.device)
     if tasks.family.name == "highway_merge_v0":
         profiles = rear_acceleration_profiles(trainer, seed=seed)

@@ -27,7 +27,8 @@ from metadreamer_rl.families.walker2d.task import WALKER2D
 __all__ = ["speculate_goal_velocity", "speculate_walker_factors"]
 
 _C = WALKER2D.constants
-_VX = 8  # index of the torso's forward velocity in the observation
+VELOCITY_INDEX = 8  # index of the torso's forward velocity in the observation
+_VX = VELOCITY_INDEX
 
 
 def speculate_goal_velocity(transitions: TensorDictBase) -> torch.Tensor:
