@@ -19,6 +19,8 @@ CARTPOLE_TARGET_RATIO = 20.0
 
 # The groups of benchmarks/test_metadreamer_speed.py, and the command that runs them.
 IMAGINATION_GROUP, SAC_GROUP = "imagination_throughput", "sac_update"
+# Imagination (decoder rollouts at B = 256) should beat this family's real env by this factor.
+IMAGINATION_TARGET_FAMILY, IMAGINATION_TARGET_RATIO = "walker2d", 20.0
 METADREAMER_SPEED_COMMAND = (
     ".venv/bin/pytest benchmarks/test_metadreamer_speed.py --torch-threads 1 "
     "--benchmark-json docs/benchmarks/metadreamer_speed.json"
@@ -28,6 +30,11 @@ METADREAMER_SPEED_COMMAND = (
 # factor (benchmarks/test_highway_throughput.py, which asserts the same target).
 HIGHWAY_GROUP = "highway_throughput"
 HIGHWAY_TARGET_BATCH, HIGHWAY_TARGET_RATIO = 1024, 1000.0
+
+# The batched Walker-2D env at this batch size should beat one gymnasium Walker2d-v5 by this
+# factor (benchmarks/test_walker_throughput.py).
+WALKER_GROUP = "walker_throughput"
+WALKER_TARGET_BATCH, WALKER_TARGET_RATIO = 64, 3.0
 
 # A default Navigation-2D run of each baseline must finish within this (benchmarks/
 # test_baseline_budget.py, which asserts the same budget on its projection).
@@ -178,42 +185,86 @@ THREAD_CONTENTION_NOTE = [
 ]
 
 
-def highway_throughput_section(run: Run, benchmarks: list[dict]) -> list[str]:
-    """Transitions/s of the batched Highway-Merging envs relative to their highway-env reference."""
+def _against_reference_section(
+    run: Run,
+    benchmarks: list[dict],
+    *,
+    group: str,
+    intro: list[str],
+    reference_name: str,
+    target_batch: int,
+    target_ratio: float,
+) -> list[str]:
+    """Transitions/s of batched envs against one reference env per family, with a verdict."""
     lines = [
-        "Each timed round of the batched env runs a fixed number of `env.step_and_maybe_reset`",
-        "calls (as in the environment-throughput section) on pre-drawn random valid actions; the",
-        "reference is the same scenario on highway-env (`reference.py`, one scenario,",
-        "`gymnasium.make(REFERENCE_ID).step` with `env.reset()` when an episode ends). Rates use",
-        "the median round time; spread is the interquartile range over the median.",
+        *intro,
         "",
-        "| family | env | B | env.step calls/s | transitions/s | vs highway-env | rounds "
+        f"| family | env | B | env.step calls/s | transitions/s | vs {reference_name} | rounds "
         "| spread |",
         "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     verdicts = []
     for family, family_benchmarks in _by_family(benchmarks).items():
-        reference, batched = _split_reference(run, f"{HIGHWAY_GROUP} ({family})", family_benchmarks)
+        reference, batched = _split_reference(run, f"{group} ({family})", family_benchmarks)
         batched.sort(key=lambda b: b["extra_info"]["batch_size"])
         ratio_at_target = None
         for bench in [reference, *batched]:
             info = bench["extra_info"]
             ratio = _transition_rate(bench) / _transition_rate(reference)
-            if bench is not reference and info["batch_size"] == HIGHWAY_TARGET_BATCH:
+            if bench is not reference and info["batch_size"] == target_batch:
                 ratio_at_target = ratio
             lines.append(_family_rate_row(family, bench, f"{ratio:.1f}x"))
         if ratio_at_target is None:
-            verdicts.append(f"{family} NOT MEASURED (no B={HIGHWAY_TARGET_BATCH} benchmark)")
+            verdicts.append(f"{family} NOT MEASURED (no B={target_batch} benchmark)")
         else:
-            passed = ratio_at_target >= HIGHWAY_TARGET_RATIO
-            verdicts.append(f"{family} **{'PASS' if passed else 'FAIL'}** ({ratio_at_target:.0f}x)")
+            passed = ratio_at_target >= target_ratio
+            verdicts.append(f"{family} **{'PASS' if passed else 'FAIL'}** ({ratio_at_target:.1f}x)")
     return [
         *lines,
         "",
-        f"**Target:** the batched env at B={HIGHWAY_TARGET_BATCH} must reach at least "
-        f"{HIGHWAY_TARGET_RATIO:.0f}x the transitions/s of its highway-env reference measured in "
+        f"**Target:** the batched env at B={target_batch} must reach at least "
+        f"{target_ratio:g}x the transitions/s of {reference_name} measured in "
         f"the same run: {'; '.join(verdicts)}.",
     ]
+
+
+def highway_throughput_section(run: Run, benchmarks: list[dict]) -> list[str]:
+    """Transitions/s of the batched Highway-Merging envs relative to their highway-env reference."""
+    intro = [
+        "Each timed round of the batched env runs a fixed number of `env.step_and_maybe_reset`",
+        "calls (as in the environment-throughput section) on pre-drawn random valid actions; the",
+        "reference is the same scenario on highway-env (`reference.py`, one scenario,",
+        "`gymnasium.make(REFERENCE_ID).step` with `env.reset()` when an episode ends). Rates use",
+        "the median round time; spread is the interquartile range over the median.",
+    ]
+    return _against_reference_section(
+        run,
+        benchmarks,
+        group=HIGHWAY_GROUP,
+        intro=intro,
+        reference_name="highway-env",
+        target_batch=HIGHWAY_TARGET_BATCH,
+        target_ratio=HIGHWAY_TARGET_RATIO,
+    )
+
+
+def walker_throughput_section(run: Run, benchmarks: list[dict]) -> list[str]:
+    """Transitions/s of the batched Walker-2D env relative to one gymnasium Walker2d-v5."""
+    intro = [
+        "Each timed round of the batched env runs a fixed number of `env.step_and_maybe_reset`",
+        "calls on pre-drawn random valid actions (one MuJoCo model per row, stepped in turn); the",
+        "reference is one gymnasium `Walker2d-v5` on random actions, reset when an episode ends.",
+        "Rates use the median round time; spread is the interquartile range over the median.",
+    ]
+    return _against_reference_section(
+        run,
+        benchmarks,
+        group=WALKER_GROUP,
+        intro=intro,
+        reference_name="gymnasium Walker2d-v5",
+        target_batch=WALKER_TARGET_BATCH,
+        target_ratio=WALKER_TARGET_RATIO,
+    )
 
 
 def imagination_throughput_section(run: Run, benchmarks: list[dict]) -> list[str]:
@@ -223,15 +274,17 @@ def imagination_throughput_section(run: Run, benchmarks: list[dict]) -> list[str
         f"Each timed round runs {steps} batched `env.step_and_maybe_reset` calls (as in the",
         "environment-throughput section) on one fixed random valid action tensor, the same for",
         "the real env of the family and for `ImaginedMetaEnv` (an untrained decoder of",
-        "`make_decoder` with `EncoderDecoderConfig`'s sizes, physics-informed, latent_dim 4,",
-        "started from the real env's reset observations). Transitions/s use the median round",
-        "time. There is no target: the ratio imagined / real is the measurement.",
+        "`make_decoder` with `EncoderDecoderConfig`'s sizes, latent_dim 4, physics-informed",
+        "where the family has a physics prior, started from the real env's reset observations).",
+        "Transitions/s use the median round time. On the cheap torch families the ratio is the",
+        f"measurement; on {IMAGINATION_TARGET_FAMILY} (MuJoCo) imagination should reach",
+        f"{IMAGINATION_TARGET_RATIO:g}x the real env.",
         "",
         "| family | env | B | env.step calls/s | transitions/s | imagined / real | rounds "
         "| spread |",
         "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
-    summary = []
+    summary, ratios = [], []
     for family, family_benchmarks in _by_family(benchmarks).items():
         real, imagined = _split_reference(run, f"{IMAGINATION_GROUP} ({family})", family_benchmarks)
         for bench in [real, *imagined]:
@@ -239,7 +292,23 @@ def imagination_throughput_section(run: Run, benchmarks: list[dict]) -> list[str
             lines.append(_family_rate_row(family, bench, f"{ratio:.2f}x"))
             if bench is not real:
                 summary.append(f"{family} {ratio:.2f}x")
-    return [*lines, "", f"Imagined / real transitions/s: {', '.join(summary)}."]
+                ratios.append((family, ratio))
+    verdict = next(
+        (
+            f"**{'PASS' if r >= IMAGINATION_TARGET_RATIO else 'FAIL'}** ({r:.1f}x)"
+            for f, r in ratios
+            if f == IMAGINATION_TARGET_FAMILY
+        ),
+        "NOT MEASURED",
+    )
+    return [
+        *lines,
+        "",
+        f"Imagined / real transitions/s: {', '.join(summary)}.",
+        "",
+        f"**Target:** imagined at least {IMAGINATION_TARGET_RATIO:g}x the real "
+        f"{IMAGINATION_TARGET_FAMILY} env: {verdict}.",
+    ]
 
 
 def sac_update_section(run: Run, benchmarks: list[dict]) -> list[str]:
@@ -351,6 +420,12 @@ SECTIONS: dict[str, Section] = {
         pytest_command=".venv/bin/pytest benchmarks/test_highway_throughput.py --torch-threads 1 "
         "--benchmark-json docs/benchmarks/highway_throughput.json",
         write=highway_throughput_section,
+    ),
+    WALKER_GROUP: Section(
+        title="Walker-2D throughput",
+        pytest_command=".venv/bin/pytest benchmarks/test_walker_throughput.py --torch-threads 1 "
+        "--benchmark-json docs/benchmarks/walker_throughput.json",
+        write=walker_throughput_section,
     ),
     BUDGET_GROUP: Section(
         title="Baseline run budget",

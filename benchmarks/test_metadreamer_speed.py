@@ -27,7 +27,7 @@ from torchrl.objectives import DiscreteSACLoss, SACLoss, SoftUpdate, ValueEstima
 
 from metadreamer_rl import keys
 from metadreamer_rl.algorithms.encoder_decoder import EncoderDecoderConfig
-from metadreamer_rl.families import CartPoleEnv, MetaEnv, Navigation2DEnv
+from metadreamer_rl.families import CartPoleEnv, MetaEnv, Navigation2DEnv, Walker2DEnv
 from metadreamer_rl.imagination import ImaginedMetaEnv
 from metadreamer_rl.modules import make_decoder
 from metadreamer_rl.modules.actor_critic import (
@@ -53,6 +53,8 @@ FAMILIES = [
     pytest.param(Navigation2DEnv, id="navigation2d"),
     pytest.param(CartPoleEnv, id="cartpole"),
 ]
+# Imagination against a simulator that costs something: MuJoCo's Walker-2D.
+IMAGINATION_FAMILIES = [*FAMILIES, pytest.param(Walker2DEnv, id="walker2d")]
 
 
 # ---- imagined vs real env steps ---------------------------------------------------------------
@@ -65,13 +67,17 @@ def _real_env_and_actions(env_cls: type[MetaEnv]) -> tuple[MetaEnv, torch.Tensor
 
 
 def _imagined_env(env_cls: type[MetaEnv], real_env: MetaEnv) -> ImaginedMetaEnv:
-    """An untrained decoder of `EncoderDecoderConfig`'s sizes, started from real observations."""
+    """An untrained decoder of `EncoderDecoderConfig`'s sizes, started from real observations.
+
+    Physics-informed where the family has a physics prior (as its runs use), plain otherwise.
+    """
     config = EncoderDecoderConfig()
     torch.manual_seed(0)
+    physics = config.physics and env_cls.physics_prior() is not None
     decoder = make_decoder(
         env_cls,
         latent_dim=config.latent_dim,
-        physics=config.physics,
+        physics=physics,
         hidden_dim=config.decoder_hidden_dim,
     )
     latents = torch.randn(BATCH_SIZE, config.latent_dim)
@@ -80,7 +86,7 @@ def _imagined_env(env_cls: type[MetaEnv], real_env: MetaEnv) -> ImaginedMetaEnv:
 
 
 @pytest.mark.parametrize("source", ["real", "imagined"])
-@pytest.mark.parametrize("env_cls", FAMILIES)
+@pytest.mark.parametrize("env_cls", IMAGINATION_FAMILIES)
 def test_imagined_vs_real_env_step(benchmark, env_cls: type[MetaEnv], source: str) -> None:
     real_env, actions = _real_env_and_actions(env_cls)
     env: EnvBase = real_env if source == "real" else _imagined_env(env_cls, real_env)

@@ -1,0 +1,69 @@
+"""Speed benchmark: the batched Walker-2D env against one gymnasium `Walker2d-v5`.
+
+Transitions per second of `Walker2DEnv` at B = 1, 16, 64, stepped as a TorchRL collector does
+(`test_env_throughput._run_round`), next to gymnasium's `Walker2d-v5` (one env, gymnasium API)
+measured in the same run. Goal: at least 3x the single env's transitions/s at B = 64; the
+report gives the verdict (MuJoCo's step dominates both, so this is not asserted).
+
+Run: ``.venv/bin/pytest benchmarks/test_walker_throughput.py --torch-threads 1
+--benchmark-json docs/benchmarks/walker_throughput.json`` (`report.py` renders it).
+"""
+
+from __future__ import annotations
+
+import gymnasium
+import pytest
+import torch
+
+from metadreamer_rl import keys
+from metadreamer_rl.families import Walker2DEnv
+
+# Sibling in benchmarks/: the env-throughput suite's timed rounds.
+from test_env_throughput import _run_gym_round, _run_round
+
+GROUP = "walker_throughput"
+BATCH_SIZES = (1, 16, 64)
+STEPS_PER_ROUND = 50  # batched env.step calls per timed round
+GYM_STEPS_PER_ROUND = 1000  # single-env gymnasium steps per timed round
+ROUNDS, WARMUP_ROUNDS = 5, 1
+
+
+@pytest.mark.parametrize("batch_size", BATCH_SIZES, ids=lambda b: f"B{b}")
+def test_batched_walker_throughput(benchmark, batch_size: int) -> None:
+    env = Walker2DEnv(Walker2DEnv.family.sample_uniform(batch_size, seed=0), seed=0)
+    torch.manual_seed(0)
+    state = {"td": env.reset(), "actions": env.action_spec.rand(torch.Size([STEPS_PER_ROUND]))}
+    benchmark.group = GROUP
+    benchmark.extra_info.update(
+        env="Walker2DEnv",
+        family="walker2d",
+        batch_size=batch_size,
+        api="step_and_maybe_reset",
+        env_steps_per_round=STEPS_PER_ROUND,
+        transitions_per_round=STEPS_PER_ROUND * batch_size,
+    )
+    benchmark.pedantic(
+        _run_round, setup=lambda: ((env, state), {}), rounds=ROUNDS, warmup_rounds=WARMUP_ROUNDS
+    )
+    assert bool(torch.isfinite(state["td"][keys.OBSERVATION]).all())
+
+
+def test_gymnasium_walker_throughput(benchmark) -> None:
+    env = gymnasium.make("Walker2d-v5")
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    actions = [env.action_space.sample() for _ in range(GYM_STEPS_PER_ROUND)]
+    benchmark.group = GROUP
+    benchmark.extra_info.update(
+        env="gymnasium Walker2d-v5",
+        family="walker2d",
+        batch_size=1,
+        api="gymnasium.make('Walker2d-v5').step",
+        env_steps_per_round=GYM_STEPS_PER_ROUND,
+        transitions_per_round=GYM_STEPS_PER_ROUND,
+        reference=True,
+    )
+    benchmark.pedantic(
+        _run_gym_round, args=(env, actions), rounds=ROUNDS, warmup_rounds=WARMUP_ROUNDS
+    )
+    env.close()
