@@ -23,6 +23,12 @@ from metadreamer_rl.families.highway_merge import (
 from metadreamer_rl.families.highway_merge import state as sim
 from metadreamer_rl.families.highway_merge.dynamics import desired_gap, hidas_rear_acceleration
 from metadreamer_rl.families.highway_merge.layout import normalise
+from metadreamer_rl.families.highway_merge.outcomes import (
+    box_points,
+    merge_outcomes,
+    outcome_tables,
+    render_outcomes,
+)
 from metadreamer_rl.families.highway_merge.reference import (
     REFERENCE_ID,
     make_reference_torchrl_env,
@@ -482,3 +488,31 @@ class TestSpeculation:
         defaults = torch.tensor([f.default_value for f in HIGHWAY_MERGE_V1.factors])
         assert torch.equal(estimate[~braked], defaults.expand(int((~braked).sum()), -1))
         assert HighwayMergeV1Env.physics_prior() is None
+
+
+class TestOutcomes:
+    def test_v1_factors_decide_whether_the_rear_vehicle_yields(self):
+        rows = merge_outcomes(HighwayMergeV1Env, starts=64, seed=0)
+        assert [r["factors"] for r in rows] == box_points(HighwayMergeV1Env).tolist()
+        by_corner = {tuple(r["factors"]): r for r in rows}
+        # A rear vehicle that accepts more braking and more speed loss yields more often.
+        assert by_corner[(15.0, 3.5)]["accepted"] > by_corner[(5.0, 1.0)]["accepted"] + 0.3
+        for row in rows:
+            assert 0.0 <= row["crash_rate"] <= 1.0
+            assert row["gap_at_merge"] > 0
+
+    def test_v0_rear_vehicle_answers_the_egos_acceleration_by_p(self):
+        rows = merge_outcomes(HighwayMergeV0Env, starts=64, seed=0, script=(3, 1))
+        by_corner = {tuple(r["factors"]): r for r in rows}
+        # Accelerating before the merge: an opposing rear vehicle (p = 1) closes up behind.
+        assert by_corner[(1.0, 20.0)]["gap_at_merge"] < by_corner[(-1.0, 20.0)]["gap_at_merge"]
+        assert all(r["accepted"] == 0 for r in rows)  # v0 has no acceptance
+
+    def test_outcome_tables_render_and_reject_other_families(self):
+        tables = outcome_tables(["highway_merge_v1"], starts=4)
+        lines = render_outcomes(tables, "cmd")
+        assert "| merge at once | 5, 1 |" in "\n".join(lines)
+        with pytest.raises(ValueError, match="navigation2d"):
+            outcome_tables(["navigation2d"])
+        with pytest.raises(ValueError, match="starts"):
+            merge_outcomes(HighwayMergeV1Env, starts=0)

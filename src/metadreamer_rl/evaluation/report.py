@@ -45,6 +45,7 @@ from metadreamer_rl.experiments import (
 from metadreamer_rl.experiments.comparison import DEFAULT_METHODS, run_comparison
 from metadreamer_rl.experiments.encoder_decoder import PROFILES_FILE, PROFILES_PLOT
 from metadreamer_rl.experiments.runner import read_learning_curve
+from metadreamer_rl.families.highway_merge.outcomes import outcome_tables, render_outcomes
 from metadreamer_rl.plotting import (
     plot_learning_curves,
     plot_rear_acceleration_profiles,
@@ -630,8 +631,9 @@ def render_markdown(
     configs: dict[str, dict] | None = None,
     curves: dict[str, list[dict]] | None = None,
     comparison: dict[str, dict] | None = None,
+    outcomes: dict[str, dict] | None = None,
 ) -> str:
-    """docs/results.md from the records, run configs and learning curves.
+    """docs/results.md from the records, run configs, learning curves and outcome tables.
 
     Nothing else goes into it but the names of the figures in docs/figures.
     """
@@ -709,6 +711,8 @@ def render_markdown(
         lines += _policy_lines(records, commands, configs or {}, curves or {})
     if comparison:
         lines += _data_efficiency_lines(comparison, commands)
+    if outcomes:
+        lines += render_outcomes(outcomes, commands.get("outcomes", ""))
     figures = sorted(FIGURES.glob("*.png")) if FIGURES.exists() else []
     # The policy and comparison figures are shown in their sections.
     figures = [
@@ -776,7 +780,7 @@ def _profiles_lines(records: list[dict], commands: dict[str, str]) -> list[str]:
 def _load() -> dict[str, Any]:
     results = json.loads(RESULTS_JSON.read_text()) if RESULTS_JSON.exists() else {}
     defaults = (("commands", {}), ("records", []), ("configs", {}), ("curves", {}))
-    for key, empty in (*defaults, ("comparison", {})):
+    for key, empty in (*defaults, ("comparison", {}), ("outcomes", {})):
         results.setdefault(key, empty)
     return results
 
@@ -827,6 +831,9 @@ def main(argv: list[str] | None = None) -> None:
     compare.add_argument(
         "--runs", default="runs/report", help="folder of the run directories (policy/, baselines/)"
     )
+    outcomes = sub.add_parser("outcomes", help="Highway-Merging: scripted merges per factor value")
+    outcomes.add_argument("--families", nargs="+", default=["highway_merge_v0", "highway_merge_v1"])
+    outcomes.add_argument("--starts", type=int, default=512, help="start states per table row")
     args = parser.parse_args(argv)
 
     command = "python -m metadreamer_rl.evaluation.report " + " ".join(
@@ -840,6 +847,9 @@ def main(argv: list[str] | None = None) -> None:
     elif args.command == "policy":
         new, configs, curves = run_policy(args)
         ran = {_replace_key(r) for r in new}
+    elif args.command == "outcomes":
+        tables = outcome_tables(args.families, starts=args.starts)
+        new, configs, curves, ran = [], {}, {}, set()
     else:
         comparison = run_comparison(
             args.families,
@@ -871,6 +881,8 @@ def main(argv: list[str] | None = None) -> None:
         if r["table"] == "policy"
         and (name := _policy_run_name(r["family"], r["variant"], r["seed"])) in curves
     }
+    if args.command == "outcomes":
+        results["outcomes"].update(tables)
     if args.command == "compare":  # its configs are in "configs"
         for family, result in comparison.items():
             kept = {k: v for k, v in result.items() if k != "configs"}
@@ -888,6 +900,7 @@ def main(argv: list[str] | None = None) -> None:
             results["configs"],
             results["curves"],
             results["comparison"],
+            results["outcomes"],
         )
     )
     print(f"wrote {RESULTS_MD} and {RESULTS_JSON}")

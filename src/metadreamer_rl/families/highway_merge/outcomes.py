@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 from tensordict import TensorDict
@@ -18,14 +19,32 @@ from tensordict import TensorDict
 from metadreamer_rl import keys
 from metadreamer_rl.families.highway_merge import state as sim
 from metadreamer_rl.families.highway_merge.dynamics import MERGED_BELOW
-from metadreamer_rl.families.highway_merge.env import HighwayMergeEnv
+from metadreamer_rl.families.highway_merge.env import (
+    HighwayMergeEnv,
+    HighwayMergeV0Env,
+    HighwayMergeV1Env,
+)
 from metadreamer_rl.families.highway_merge.layout import DT
 from metadreamer_rl.families.highway_merge.task import SCENARIO
 
-__all__ = ["OUTCOME_FIELDS", "SCRIPT", "box_points", "merge_outcomes"]
+__all__ = [
+    "OUTCOME_FIELDS",
+    "SCRIPT",
+    "SCRIPTS",
+    "box_points",
+    "merge_outcomes",
+    "outcome_tables",
+    "render_outcomes",
+]
 
 SCRIPT = (1,)
 """The merging script: lane change at the first decision, then idle (action 0) to the end."""
+SCRIPTS = {
+    "merge at once": (1,),
+    "accelerate, then merge": (3, 1),
+    "brake, then merge": (4, 1),
+}
+"""The scripts of `outcome_tables`: what the rear vehicle does to each decides the best one."""
 
 OUTCOME_FIELDS = (
     "accepted",
@@ -123,3 +142,62 @@ def merge_outcomes(
             }
         )
     return rows
+
+
+def outcome_tables(
+    families: Sequence[str], *, starts: int = 512, seed: int = 0
+) -> dict[str, dict[str, Any]]:
+    """`merge_outcomes` of every script of `SCRIPTS`, per Highway-Merging family name.
+
+    Returns, per family, ``factor_names``, ``starts`` and ``rows`` (each row names its script).
+    """
+    classes = {cls.family.name: cls for cls in (HighwayMergeV0Env, HighwayMergeV1Env)}
+    unknown = sorted(set(families) - set(classes))
+    if unknown:
+        raise ValueError(f"outcome tables are for {sorted(classes)}; got {unknown}")
+    return {
+        family: {
+            "factor_names": list(classes[family].family.factor_names),
+            "starts": starts,
+            "rows": [
+                {"script": name, **row}
+                for name, script in SCRIPTS.items()
+                for row in merge_outcomes(classes[family], starts=starts, seed=seed, script=script)
+            ],
+        }
+        for family in families
+    }
+
+
+def render_outcomes(tables: dict[str, dict[str, Any]], command: str) -> list[str]:
+    """Markdown lines of `outcome_tables`' results: one table per family."""
+    lines = [
+        "## Highway-Merging: what the factors do to a merge",
+        "",
+        f"Command: `{command}`",
+        "",
+        "Each row: one scripted policy from the same drawn start states at one factor value (the",
+        "corners and the centre of the factor box), idle after the script. Accepted: the rear",
+        "vehicle accepted to yield (v1's model); rear braking: its mean deceleration [m/s^2] over",
+        "the decision in which the ego merges, and gap: ego to rear vehicle [m, centre to centre]",
+        "at its end, both over the starts with the same vehicle behind the ego at both ends of",
+        "that decision; crash rate and mean return over the episode.",
+        "",
+    ]
+    for family, table in tables.items():
+        lines += [
+            f"### {family} ({table['starts']} starts per row)",
+            "",
+            f"| script | {', '.join(table['factor_names'])} | accepted | rear braking | gap "
+            "| crash rate | return |",
+            "|---|---|---:|---:|---:|---:|---:|",
+        ]
+        for row in table["rows"]:
+            factors = ", ".join(f"{v:g}" for v in row["factors"])
+            lines.append(
+                f"| {row['script']} | {factors} | {row['accepted']:.2f} | "
+                f"{row['rear_braking']:.2f} | {row['gap_at_merge']:.1f} | "
+                f"{row['crash_rate']:.2f} | {row['return']:.1f} |"
+            )
+        lines.append("")
+    return lines
