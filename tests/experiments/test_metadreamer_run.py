@@ -66,7 +66,9 @@ EXPECTED_VARIANTS = {
     "R8IR8": (8, ("R", "IR"), False),
     "R8I8": (8, ("R", "I"), False),
     "R16I8": (16, ("R", "I"), False),
+    "R8I8s": (8, ("R", "I"), False),
     "oracle": (8, ("R",), True),
+    "blind": (8, ("R",), True),
 }
 
 
@@ -389,6 +391,13 @@ class TestVariants:
         # R16's grid holds R8's tasks
         assert all(bool((r16.factors == task).all(-1).any()) for task in r8.factors)
         assert len(splits.interpolation) == len(splits.extrapolation) == HELD_OUT_TASKS == 64
+        # The staggered layout spans R8's box with an interior value of the second factor, so
+        # the held-out interpolation tasks stay inside its hull.
+        staggered = VARIANTS["R8I8s"].train_tasks(family_).factors
+        assert torch.equal(staggered.amin(0), r8.factors.amin(0))
+        assert torch.equal(staggered.amax(0), r8.factors.amax(0))
+        middle = (family_.low()[1] + family_.high()[1]) / 2
+        assert int((staggered[:, 1] == middle).sum()) == 2
 
 
 class TestConfig:

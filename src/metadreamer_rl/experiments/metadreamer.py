@@ -13,6 +13,7 @@ R16      16 = [4, 4]  R           real data only, twice the tasks
 R8IR8    8 = [4, 2]   R, IR       plus MDP-imagination of the real tasks
 R8I8     8 = [4, 2]   R, I        plus imaginary (interpolated) tasks
 R16I8    16 = [4, 4]  R, I        plus imaginary tasks, on 16 real tasks
+R8I8s    8 staggered  R, I        R8I8 on rows of 3, 2, 3 tasks (an interior second factor)
 oracle   8 = [4, 2]   R           SAC given the normalised true factors, not z
 blind    8 = [4, 2]   R           the same SAC given zeros: task-blind, trained on every task
 ======== ============ =========== =============================================
@@ -31,6 +32,8 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
+
+import torch
 
 from metadreamer_rl.algorithms import (
     EncoderDecoderConfig,
@@ -87,22 +90,41 @@ class DataVariant:
     """The `MetaDreamerConfig.oracle` it sets."""
     blind: bool = False
     """The `MetaDreamerConfig.blind` it sets (the oracle's task-blind twin)."""
+    layout: tuple[tuple[float, ...], ...] | None = None
+    """Explicit real tasks in unit coordinates of the factor box (0: low end, 1: high end)
+    instead of ``train_grid``'s grid."""
 
     def train_tasks(self, family: TaskFamily) -> TaskSet:
         """The real meta-training tasks of ``family``."""
-        return family.grid(list(self.train_grid))
+        if self.layout is None:
+            return family.grid(list(self.train_grid))
+        unit = torch.tensor(self.layout, dtype=torch.float32)
+        return TaskSet(family, family.low() + unit * (family.high() - family.low()), split="train")
 
     def loop_overrides(self) -> dict[str, Any]:
         """The loop-config fields the variant owns."""
         return {"sources": self.sources, "oracle": self.oracle, "blind": self.blind}
 
 
+STAGGERED_8 = (
+    (0.0, 0.0),
+    (0.5, 0.0),
+    (1.0, 0.0),
+    (0.25, 0.5),
+    (0.75, 0.5),
+    (0.0, 1.0),
+    (0.5, 1.0),
+    (1.0, 1.0),
+)
 VARIANTS: dict[str, DataVariant] = {
     "R8": DataVariant((4, 2), ("R",)),
     "R16": DataVariant((4, 4), ("R",)),
     "R8IR8": DataVariant((4, 2), ("R", "IR")),
     "R8I8": DataVariant((4, 2), ("R", "I")),
     "R16I8": DataVariant((4, 4), ("R", "I")),
+    # 8 real tasks in three staggered rows (3, 2, 3) over the same box as R8's grid, so that the
+    # second factor has an interior training value (R8's grid has only its two ends).
+    "R8I8s": DataVariant((4, 2), ("R", "I"), layout=STAGGERED_8),
     "oracle": DataVariant((4, 2), ("R",), oracle=True),
     "blind": DataVariant((4, 2), ("R",), oracle=True, blind=True),
 }
