@@ -9,7 +9,6 @@ forces, mocap bodies, plugins) is absent or zero in this model; ``time`` has no 
 
 from __future__ import annotations
 
-import copy
 from pathlib import Path
 
 import gymnasium.envs.mujoco
@@ -34,26 +33,21 @@ def load_walker_model() -> mujoco.MjModel:
 class WalkerSimulator:
     """Steps ``num`` walkers from float64 states ``[num, 27]``, each with its own gravity.
 
+    One MuJoCo model and one data serve every row: a row's step writes its gravity into the
+    model and its whole state (qpos, qvel, warm start) into the data, so nothing carries over
+    between rows, and memory does not grow with the batch (a model per row took about 1 MB).
+
     Args:
-        num: the number of rows.
+        num: the number of rows (kept for the callers; any batch size steps).
         frame_skip: MuJoCo steps per env step.
     """
 
     def __init__(self, num: int, frame_skip: int) -> None:
-        base = load_walker_model()
+        self._model = load_walker_model()
+        self._data = mujoco.MjData(self._model)
         self.frame_skip = frame_skip
-        self.timestep = float(base.opt.timestep)
-        self.qpos0 = base.qpos0.copy()
-        self._models = [copy.copy(base) for _ in range(num)]
-        self._datas = [mujoco.MjData(m) for m in self._models]
-        self._gravity = np.full(num, np.nan)
-
-    def _set_gravity(self, gravity: np.ndarray) -> None:
-        if np.array_equal(gravity, self._gravity):
-            return  # writing 3 floats per row every step costs more than this check
-        for model, g in zip(self._models, gravity, strict=True):
-            model.opt.gravity[:] = (0.0, 0.0, -float(g))
-        self._gravity = np.array(gravity, dtype=np.float64)
+        self.timestep = float(self._model.opt.timestep)
+        self.qpos0 = self._model.qpos0.copy()
 
     def start(self, qpos: np.ndarray, qvel: np.ndarray, gravity: np.ndarray) -> np.ndarray:
         """States ``[num, 27]`` for start positions and velocities, as gymnasium's reset.
@@ -62,10 +56,10 @@ class WalkerSimulator:
         which leaves the acceleration in ``qacc_warmstart``; the same happens here, with only
         the fields `mj_forward` reads zeroed (a full `mj_resetData` costs more than the call).
         """
-        self._set_gravity(gravity)
-        num = len(self._models)
-        out = np.concatenate([qpos, qvel, np.zeros((num, NV))], axis=1)
-        for i, (model, data) in enumerate(zip(self._models, self._datas, strict=True)):
+        model, data = self._model, self._data
+        out = np.concatenate([qpos, qvel, np.zeros((len(qpos), NV))], axis=1)
+        for i in range(len(out)):
+            model.opt.gravity[2] = -float(gravity[i])
             mujoco.mj_setState(model, data, out[i], _STATE_SPEC)
             data.ctrl[:] = 0.0
             mujoco.mj_forward(model, data)
@@ -74,11 +68,12 @@ class WalkerSimulator:
 
     def step(self, state: np.ndarray, ctrl: np.ndarray, gravity: np.ndarray) -> np.ndarray:
         """States ``[num, 27]`` after ``frame_skip`` MuJoCo steps with controls ``[num, 6]``."""
-        self._set_gravity(gravity)
+        model, data = self._model, self._data
         out = np.empty_like(state)
-        # A loop over rows: with one model per row there is no single batched MuJoCo call that
-        # also returns the warm start (mujoco.rollout does not), and it is no faster here.
-        for i, (model, data) in enumerate(zip(self._models, self._datas, strict=True)):
+        # A loop over rows: no batched MuJoCo call also returns the warm start
+        # (mujoco.rollout does not), and it is no faster here.
+        for i in range(len(state)):
+            model.opt.gravity[2] = -float(gravity[i])
             mujoco.mj_setState(model, data, state[i], _STATE_SPEC)
             data.ctrl[:] = ctrl[i]
             mujoco.mj_step(model, data, nstep=self.frame_skip)
