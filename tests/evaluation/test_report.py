@@ -386,7 +386,8 @@ class TestRenderPolicy:
         self, policy_markdown, tmp_path
     ):
         assert policy_markdown.count("## Meta-policy: adaptation to held-out tasks") == 1
-        assert policy_markdown.count(f"Command: `{POLICY_COMMAND}`") == 1
+        # Under each family (neither names its own "policy:<family>" command here).
+        assert policy_markdown.count(f"Command: `{POLICY_COMMAND}`") == 2
         table1_only = render_markdown(_records(), {"table1": COMMAND})
         assert policy_markdown.startswith(table1_only)
         assert policy_markdown.index("### cartpole") < policy_markdown.index("### navigation2d")
@@ -585,7 +586,7 @@ class TestPolicyCommand:
         assert (tmp_path / "docs" / "results.md").read_text() == markdown
 
         command = "python -m metadreamer_rl.evaluation.report " + " ".join(argv)
-        assert results["commands"] == {"policy": command}
+        assert results["commands"] == {"policy": command, "policy:navigation2d": command}
         records = results["records"]
         keys = [(r["table"], r["family"], r["variant"], r["seed"], r["metric"]) for r in records]
         assert len(keys) == len(set(keys)) == 4 * len(report.POLICY_METRICS)
@@ -602,8 +603,8 @@ class TestPolicyCommand:
             config = MetaDreamerRunConfig.for_family(family, variant=variant, seed=int(seed))
             assert results["configs"][name] == config.to_dict()
 
-        assert f"Command: `{command}`" in markdown
         nav = _section(markdown, "navigation2d")
+        assert f"Command: `{command}`" in nav
         assert _row(nav, "R8")[2] == "-210.0 ± 14.1"
         assert "| real transitions for R8IR8 (n = 2) to reach R8's final return | 2000 |" in nav
         assert "Settings (seed 0): 10 meta-training iterations" in nav
@@ -656,7 +657,7 @@ class TestPolicyCommand:
             "navigation2d__R8IR8__0",
             "navigation2d__R8IR8__1",
         }
-        assert set(results["commands"]) == {"table1", "policy"}
+        assert set(results["commands"]) == {"table1", "policy", "policy:navigation2d"}
         assert results["commands"]["table1"] == COMMAND
         assert "navigation2d__metadreamer__0" in results["configs"]
         assert "navigation2d__R8__1" in results["configs"]  # configs are only ever added
@@ -704,3 +705,17 @@ def test_policy_section_reports_the_latent_quality_of_the_last_curve_point():
     assert rows == ["| R8I8 | 2 | 0.50 ± 0.14 | 0.70 ± 0.00 | 0.30 ± 0.14 |"]
     assert not any(line.startswith("| oracle") for line in lines)  # it logs no latent
     assert _latent_lines("navigation2d", {"oracle": [0]}, curves) == []
+
+
+def test_each_policy_family_names_the_command_that_ran_it(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    commands = {
+        "table1": COMMAND,
+        "policy": "the latest",
+        "policy:navigation2d": "ran navigation2d",
+        "policy:cartpole": "ran cartpole",
+    }
+    markdown = render_markdown(_records() + _policy_records(), commands, {}, _policy_curves())
+    assert "Command: `ran navigation2d`" in _section(markdown, "navigation2d")
+    assert "Command: `ran cartpole`" in _section(markdown, "cartpole")
+    assert "the latest" not in markdown

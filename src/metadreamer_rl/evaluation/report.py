@@ -519,15 +519,14 @@ def _policy_lines(
     lines = [
         "## Meta-policy: adaptation to held-out tasks",
         "",
-        f"Command: `{commands.get('policy', '')}`",
-        "",
         *_POLICY_TEXT.splitlines(),
         "",
     ]
     mean_curves = policy_curves(records, curves)
     header = " | ".join(c[0] for c in _POLICY_COLUMNS)
     for family, variants in sorted(_policy_runs(records).items()):
-        lines += [f"### {family}", ""]
+        command = commands.get(f"policy:{family}", commands.get("policy", ""))
+        lines += [f"### {family}", "", f"Command: `{command}`", ""]
         names = [_policy_run_name(family, variant, 0) for variant in variants]
         seed0 = [(configs[n], curves[n][-1]) for n in names if n in configs and curves.get(n)]
         if seed0:
@@ -847,6 +846,7 @@ def main(argv: list[str] | None = None) -> None:
     elif args.command == "policy":
         new, configs, curves = run_policy(args)
         ran = {_replace_key(r) for r in new}
+        policy_families = {r["family"] for r in new}
     elif args.command == "outcomes":
         tables = outcome_tables(args.families, starts=args.starts)
         new, configs, curves, ran = [], {}, {}, set()
@@ -870,6 +870,9 @@ def main(argv: list[str] | None = None) -> None:
                 key = f"table1:{r['family']}"
                 results["commands"].setdefault(key, results["commands"].get("table1", ""))
         results["commands"].update({f"table1:{family}": command for family in args.families})
+    if args.command == "policy":
+        # A family's policy command is the last one that ran any of its variants.
+        results["commands"].update({f"policy:{family}": command for family in policy_families})
     results["configs"].update(configs)
     results["records"] = [r for r in results["records"] if _replace_key(r) not in ran] + new
     results["commands"][args.command] = command
