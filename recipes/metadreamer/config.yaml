@@ -5,8 +5,8 @@
 # prints its metrics). null means "the library's default for this family"
 # (metadreamer_rl.experiments.metadreamer: LOOP_DEFAULTS, MODEL_DEFAULTS).
 
-family: navigation2d        # navigation2d | cartpole | highway_merge_v0 | highway_merge_v1
-variant: R8                 # R8 | R16 | R8IR8 | R8I8 | R16I8 | oracle (sets loop sources and oracle)
+family: navigation2d        # navigation2d | cartpole | highway_merge_v0 | highway_merge_v1 | walker2d | pick_place
+variant: R8                 # R8 | R16 | R8IR8 | R8I8 | R16I8 | R8I8s | oracle | blind (sets sources, oracle, blind)
 seed: 0
 device: cpu
 logger: csv                 # csv | wandb (offline) | none
@@ -19,7 +19,7 @@ run:                        # fields of MetaDreamerRunConfig
   eval_every: null          # iterations between learning-curve points
   checkpoint_every: null    # iterations between checkpoints
 
-loop:                       # fields of MetaDreamerConfig (sources and oracle come from the variant)
+loop:                       # fields of MetaDreamerConfig (sources, oracle, blind come from the variant)
   iterations: null
   initial_episodes: null
   episodes_per_iteration: null

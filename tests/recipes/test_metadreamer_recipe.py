@@ -88,7 +88,7 @@ class TestRunConfig:
 
     def test_the_recipe_lists_every_loop_and_model_field(self):
         cfg = compose_recipe(RECIPE)
-        variant_owned = {"sources", "oracle"}
+        variant_owned = {"sources", "oracle", "blind"}
         loop_fields = {f.name for f in fields(MetaDreamerConfig)} - variant_owned
         missing, stale = sorted(loop_fields - set(cfg.loop)), sorted(set(cfg.loop) - loop_fields)
         assert not missing, f"add {missing} to loop: in recipes/metadreamer/config.yaml"
