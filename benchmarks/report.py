@@ -252,8 +252,9 @@ def walker_throughput_section(run: Run, benchmarks: list[dict]) -> list[str]:
     """Transitions/s of the batched Walker-2D env relative to one gymnasium Walker2d-v5."""
     intro = [
         "Each timed round of the batched env runs a fixed number of `env.step_and_maybe_reset`",
-        "calls on pre-drawn random valid actions (the rows stepped in turn on one MuJoCo model); the",
-        "reference is one gymnasium `Walker2d-v5` on random actions, reset when an episode ends.",
+        "calls on pre-drawn random valid actions (the rows stepped in turn on one MuJoCo",
+        "model); the reference is one gymnasium `Walker2d-v5` on random actions, reset when an",
+        "episode ends.",
         "Rates use the median round time; spread is the interquartile range over the median.",
     ]
     return _against_reference_section(
