@@ -283,7 +283,12 @@ def substep(
         "ego_target_l": st["ego_target_l"],
         "gap": ego_s - rear_s,
         "a_own": a_own,
-        "a_free": _acceleration_ignoring_ego(veh_s, veh_v, rear, traffic_speed),
+        # Only v1's model reads it; v0 is spared its cost (a seventh of a substep).
+        "a_free": (
+            _acceleration_ignoring_ego(veh_s, veh_v, rear, traffic_speed)
+            if rear_model is hidas_rear_acceleration
+            else a_own
+        ),
         "coop": same_rear & st["coop"],
         "v_ref": st["v_ref"],
     }
