@@ -248,7 +248,7 @@ class TestDynamics:
             "ego_target_l": target,
             "gap": gap,
             "a_own": torch.full((7,), 0.5),
-            "a_free": torch.full((7,), 0.7),
+            "a_free": lambda: torch.full((7,), 0.7),
             "coop": torch.zeros(7, dtype=torch.bool),
             "v_ref": torch.zeros(7),
         }

@@ -48,6 +48,8 @@ if C["idm_delta"] != 4.0:  # `idm_acceleration` writes the free-road term as a f
     raise ValueError(f"SCENARIO['idm_delta'] must be 4 (highway-env's), got {C['idm_delta']}")
 
 # (rear_state, ego_acc, factors) -> (rear acceleration [B], new memory (coop, v_ref)).
+# ``rear_state["a_free"]`` is a zero-argument callable (the rear vehicle's IDM on its leader with
+# the ego left out), so that only a model that reads it pays for it.
 RearModel = Callable[..., tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
 
 
@@ -171,16 +173,15 @@ def hidas_rear_acceleration(
     )
     closing = (speed - rear["ego_speed"]).clamp_min(0.0)
     room = gap - C["idm_distance_wanted"]
-    needed = torch.where(
-        closing > 0, closing * closing / (2.0 * room.clamp_min(1e-9)), torch.zeros_like(closing)
-    )
-    needed = torch.where((room <= 0) & (closing > 0), torch.full_like(needed, math.inf), needed)
+    # Unreachable without braking past the jam gap: infinite; nothing to shed: 0.
+    needed = torch.where(room > 0, closing * closing / (2.0 * room), math.inf)
+    needed = torch.where(closing > 0, needed, 0.0)
     accept = (needed <= b_f) & (speed - rear["ego_speed"] <= max_decrease)
     coop = engaged & (rear["coop"] | accept)
     v_ref = torch.where(rear["coop"], rear["v_ref"], speed)
     yielding = torch.minimum(-needed, rear["a_own"]).clamp_min(-b_f)
     yielding = torch.where(speed <= v_ref - max_decrease, yielding.clamp_min(0.0), yielding)
-    acc = torch.where(coop, yielding, torch.where(engaged, rear["a_free"], rear["a_own"]))
+    acc = torch.where(coop, yielding, torch.where(engaged, rear["a_free"](), rear["a_own"]))
     return acc, coop, torch.where(coop, v_ref, torch.zeros_like(v_ref))
 
 
@@ -283,12 +284,7 @@ def substep(
         "ego_target_l": st["ego_target_l"],
         "gap": ego_s - rear_s,
         "a_own": a_own,
-        # Only v1's model reads it; v0 is spared its cost (a seventh of a substep).
-        "a_free": (
-            _acceleration_ignoring_ego(veh_s, veh_v, rear, traffic_speed)
-            if rear_model is hidas_rear_acceleration
-            else a_own
-        ),
+        "a_free": lambda: _acceleration_ignoring_ego(veh_s, veh_v, rear, traffic_speed),
         "coop": same_rear & st["coop"],
         "v_ref": st["v_ref"],
     }

@@ -372,7 +372,6 @@ class HighwayMergeReferenceEnv(MergeEnv):
         _, index = max(behind)
         rear = others[index]
         rear_idx, coop, v_ref = self._rear_memory
-        a_free = rear.acceleration(ego_vehicle=rear, front_vehicle=rear.leader(ignore_ego=True))
 
         def t(x: float) -> torch.Tensor:
             return torch.tensor([x], dtype=torch.float64)
@@ -384,7 +383,7 @@ class HighwayMergeReferenceEnv(MergeEnv):
             "ego_target_l": t(ego.target_lateral),
             "gap": t(ego.position[0] - rear.position[0]),
             "a_own": t(rear.action["acceleration"]),
-            "a_free": t(float(np.clip(a_free, -6.0, 6.0))),
+            "a_free": lambda: t(float(np.clip(self._acceleration_ignoring_ego(rear), -6.0, 6.0))),
             "coop": torch.tensor([rear_idx == index and coop > 0.5]),
             "v_ref": t(v_ref),
         }
@@ -395,6 +394,11 @@ class HighwayMergeReferenceEnv(MergeEnv):
         acc, new_coop, new_v_ref = self.rear_model(rear_state, t(ego_acc), self.factors)
         rear.action = {"steering": 0.0, "acceleration": float(np.clip(float(acc), -6.0, 6.0))}
         self._rear_memory = (float(index), float(new_coop), float(new_v_ref))
+
+    @staticmethod
+    def _acceleration_ignoring_ego(rear: _MainLaneVehicle) -> float:
+        """highway-env's IDM of ``rear`` on its nearest main-lane leader, the ego left out."""
+        return rear.acceleration(ego_vehicle=rear, front_vehicle=rear.leader(ignore_ego=True))
 
     def _observation(self) -> np.ndarray:
         return observe(torch.as_tensor(self.state())).numpy().astype(np.float32)

@@ -39,10 +39,17 @@ def _gap_cost(speed: torch.Tensor, difference: torch.Tensor, gap: torch.Tensor) 
     return torch.where(wanted > 0, cost, torch.zeros_like(cost))
 
 
-def _rear_gives_way(st: dict[str, torch.Tensor], nx: dict[str, torch.Tensor]) -> torch.Tensor:
-    """Whether the same vehicle is right behind the ego at both ends and its acceleration fell."""
+def _rear_gives_way(
+    st: dict[str, torch.Tensor],
+    nx: dict[str, torch.Tensor],
+    after: torch.Tensor,
+    is_there: torch.Tensor,
+) -> torch.Tensor:
+    """Whether the same vehicle is right behind the ego at both ends and its acceleration fell.
+
+    ``after`` / ``is_there``: the vehicle right behind the ego at the end, and whether there is one.
+    """
     before, was_there = sim.rear_index(st["veh_s"], st["ego_s"])
-    after, is_there = sim.rear_index(nx["veh_s"], nx["ego_s"])
     a_before = st["veh_acc"].gather(-1, after[..., None])[..., 0]
     a_after = nx["veh_acc"].gather(-1, after[..., None])[..., 0]
     same = was_there & is_there & (before == after)
@@ -76,7 +83,7 @@ def reward_terms(
     )
     front_cost = _gap_cost(ego_v, ego_v - front_v, front_s - nx["ego_s"])
     rear_cost = _gap_cost(rear_v, rear_v - ego_v, nx["ego_s"] - rear_s)
-    jerk_down = _rear_gives_way(st, nx)
+    jerk_down = _rear_gives_way(st, nx, r_index[..., 0], r_present)
     r_m = (
         -torch.where(f_present, front_cost, 0.0)
         - torch.where(r_present, rear_cost, 0.0)
