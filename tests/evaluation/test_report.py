@@ -298,6 +298,7 @@ POLICY_BASE = {
     ("navigation2d", "R8"): -210.0,
     ("navigation2d", "R8I8"): -155.0,
     ("navigation2d", "R8IR8"): -180.0,
+    ("navigation2d", "R16"): -170.0,
     ("navigation2d", "oracle"): -100.0,
     ("cartpole", "R8I8"): 150.0,
 }
@@ -316,6 +317,7 @@ POLICY_CURVES = {
     ("navigation2d", "R8"): (-300.0, -240.0, -200.0),
     ("navigation2d", "R8I8"): (-290.0, -220.0, -180.0),
     ("navigation2d", "R8IR8"): (-280.0, -200.0, -190.0),  # reaches R8's final at 2000
+    ("navigation2d", "R16"): (-280.0, -210.0, -170.0),
     ("navigation2d", "oracle"): (-150.0, -120.0, -100.0),
     ("cartpole", "R8I8"): (50.0, 100.0, 140.0),
 }
@@ -412,7 +414,7 @@ class TestRenderPolicy:
         assert _row(nav, "oracle SAC (true factors)")[2] == "-100.0 ± 14.1"
         assert "| oracle |" not in nav
         variants = [line.split("|")[1].strip() for line in nav.splitlines() if "| 2 |" in line]
-        assert variants[:4] == ["R8", "R8IR8", "R8I8", "oracle SAC (true factors)"]
+        assert variants[:5] == ["R8", "R16", "R8IR8", "R8I8", "oracle SAC (true factors)"]
 
     def test_baseline_rows_come_from_the_same_runs(self, policy_markdown):
         nav = _section(policy_markdown, "navigation2d")
@@ -490,7 +492,7 @@ class TestRenderPolicy:
             plt.close(fig)  # its artists stay readable
         nav = drawn[report.FIGURES / "navigation2d__policy_learning_curves.png"].axes[0]
         labels = [line.get_label() for line in nav.get_lines()]
-        assert labels == ["R8", "R8IR8", "R8I8", "oracle SAC (true factors), final"]
+        assert labels == ["R8", "R16", "R8IR8", "R8I8", "oracle SAC (true factors), final"]
         assert nav.get_lines()[0].get_xydata().tolist() == [
             [1000.0, -300.0],
             [2000.0, -240.0],
@@ -498,7 +500,7 @@ class TestRenderPolicy:
         ]
         assert nav.get_lines()[-1].get_linestyle() == "--"
         assert list(nav.get_lines()[-1].get_ydata()) == [-100.0, -100.0]
-        assert len(nav.collections) == 3  # the std bands
+        assert len(nav.collections) == 4  # the std bands
         cartpole = drawn[report.FIGURES / "cartpole__policy_learning_curves.png"].axes[0]
         assert [line.get_label() for line in cartpole.get_lines()] == ["R8I8"]
 
@@ -617,6 +619,7 @@ class TestPolicyCommand:
         main(["policy", "--seeds", "1", "--jobs", "1", "--runs", str(tmp_path / "runs")])
         assert fake_runs.calls == [
             "navigation2d__R8__0",
+            "navigation2d__R16__0",
             "navigation2d__R8I8__0",
             "navigation2d__R8IR8__0",
             "navigation2d__oracle__0",

@@ -131,7 +131,7 @@ PROFILE_PANELS = {
 
 # The `policy` command: MetaDreamer data variants run per family by default.
 POLICY_VARIANTS: dict[str, tuple[str, ...]] = {
-    "navigation2d": ("R8", "R8I8", "R8IR8", "oracle"),
+    "navigation2d": ("R8", "R16", "R8I8", "R8IR8", "oracle"),
     "cartpole": ("R8I8",),
 }
 # The metrics.json values it records: (record metric, split or None, key).

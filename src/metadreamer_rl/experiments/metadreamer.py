@@ -132,14 +132,23 @@ _VARIANT_FIELDS = ("sources", "oracle", "blind")
 
 # Per-family overrides of `MetaDreamerConfig` (being tuned).
 # Navigation-2D's encoder, trained on 8 goals' few episodes, memorises their trajectories
-# (docs/results.md, "Adaptation"): it learns more per iteration (150 steps), from the tasks its
-# decoder imagines between the real ones (`alpha_imagined`), and the policy reads z from a slow
-# label encoder so that those updates do not pull its inputs away.
+# (docs/results.md, "Adaptation"). It learns the tasks between the real ones from its decoder's
+# imagination (`alpha_imagined`), which needs a decoder whose rewards are right between the real
+# tasks: the physics-informed reward (the goal distance, the goal read from z). The plain reward
+# network's imagined rewards mislead it (the more so the larger `alpha_imagined`). Pretraining
+# is long enough for that encoder to settle; the policy reads z from a slow label encoder so
+# that the later updates do not pull its inputs away.
 LOOP_DEFAULTS: dict[str, dict[str, Any]] = {
-    "navigation2d": {"label_encoder_tau": 0.2, "encoder_steps_per_iteration": 150},
+    "navigation2d": {
+        "label_encoder_tau": 0.2,
+        "encoder_pretrain_steps": 4000,
+        "encoder_steps_per_iteration": 50,
+    },
     "cartpole": {},
 }
-FAMILY_MODEL_DEFAULTS: dict[str, dict[str, Any]] = {"navigation2d": {"alpha_imagined": 10.0}}
+FAMILY_MODEL_DEFAULTS: dict[str, dict[str, Any]] = {
+    "navigation2d": {"physics_reward": True, "alpha_imagined": 200.0}
+}
 """Per-family encoder-decoder fields of MetaDreamer runs, on top of `model_defaults`'s."""
 # The encoder-decoder run's model defaults, plus two the policy needs: posteriors trained on
 # short prefixes, since meta-test infers z online from the first transition on, and batches of
