@@ -73,6 +73,7 @@ class TestConfig:
         [
             ({"protocol": "greedy"}, "protocol must be one of"),
             ({"protocol": "explore_exploit"}, "episodes_per_iteration must be >= 2"),
+            ({"exploration": "curious"}, "exploration must be one of"),
             ({"label_encoder_tau": 0.0}, "label_encoder_tau"),
             ({"label_encoder_tau": 1.5}, "label_encoder_tau"),
         ],
@@ -250,6 +251,37 @@ class TestLatentPath:
         torch.testing.assert_close(held, held[:1].expand_as(held))  # revealed once, then held
         result = trainer.evaluate(NAVIGATION2D.grid([2, 1]), num_episodes=2)
         assert result.returns.shape == (2, 2)
+
+    def test_random_exploration_acts_on_the_posterior_of_a_stored_random_episode(self):
+        trainer = make_trainer(("R",), protocol="explore_exploit", exploration="random")
+        trainer.pretrain()
+        T, N = trainer.env_class.horizon, len(trainer.tasks)
+        frames = trainer.collect()
+        assert frames["R"] == N * T  # the policy's episode; the exploration one comes on top
+        assert trainer.real_frames == 3 * N * T
+        for task_id in trainer.tasks.task_ids.tolist():
+            stream = trainer.replay.transitions(task_id)[T:]
+            explored, exploited = stream[:T], stream[T:]
+            assert bool((explored[keys.LATENT_SAMPLE] == 0).all())  # labelled with the prior
+            # The z the policy acted on: the revealed posterior of that random episode, by the
+            # encoder called once on its first context window.
+            L = trainer.model_config.context_length
+            with torch.no_grad():
+                loc, _ = trainer.label_encoder(
+                    explored[keys.OBSERVATION][None, :L],
+                    explored[keys.ACTION][None, :L],
+                    explored[keys.NEXT, keys.REWARD][None, :L],
+                    explored[keys.NEXT, keys.OBSERVATION][None, :L],
+                )
+            held = exploited[keys.LATENT_SAMPLE]
+            torch.testing.assert_close(held, loc[0, -1].expand_as(held))
+        first = trainer.evaluate(NAVIGATION2D.grid([2, 1]), num_episodes=2)
+        again = trainer.evaluate(NAVIGATION2D.grid([2, 1]), num_episodes=2)
+        torch.testing.assert_close(first.returns, again.returns)  # seeded exploration
+
+    def test_random_exploration_needs_one_policy_episode_only(self):
+        config = MetaDreamerConfig(protocol="explore_exploit", exploration="random")
+        assert config.episodes_per_iteration == 1
 
 
 class TestOracle:

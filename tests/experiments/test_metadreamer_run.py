@@ -67,6 +67,8 @@ EXPECTED_VARIANTS = {
     "R8I8": (8, ("R", "I"), False),
     "R16I8": (16, ("R", "I"), False),
     "R8I8s": (8, ("R", "I"), False),
+    "R8x": (8, ("R",), False),
+    "R8I8x": (8, ("R", "I"), False),
     "oracle": (8, ("R",), True),
     "blind": (8, ("R",), True),
 }
@@ -376,6 +378,9 @@ class TestVariants:
         assert built["tasks"].family.name == family
         assert built["config"].sources == sources
         assert built["config"].oracle is oracle
+        explores = variant.endswith("x")
+        assert built["config"].protocol == ("explore_exploit" if explores else "online")
+        assert built["config"].exploration == ("random" if explores else "policy")
         assert built["config"].iterations == TINY_LOOP["iterations"]
         assert built["model_config"] == config.model_config()
         assert built["seed"] == 3
@@ -453,6 +458,19 @@ class TestConfig:
     def test_the_variants_loop_fields_cannot_be_set_directly(self, name):
         with pytest.raises(ValueError, match=rf"loop fields \['{name}'\] are set by the variant"):
             MetaDreamerRunConfig.for_family("navigation2d", loop={name: ("R",)})
+
+    def test_an_exploring_variant_owns_its_protocol(self):
+        with pytest.raises(ValueError, match=r"loop fields \['protocol'\] are set by the variant"):
+            MetaDreamerRunConfig.for_family(
+                "navigation2d", variant="R8I8x", loop={"protocol": "online"}
+            )
+        # The other variants leave the protocol to the loop.
+        config = MetaDreamerRunConfig.for_family(
+            "navigation2d",
+            variant="R8",
+            loop={"protocol": "explore_exploit", "exploration": "random"},
+        )
+        assert config.loop_config().protocol == "explore_exploit"
 
     def test_invalid_loop_and_model_values_are_refused_before_any_work(self):
         with pytest.raises(ValueError, match=r"invalid values iterations=0"):

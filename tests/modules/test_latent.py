@@ -11,6 +11,7 @@ from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from metadreamer_rl import keys
+from metadreamer_rl.data.exploration import make_exploration_policy
 from metadreamer_rl.evaluation import meta_test
 from metadreamer_rl.families.cartpole import CartPoleEnv
 from metadreamer_rl.families.navigation2d import Navigation2DEnv
@@ -20,6 +21,7 @@ from metadreamer_rl.modules.latent import (
     OnlinePosterior,
     OracleLatent,
     episode_latents,
+    explored_latents,
     normalised_factors,
 )
 
@@ -165,6 +167,79 @@ def test_episode_latents_leave_out_invalid_steps():
     _, next_z = episode_latents(encoder, data, context_steps=50, valid=valid)
     assert torch.allclose(next_z[1, -1], _by_hand(encoder, data, 1, 5), atol=1e-5)
     assert torch.allclose(next_z[0, -1], _by_hand(encoder, data, 0, 30), atol=1e-5)
+
+
+def test_explored_latents_are_the_posterior_of_the_exploration_context():
+    context_steps = 12
+    encoder = _encoder()
+    data = Navigation2DEnv(GOALS, seed=0, init_noise=0.5).rollout(T)  # random actions
+    z = explored_latents(encoder, data, context_steps=context_steps)
+    for row in range(3):
+        assert torch.allclose(z[row], _by_hand(encoder, data, row, context_steps), atol=1e-5)
+    # A context stops with its episode's first done transition (which it includes).
+    cartpole = CartPoleEnv(torch.tensor([[9.8, 10.0], [4.9, 12.0]]), seed=0)
+    data = cartpole.rollout(60, break_when_any_done=False)
+    encoder = _encoder("gru", CartPoleEnv)
+    z = explored_latents(encoder, data, context_steps=50)
+    for row in range(2):
+        done = data[keys.NEXT, keys.DONE][row].reshape(-1)
+        assert bool(done.any())
+        upto = min(int(done.nonzero()[0]) + 1, 50)
+        assert torch.allclose(z[row], _by_hand(encoder, data, row, upto), atol=1e-5)
+
+
+def test_random_exploration_at_meta_test_is_seeded_and_ignores_the_actor():
+    """The exploration episode is a seeded random-policy episode; z is its posterior."""
+    context_steps = 16
+    encoder = _encoder()
+
+    def run(actor, seed):
+        return meta_test(
+            Navigation2DEnv(GOALS, seed=0, init_noise=0.5),
+            encoder,
+            actor,
+            num_episodes=2,
+            context_steps=context_steps,
+            protocol="explore_exploit",
+            exploration="random",
+            seed=seed,
+        )
+
+    before = torch.random.get_rng_state()
+    wander, policy = _actor()
+    first = run(wander, seed=3)
+    assert torch.equal(torch.random.get_rng_state(), before)  # the global generator is restored
+    # Every latent the wandering actor saw is the revealed one: it never acted while exploring.
+    assert all(torch.equal(seen, first.latents) for seen in policy.seen)
+    still = TensorDictModule(
+        lambda observation, latent: torch.zeros_like(observation),
+        in_keys=[keys.OBSERVATION, keys.LATENT_SAMPLE],
+        out_keys=[keys.ACTION],
+    )
+    other = run(still, seed=3)
+    assert torch.equal(other.returns[:, 0], first.returns[:, 0])
+    assert torch.equal(other.latents, first.latents)
+    assert not torch.equal(run(wander, seed=4).latents, first.latents)
+    # The same exploration episode, recorded by a plain random-policy rollout with the seed.
+    env = Navigation2DEnv(GOALS, seed=0, init_noise=0.5)
+    torch.manual_seed(3)
+    recorded = env.rollout(T, make_exploration_policy(env.action_spec, "random"))
+    expected = explored_latents(encoder, recorded, context_steps=context_steps)
+    assert torch.equal(first.latents, expected)
+    assert torch.allclose(first.returns[:, 0], recorded[keys.NEXT, keys.REWARD].sum((1, 2)))
+
+
+def test_an_unknown_exploration_is_named():
+    actor, _ = _actor()
+    with pytest.raises(ValueError, match="exploration must be one of"):
+        meta_test(
+            Navigation2DEnv(GOALS, seed=0),
+            _encoder(),
+            actor,
+            context_steps=4,
+            protocol="explore_exploit",
+            exploration="curious",
+        )
 
 
 @pytest.mark.parametrize(

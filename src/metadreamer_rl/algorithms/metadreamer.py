@@ -59,9 +59,11 @@ from metadreamer_rl.modules.actor_critic import (
     make_sac_loss,
 )
 from metadreamer_rl.modules.latent import (
+    EXPLORATIONS,
     PROTOCOLS,
     OnlinePosterior,
     episode_latents,
+    explored_latents,
 )
 from metadreamer_rl.modules.latent import normalised_factors as _normalised
 from metadreamer_rl.tasks import TaskSet
@@ -106,8 +108,13 @@ class MetaDreamerConfig:
     posterior mean; "sample", a sample of it (PEARL's choice)."""
     protocol: str = "online"
     """Meta-test protocol, reproduced by collection: "online" (each episode's posterior,
-    updated online) or "explore_exploit" (a prior-z episode explores, later ones act on its
-    posterior; needs ``episodes_per_iteration`` >= 2)."""
+    updated online) or "explore_exploit" (an episode explores, later ones act on its
+    posterior)."""
+    exploration: str = "policy"
+    """How "explore_exploit" explores: "policy" (the policy on the prior z; the exploration
+    episode is one of ``episodes_per_iteration``, which must be >= 2) or "random" (an extra
+    random-action episode per task and iteration, labelled with the prior z as pretraining's
+    are; the ``episodes_per_iteration`` that follow act on its posterior)."""
     relabel: bool = True
     """With ``real_latent="online"`` and the online protocol, relabel stored episodes with the
     label encoder before each round of policy updates (False: keep the z they acted on)."""
@@ -171,7 +178,10 @@ class MetaDreamerConfig:
             raise ValueError(f"real_latent must be one of {REAL_LATENTS}, got {self.real_latent!r}")
         if self.protocol not in PROTOCOLS:
             raise ValueError(f"protocol must be one of {PROTOCOLS}, got {self.protocol!r}")
-        if self.protocol == "explore_exploit" and self.episodes_per_iteration < 2:
+        if self.exploration not in EXPLORATIONS:
+            raise ValueError(f"exploration must be one of {EXPLORATIONS}, got {self.exploration!r}")
+        policy_explores = self.protocol == "explore_exploit" and self.exploration == "policy"
+        if policy_explores and self.episodes_per_iteration < 2:
             raise ValueError(
                 "protocol='explore_exploit' collects an exploration and an exploitation episode "
                 f"per task: episodes_per_iteration must be >= 2, got {self.episodes_per_iteration}"
@@ -338,7 +348,7 @@ class MetaDreamerTrainer:
             )
             ratios[label] = rows * c.imagination_horizon / frames
         provider = None
-        if self.online_latents:
+        if self.online_latents and not self.explores_randomly:
             provider = OnlinePosterior(
                 self.label_encoder,
                 context_steps=self.model_config.context_length,
@@ -360,6 +370,12 @@ class MetaDreamerTrainer:
     def online_latents(self) -> bool:
         """Whether real episodes act on, and are labelled with, the protocol's online z."""
         return not self.config.oracle and self.config.real_latent == "online"
+
+    @property
+    def explores_randomly(self) -> bool:
+        """Whether each iteration's real episodes act on the posterior of a random episode."""
+        c = self.config
+        return self.online_latents and c.protocol == "explore_exploit" and c.exploration == "random"
 
     def _oracle_latents(self, tasks: TaskSet) -> torch.Tensor:
         """The oracle's input: the normalised true factors, or zeros for the blind twin."""
@@ -422,12 +438,15 @@ class MetaDreamerTrainer:
         if self.pretrained:
             return
         c = self.config
+        self._store_random_episodes(c.initial_episodes, seed=self.seed)
+        if not c.oracle:
+            self.encoder_decoder.train(self.replay, c.encoder_pretrain_steps, progress=progress)
+        self.pretrained = True
+
+    def _store_random_episodes(self, episodes: int, *, seed: int) -> TensorDictBase:
+        """``episodes`` random-policy episodes per task into B; returns them ``[N * e, T]``."""
         data = collect_transitions(
-            self.tasks,
-            rollouts_per_task=c.initial_episodes,
-            policy="random",
-            seed=self.seed,
-            device=self.device,
+            self.tasks, rollouts_per_task=episodes, policy="random", seed=seed, device=self.device
         )
         # The random policy acted on no z: the prior's, what an exploration episode acts on.
         latent_dim = self.collector.real_latents.shape[-1]
@@ -436,15 +455,21 @@ class MetaDreamerTrainer:
         data.set((keys.NEXT, *keys.LATENT_SAMPLE), prior.clone())
         self.replay.extend(data)
         self.real_frames += data.numel()
-        if not c.oracle:
-            self.encoder_decoder.train(self.replay, c.encoder_pretrain_steps, progress=progress)
-        self.pretrained = True
+        return data
+
+    def explore(self) -> torch.Tensor:
+        """A random-action episode per task into B; ``[N, Z]``: the z revealed after each."""
+        seed = int(torch.randint(2**31, (1,), generator=self.generator))
+        data = self._store_random_episodes(1, seed=seed)
+        return explored_latents(
+            self.label_encoder, data, context_steps=self.model_config.context_length
+        )
 
     def collect(self) -> dict[str, int]:
         """Step 1: real, imagined-real and imaginary rollouts into B and B~; frames per source."""
         c, rows = self.config, self.config.imagined_rollouts_per_task
         loc, scale = self.task_posteriors()
-        real = loc.mean(1)
+        real = self.explore() if self.explores_randomly else loc.mean(1)
         update: dict[str, torch.Tensor] = {"real": real}
         if "IR" in c.sources:
             update["imagined_real_starts"] = self._start_pool().repeat_interleave(rows, 0)
@@ -453,7 +478,7 @@ class MetaDreamerTrainer:
             # Each imaginary task starts from the real states of a randomly chosen real task.
             owner = torch.randint(len(real), (c.num_imaginary_tasks,), generator=self.generator)
             update["imaginary_starts"] = self._start_pool()[owner].repeat_interleave(rows, 0)
-        if self.online_latents:
+        if self.online_latents and not self.explores_randomly:
             self.collector.real_latent_provider.start_task()  # fresh contexts for every task
         self.collector.set_latents(**update)
         batch = self.collector.next()
@@ -600,10 +625,12 @@ class MetaDreamerTrainer:
         num_episodes: int = 2,
         seed: int = 0,
         protocol: str | None = None,
+        exploration: str | None = None,
     ) -> AdaptationResult:
         """Meta-test on held-out tasks (the oracle acts on the true factors).
 
-        ``protocol`` defaults to the one training reproduces (`MetaDreamerConfig.protocol`).
+        ``protocol`` and ``exploration`` default to those training reproduces
+        (`MetaDreamerConfig`).
         """
         env = make_meta_env(tasks, seed=seed, device=self.device)
         if self.config.oracle:
@@ -616,6 +643,8 @@ class MetaDreamerTrainer:
             num_episodes=num_episodes,
             context_steps=self.model_config.context_length,
             protocol=protocol or self.config.protocol,
+            exploration=exploration or self.config.exploration,
+            seed=seed,
         )
 
     @torch.no_grad()

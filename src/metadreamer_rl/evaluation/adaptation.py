@@ -7,8 +7,10 @@
 * ``protocol="online"`` (the paper's online GRU update): each episode starts at the prior mean
   (zeros) and z is the posterior of the episode's transitions so far, updated after each of its
   first ``context_steps`` and then held.
-* ``protocol="explore_exploit"`` (PEARL's): the first episode acts on the prior while its first
+* ``protocol="explore_exploit"`` (PEARL's): the first episode explores while its first
   ``context_steps`` transitions fill the task's context; later episodes act on that posterior.
+  It explores with the actor on the prior mean (``exploration="policy"``, PEARL's) or with
+  uniformly random actions (``"random"``, the kind of data the encoder is pretrained on).
 
 A row that is done (terminated or truncated) stops counting until the next episode's reset: its
 later rewards are left out of its return and its later transitions out of its context. The env
@@ -22,6 +24,7 @@ oracle latent (the normalised true factors).
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,9 +35,16 @@ from tensordict.utils import NestedKey
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from metadreamer_rl import keys
+from metadreamer_rl.data.exploration import make_exploration_policy
 from metadreamer_rl.families.base import MetaEnv
 from metadreamer_rl.modules.encoders import ContextEncoder
-from metadreamer_rl.modules.latent import LatentTracker, PosteriorKind, Protocol
+from metadreamer_rl.modules.latent import (
+    EXPLORATIONS,
+    Exploration,
+    LatentTracker,
+    PosteriorKind,
+    Protocol,
+)
 
 __all__ = ["AdaptationResult", "evaluate_fixed_latents", "meta_test"]
 
@@ -109,11 +119,13 @@ def _run_episodes(
     num_episodes: int,
     latent_key: NestedKey,
     deterministic: bool,
+    explorer: TensorDictModuleBase | None = None,
 ) -> torch.Tensor:
     """Undiscounted returns ``[N, num_episodes]`` of ``actor`` acting on ``context.latent``.
 
     All rows step together. The actor sees only the observation and the latent: the env's
-    ground-truth factors and task ids never reach it. An episode stops early once every row is
+    ground-truth factors and task ids never reach it. An ``explorer`` (reading the observation)
+    acts in the first episode instead of the actor. An episode stops early once every row is
     done, since its remaining steps would count for nothing.
     """
     N = env.batch_size[0]
@@ -131,7 +143,8 @@ def _run_episodes(
                     batch_size=env.batch_size,
                     device=env.device,
                 )
-                action = actor(policy_input).get(keys.ACTION)
+                acting = explorer if episode == 0 and explorer is not None else actor
+                action = acting(policy_input).get(keys.ACTION)
                 stepped = env.step(
                     TensorDict({keys.ACTION: action}, batch_size=env.batch_size, device=env.device)
                 )
@@ -192,10 +205,12 @@ def meta_test(
     num_episodes: int = 2,
     context_steps: int,
     protocol: Protocol = "online",
+    exploration: Exploration = "policy",
     latent_key: NestedKey = keys.LATENT_SAMPLE,
     posterior: PosteriorKind = "mean",
     deterministic: bool = True,
     generator: torch.Generator | None = None,
+    seed: int = 0,
 ) -> AdaptationResult:
     """Adapts to every task of ``env`` from its own transitions and returns the episode returns.
 
@@ -210,10 +225,13 @@ def meta_test(
         num_episodes: episodes per task.
         context_steps: transitions per context; z is held after them.
         protocol: ``"online"`` or ``"explore_exploit"``.
+        exploration: how ``"explore_exploit"``'s first episode acts: ``"policy"`` (the actor on
+            the prior mean) or ``"random"`` (uniformly random actions).
         latent_key: where the actor reads z.
         posterior: ``"mean"`` (z = posterior mean) or ``"sample"`` (z = a posterior sample).
         deterministic: act with the policy's mode (else sample actions).
         generator: the noise of ``posterior="sample"``.
+        seed: seeds the random exploration actions (torch's global generator is restored).
 
     Returns:
         `AdaptationResult` with returns ``[N, num_episodes]`` and each task's last z.
@@ -222,6 +240,11 @@ def meta_test(
     _check_positive(num_episodes, "num_episodes")
     _check_positive(context_steps, "context_steps")
     _check_encoder(env, encoder)
+    if exploration not in EXPLORATIONS:
+        raise ValueError(f"exploration must be one of {EXPLORATIONS}, got {exploration!r}")
+    explorer = None
+    if protocol == "explore_exploit" and exploration == "random":
+        explorer = make_exploration_policy(env.action_spec, "random")
     tracker = LatentTracker(
         encoder,
         env.batch_size[0],
@@ -231,14 +254,19 @@ def meta_test(
         generator=generator,
         device=env.device,
     )
-    returns = _run_episodes(
-        env,
-        actor,
-        tracker,
-        num_episodes=num_episodes,
-        latent_key=latent_key,
-        deterministic=deterministic,
-    )
+    # TorchRL's random policy draws from the global generator: seed it, and restore it after.
+    with torch.random.fork_rng(devices=[]) if explorer is not None else nullcontext():
+        if explorer is not None:
+            torch.manual_seed(seed)
+        returns = _run_episodes(
+            env,
+            actor,
+            tracker,
+            num_episodes=num_episodes,
+            latent_key=latent_key,
+            deterministic=deterministic,
+            explorer=explorer,
+        )
     return AdaptationResult(returns, env.task_ids.clone(), tracker.latent.clone())
 
 

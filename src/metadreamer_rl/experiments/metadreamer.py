@@ -14,6 +14,8 @@ R8IR8    8 = [4, 2]   R, IR       plus MDP-imagination of the real tasks
 R8I8     8 = [4, 2]   R, I        plus imaginary (interpolated) tasks
 R16I8    16 = [4, 4]  R, I        plus imaginary tasks, on 16 real tasks
 R8I8s    8 staggered  R, I        R8I8 on rows of 3, 2, 3 tasks (an interior second factor)
+R8x      8 = [4, 2]   R           R8 explore-exploit: z from a random-action episode, held
+R8I8x    8 = [4, 2]   R, I        R8I8 explore-exploit: z from a random-action episode, held
 oracle   8 = [4, 2]   R           SAC given the normalised true factors, not z
 blind    8 = [4, 2]   R           the same SAC given zeros: task-blind, trained on every task
 ======== ============ =========== =============================================
@@ -93,6 +95,8 @@ class DataVariant:
     layout: tuple[tuple[float, ...], ...] | None = None
     """Explicit real tasks in unit coordinates of the factor box (0: low end, 1: high end)
     instead of ``train_grid``'s grid."""
+    protocol: tuple[str, str] | None = None
+    """``(protocol, exploration)`` of `MetaDreamerConfig` it sets (None: the loop's own)."""
 
     def train_tasks(self, family: TaskFamily) -> TaskSet:
         """The real meta-training tasks of ``family``."""
@@ -103,7 +107,10 @@ class DataVariant:
 
     def loop_overrides(self) -> dict[str, Any]:
         """The loop-config fields the variant owns."""
-        return {"sources": self.sources, "oracle": self.oracle, "blind": self.blind}
+        owned = {"sources": self.sources, "oracle": self.oracle, "blind": self.blind}
+        if self.protocol is not None:
+            owned["protocol"], owned["exploration"] = self.protocol
+        return owned
 
 
 STAGGERED_8 = (
@@ -125,10 +132,14 @@ VARIANTS: dict[str, DataVariant] = {
     # 8 real tasks in three staggered rows (3, 2, 3) over the same box as R8's grid, so that the
     # second factor has an interior training value (R8's grid has only its two ends).
     "R8I8s": DataVariant((4, 2), ("R", "I"), layout=STAGGERED_8),
+    # Explore-exploit with random-action exploration: the context is the kind of data the
+    # encoder is pretrained on, and the policy acts on one held z per episode. Each iteration
+    # collects the exploration episode besides the policy's: twice the real transitions.
+    "R8x": DataVariant((4, 2), ("R",), protocol=("explore_exploit", "random")),
+    "R8I8x": DataVariant((4, 2), ("R", "I"), protocol=("explore_exploit", "random")),
     "oracle": DataVariant((4, 2), ("R",), oracle=True),
     "blind": DataVariant((4, 2), ("R",), oracle=True, blind=True),
 }
-_VARIANT_FIELDS = ("sources", "oracle", "blind")
 
 # Per-family overrides of `MetaDreamerConfig` (being tuned).
 # Navigation-2D's encoder, trained on 8 goals' few episodes, memorises their trajectories
@@ -199,7 +210,7 @@ class MetaDreamerRunConfig(RunSettings):
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown variant {self.variant!r}; choose one of {list(VARIANTS)}")
         self.check_run_settings()
-        owned = sorted(set(self.loop) & set(_VARIANT_FIELDS))
+        owned = sorted(set(self.loop) & set(VARIANTS[self.variant].loop_overrides()))
         if owned:
             raise ValueError(
                 f"loop fields {owned} are set by the variant; choose a variant instead"

@@ -13,9 +13,10 @@ Protocols of the online posterior (`PROTOCOLS`):
   acts on next; z is then held for the rest of the episode (the encoder is trained on windows of
   that length).
 * ``"explore_exploit"`` (PEARL's): the context persists across the episodes of a task and its
-  posterior is revealed only at episode starts: the first episode acts on the prior (it
-  explores) while its first ``context_steps`` transitions fill the context; later episodes act
-  on the posterior of that context, held.
+  posterior is revealed only at episode starts: the first episode explores (acting on the prior,
+  or with random actions: `EXPLORATIONS`) while its first ``context_steps`` transitions fill the
+  context; later episodes act on the posterior of that context, held. `explored_latents` gives
+  that posterior for recorded exploration episodes.
 
 Env transforms (TorchRL `Transform`), each writing ``latent_key`` into reset and step outputs:
 `LatentContext` (a fixed latent per row), `OnlinePosterior` (a `LatentTracker` on an encoder)
@@ -38,6 +39,7 @@ from metadreamer_rl.modules.encoders import ContextEncoder, GRUContextEncoder
 from metadreamer_rl.tasks import TaskFamily
 
 __all__ = [
+    "EXPLORATIONS",
     "PROTOCOLS",
     "LatentContext",
     "LatentTracker",
@@ -46,11 +48,16 @@ __all__ = [
     "RunningPosterior",
     "checked_latents",
     "episode_latents",
+    "explored_latents",
     "normalised_factors",
 ]
 
 Protocol = Literal["online", "explore_exploit"]
 PROTOCOLS = ("online", "explore_exploit")
+Exploration = Literal["policy", "random"]
+EXPLORATIONS = ("policy", "random")
+"""How the explore-exploit protocol's first episode acts: the policy on the prior mean z, or
+uniformly random actions (the data the encoder is pretrained on)."""
 PosteriorKind = Literal["mean", "sample"]
 POSTERIOR_KINDS = ("mean", "sample")
 
@@ -317,6 +324,40 @@ def episode_latents(
         z[:, steps:] = tracker.latent[:, None]
         next_z[:, steps:] = tracker.latent[:, None]
     return z, next_z
+
+
+@torch.no_grad()
+def explored_latents(
+    encoder: ContextEncoder, episodes: TensorDictBase, *, context_steps: int
+) -> torch.Tensor:
+    """``[E, Z]``: the z the explore-exploit protocol reveals after each exploration episode.
+
+    ``episodes`` ``[E, T]`` start at their first step, one task per row; a row's context takes
+    its first ``context_steps`` transitions up to and including its first done one, as
+    `evaluation.meta_test` counts them.
+    """
+    E, T = episodes.shape[:2]
+    tracker = LatentTracker(
+        encoder,
+        E,
+        context_steps=context_steps,
+        protocol="explore_exploit",
+        device=episodes.device or "cpu",
+    )
+    tracker.start_task()
+    observation = episodes.get(keys.OBSERVATION)
+    action = episodes.get(keys.ACTION)
+    reward = episodes.get((keys.NEXT, keys.REWARD))
+    next_observation = episodes.get((keys.NEXT, keys.OBSERVATION))
+    done = episodes.get((keys.NEXT, keys.DONE)).reshape(E, T)
+    counting = torch.ones(E, dtype=torch.bool, device=done.device)
+    for t in range(min(T, context_steps)):
+        tracker.observe(
+            observation[:, t], action[:, t], reward[:, t], next_observation[:, t], counting=counting
+        )
+        counting = counting & ~done[:, t]
+    tracker.start_episode()
+    return tracker.latent.clone()
 
 
 # ---- env transforms ---------------------------------------------------------------------------
