@@ -19,7 +19,7 @@ from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from metadreamer_rl import keys
-from metadreamer_rl.collectors import OnlinePosterior
+from metadreamer_rl.collectors import LatentContext, OnlinePosterior
 from metadreamer_rl.experiments.metadreamer import (
     VARIANTS,
     MetaDreamerRunConfig,
@@ -55,16 +55,21 @@ def print_table(metrics: dict, oracle: dict | None = None) -> None:
 def adapted_paths(config: MetaDreamerRunConfig, run_dir: Path) -> torch.Tensor:
     """Positions ``[N, T, 2]`` of the adapted policy on the interpolation tasks.
 
-    One meta-test episode: the policy acts on the posterior it updates online from the episode's
-    own transitions (the `OnlinePosterior` transform, the same z as `meta_test`).
+    One meta-test episode with the z of the run's protocol: under the online protocol the
+    policy acts on the posterior it updates from the episode's own transitions (the
+    `OnlinePosterior` transform, the same z as `meta_test`); under explore-exploit it acts on
+    the z `meta_test` reveals after the exploration episode (a `LatentContext`).
     """
     trainer = load_trainer(config, run_dir)
     tasks = held_out_splits(NAVIGATION2D, config.seed).interpolation
-    provider = OnlinePosterior(
-        trainer.label_encoder,
-        context_steps=trainer.model_config.context_length,
-        protocol=trainer.config.protocol,
-    )
+    if trainer.config.protocol == "online":
+        provider = OnlinePosterior(
+            trainer.label_encoder,
+            context_steps=trainer.model_config.context_length,
+            protocol="online",
+        )
+    else:
+        provider = LatentContext(trainer.evaluate(tasks, seed=config.seed).latents)
     env = TransformedEnv(make_meta_env(tasks, seed=config.seed), provider)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         rollout = env.rollout(env.base_env.horizon, trainer.actor)
