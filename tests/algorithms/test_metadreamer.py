@@ -214,9 +214,12 @@ class TestLatentPath:
         trainer = make_trainer(("R",), label_encoder_tau=0.25)
         label, trained = trainer.label_encoder, trainer.encoder_decoder.encoder
         assert label is not trained
+        initial = [p.clone() for p in label.parameters()]
+        trainer.pretrain()  # trains the encoder; the label encoder starts from its weights
+        pairs = list(zip(label.parameters(), trained.parameters(), strict=True))
+        assert all(torch.equal(a, b) for a, b in pairs)
+        assert not all(torch.equal(a, b) for a, b in zip(initial, label.parameters(), strict=True))
         before = [p.clone() for p in label.parameters()]
-        trainer.pretrain()  # trains the encoder, leaves the label encoder
-        assert all(torch.equal(a, b) for a, b in zip(before, label.parameters(), strict=True))
         trainer.train_iteration()
         for old, new, target in zip(before, label.parameters(), trained.parameters(), strict=True):
             # One iteration's lerp: new = old + tau * (target - old), target after the update.

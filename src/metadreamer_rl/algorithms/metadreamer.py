@@ -441,6 +441,9 @@ class MetaDreamerTrainer:
         self._store_random_episodes(c.initial_episodes, seed=self.seed)
         if not c.oracle:
             self.encoder_decoder.train(self.replay, c.encoder_pretrain_steps, progress=progress)
+            # The label encoder starts from the pretrained weights: averaging toward them from
+            # the random initialisation would mix two unrelated networks for many iterations.
+            self.label_encoder.load_state_dict(self.encoder_decoder.encoder.state_dict())
         self.pretrained = True
 
     def _store_random_episodes(self, episodes: int, *, seed: int) -> TensorDictBase:
