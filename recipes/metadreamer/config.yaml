@@ -31,6 +31,7 @@ loop:                       # fields of MetaDreamerConfig (sources, oracle, blin
   real_latent: null         # online | task | mean | sample
   protocol: null            # online | explore_exploit (meta-test's, reproduced by collection)
   exploration: null         # policy | random: how explore_exploit explores
+  label_explored: null
   relabel: null
   label_encoder_tau: null   # 1: the trained encoder labels; smaller: a slow label encoder
   fresh_imagination: null

@@ -282,6 +282,21 @@ class TestLatentPath:
         again = trainer.evaluate(NAVIGATION2D.grid([2, 1]), num_episodes=2)
         torch.testing.assert_close(first.returns, again.returns)  # seeded exploration
 
+    def test_explored_episodes_can_carry_the_z_revealed_after_them(self):
+        trainer = make_trainer(
+            ("R",), protocol="explore_exploit", exploration="random", label_explored=True
+        )
+        trainer.pretrain()
+        trainer.collect()
+        T = trainer.env_class.horizon
+        for task_id in trainer.tasks.task_ids.tolist():
+            stream = trainer.replay.transitions(task_id)[T:]
+            explored, exploited = stream[:T], stream[T:]
+            z = exploited[keys.LATENT_SAMPLE][0]
+            assert not bool((z == 0).all())
+            torch.testing.assert_close(explored[keys.LATENT_SAMPLE], z.expand(T, -1))
+            torch.testing.assert_close(explored[keys.NEXT, keys.LATENT_SAMPLE], z.expand(T, -1))
+
     def test_random_exploration_needs_one_policy_episode_only(self):
         config = MetaDreamerConfig(protocol="explore_exploit", exploration="random")
         assert config.episodes_per_iteration == 1

@@ -115,6 +115,10 @@ class MetaDreamerConfig:
     episode is one of ``episodes_per_iteration``, which must be >= 2) or "random" (an extra
     random-action episode per task and iteration, labelled with the prior z as pretraining's
     are; the ``episodes_per_iteration`` that follow act on its posterior)."""
+    label_explored: bool = False
+    """With random exploration: label the exploration episode with the z revealed after it
+    (the z the policy then acts on in that task) instead of the prior z, which every task's
+    random episodes share."""
     relabel: bool = True
     """With ``real_latent="online"`` and the online protocol, relabel stored episodes with the
     label encoder before each round of policy updates (False: keep the z they acted on)."""
@@ -446,27 +450,41 @@ class MetaDreamerTrainer:
             self.label_encoder.load_state_dict(self.encoder_decoder.encoder.state_dict())
         self.pretrained = True
 
-    def _store_random_episodes(self, episodes: int, *, seed: int) -> TensorDictBase:
-        """``episodes`` random-policy episodes per task into B; returns them ``[N * e, T]``."""
+    def _random_episodes(self, episodes: int, *, seed: int) -> TensorDictBase:
+        """``episodes`` random-policy episodes per task ``[N * e, T]``, labelled with z = 0."""
         data = collect_transitions(
             self.tasks, rollouts_per_task=episodes, policy="random", seed=seed, device=self.device
         )
         # The random policy acted on no z: the prior's, what an exploration episode acts on.
         latent_dim = self.collector.real_latents.shape[-1]
-        prior = torch.zeros(*data.shape, latent_dim, device=data.device)
-        data.set(keys.LATENT_SAMPLE, prior)
-        data.set((keys.NEXT, *keys.LATENT_SAMPLE), prior.clone())
+        self._label(data, torch.zeros(len(data), latent_dim, device=data.device))
+        return data
+
+    @staticmethod
+    def _label(data: TensorDictBase, latents: torch.Tensor) -> None:
+        """Sets one z per row ``[E, Z]`` on episodes ``[E, T]`` (for s and s')."""
+        z = latents[:, None].expand(*data.shape, latents.shape[-1]).clone()
+        data.set(keys.LATENT_SAMPLE, z)
+        data.set((keys.NEXT, *keys.LATENT_SAMPLE), z.clone())
+
+    def _store_random_episodes(self, episodes: int, *, seed: int) -> None:
+        """``episodes`` random-policy episodes per task into B, labelled with z = 0."""
+        data = self._random_episodes(episodes, seed=seed)
         self.replay.extend(data)
         self.real_frames += data.numel()
-        return data
 
     def explore(self) -> torch.Tensor:
         """A random-action episode per task into B; ``[N, Z]``: the z revealed after each."""
         seed = int(torch.randint(2**31, (1,), generator=self.generator))
-        data = self._store_random_episodes(1, seed=seed)
-        return explored_latents(
+        data = self._random_episodes(1, seed=seed)
+        z = explored_latents(
             self.label_encoder, data, context_steps=self.model_config.context_length
         )
+        if self.config.label_explored:
+            self._label(data, z)
+        self.replay.extend(data)
+        self.real_frames += data.numel()
+        return z
 
     def collect(self) -> dict[str, int]:
         """Step 1: real, imagined-real and imaginary rollouts into B and B~; frames per source."""
