@@ -5,7 +5,7 @@ online (the meta-test protocol, which training collects under) with the same pol
 task's own z (its mean posterior over stored context windows), the prior mean z = 0 and a
 random policy, on the 8 meta-training goals; the full-length runs on held-out goals and the
 other variants are in docs/results.md. Measured with these defaults (seed 0, one thread):
-adapted -72.5, own z -61.9, prior z -176.7, random -192.9.
+adapted -52.0, own z -44.3, prior z -174.5, random -192.9.
 """
 
 from __future__ import annotations
