@@ -467,11 +467,14 @@ class MetaDreamerTrainer:
         data.set(keys.LATENT_SAMPLE, z)
         data.set((keys.NEXT, *keys.LATENT_SAMPLE), z.clone())
 
-    def _store_random_episodes(self, episodes: int, *, seed: int) -> None:
-        """``episodes`` random-policy episodes per task into B, labelled with z = 0."""
-        data = self._random_episodes(episodes, seed=seed)
+    def _store_real(self, data: TensorDictBase) -> None:
+        """Real transitions into B, counted."""
         self.replay.extend(data)
         self.real_frames += data.numel()
+
+    def _store_random_episodes(self, episodes: int, *, seed: int) -> None:
+        """``episodes`` random-policy episodes per task into B, labelled with z = 0."""
+        self._store_real(self._random_episodes(episodes, seed=seed))
 
     def explore(self) -> torch.Tensor:
         """A random-action episode per task into B; ``[N, Z]``: the z revealed after each."""
@@ -482,8 +485,7 @@ class MetaDreamerTrainer:
         )
         if self.config.label_explored:
             self._label(data, z)
-        self.replay.extend(data)
-        self.real_frames += data.numel()
+        self._store_real(data)
         return z
 
     def collect(self) -> dict[str, int]:
@@ -499,8 +501,9 @@ class MetaDreamerTrainer:
             # Each imaginary task starts from the real states of a randomly chosen real task.
             owner = torch.randint(len(real), (c.num_imaginary_tasks,), generator=self.generator)
             update["imaginary_starts"] = self._start_pool()[owner].repeat_interleave(rows, 0)
-        if self.online_latents and not self.explores_randomly:
-            self.collector.real_latent_provider.start_task()  # fresh contexts for every task
+        provider = self.collector.real_latent_provider
+        if isinstance(provider, OnlinePosterior):
+            provider.start_task()  # fresh contexts for every task
         self.collector.set_latents(**update)
         batch = self.collector.next()
         if c.fresh_imagination:
@@ -510,8 +513,7 @@ class MetaDreamerTrainer:
             data = batch[label].exclude("collector")
             frames[label] = data.numel()
             if label == Source.REAL.label:
-                self.replay.extend(data)
-                self.real_frames += data.numel()
+                self._store_real(data)
                 episodes = len(data) * c.episodes_per_iteration  # rows are tasks
                 self.last_real_return = float(data.get((keys.NEXT, keys.REWARD)).sum() / episodes)
             else:

@@ -337,27 +337,11 @@ def explored_latents(
     `evaluation.meta_test` counts them.
     """
     E, T = episodes.shape[:2]
-    tracker = LatentTracker(
-        encoder,
-        E,
-        context_steps=context_steps,
-        protocol="explore_exploit",
-        device=episodes.device or "cpu",
-    )
-    tracker.start_task()
-    observation = episodes.get(keys.OBSERVATION)
-    action = episodes.get(keys.ACTION)
-    reward = episodes.get((keys.NEXT, keys.REWARD))
-    next_observation = episodes.get((keys.NEXT, keys.OBSERVATION))
-    done = episodes.get((keys.NEXT, keys.DONE)).reshape(E, T)
-    counting = torch.ones(E, dtype=torch.bool, device=done.device)
-    for t in range(min(T, context_steps)):
-        tracker.observe(
-            observation[:, t], action[:, t], reward[:, t], next_observation[:, t], counting=counting
-        )
-        counting = counting & ~done[:, t]
-    tracker.start_episode()
-    return tracker.latent.clone()
+    done = episodes.get((keys.NEXT, keys.DONE)).reshape(E, T).long()
+    valid = done.cumsum(1) - done == 0  # up to and including the first done transition
+    # The revealed posterior is the one the online protocol holds after the same context.
+    _, next_z = episode_latents(encoder, episodes, context_steps=context_steps, valid=valid)
+    return next_z[:, min(T, context_steps) - 1].clone()
 
 
 # ---- env transforms ---------------------------------------------------------------------------
