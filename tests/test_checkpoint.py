@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from dataclasses import asdict, dataclass
 
 import pytest
 import torch
@@ -11,6 +12,7 @@ from metadreamer_rl import checkpoint as checkpoint_module
 from metadreamer_rl.checkpoint import (
     FORMAT_VERSION,
     CheckpointError,
+    check_trainer_state,
     load_checkpoint,
     save_checkpoint,
 )
@@ -141,3 +143,40 @@ class TestRefusals:
         assert str(path) in message
         assert "['extra', 'model', 'num_steps', 'seed']" in message
         assert "family" not in message
+
+
+@dataclass
+class _TrainerConfig:
+    lr: float = 1e-3
+    updates: int = 10
+
+
+class TestCheckTrainerState:
+    def _state(self, config: dict) -> dict:
+        return {"family": "navigation2d", "config": config}
+
+    def _check(self, state: dict, config: _TrainerConfig) -> None:
+        check_trainer_state(
+            state,
+            what="test",
+            keys=("family", "config"),
+            family="navigation2d",
+            configs={"config": config},
+        )
+
+    def test_the_same_config_passes(self):
+        self._check(self._state(asdict(_TrainerConfig())), _TrainerConfig())
+
+    def test_a_changed_field_is_named_with_both_values(self):
+        with pytest.raises(ValueError, match=r"another config.*'lr': \(0\.01, 0\.001\)"):
+            self._check(self._state({"lr": 0.01, "updates": 10}), _TrainerConfig())
+
+    def test_a_field_added_since_the_save_is_named(self):
+        # A checkpoint from before a field existed: the diff must not come out empty.
+        with pytest.raises(ValueError, match=r"'updates': \(<absent>, 10\)"):
+            self._check(self._state({"lr": 1e-3}), _TrainerConfig())
+
+    def test_a_field_removed_since_the_save_is_named(self):
+        saved = {**asdict(_TrainerConfig()), "gone": 3}
+        with pytest.raises(ValueError, match=r"'gone': \(3, <absent>\)"):
+            self._check(self._state(saved), _TrainerConfig())

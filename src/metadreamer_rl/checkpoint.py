@@ -23,6 +23,16 @@ __all__ = [
     "save_checkpoint",
 ]
 
+
+class _Absent:
+    """A config field one side of a comparison lacks."""
+
+    def __repr__(self) -> str:
+        return "<absent>"
+
+
+_ABSENT = _Absent()
+
 FORMAT_VERSION = 1
 
 
@@ -101,5 +111,11 @@ def check_trainer_state(
     for name, config in configs.items():
         now = asdict(config)
         if state[name] != now:
-            changed = {k: (v, now.get(k)) for k, v in state[name].items() if now.get(k) != v}
+            saved = state[name]
+            # Both sides' keys: a field added (or removed) since the save differs too.
+            changed = {
+                k: (saved.get(k, _ABSENT), now.get(k, _ABSENT))
+                for k in sorted(saved.keys() | now.keys())
+                if saved.get(k, _ABSENT) != now.get(k, _ABSENT)
+            }
             raise ValueError(f"checkpoint has another {name} (saved, now): {changed}")
