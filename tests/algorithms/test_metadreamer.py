@@ -297,6 +297,37 @@ class TestLatentPath:
             torch.testing.assert_close(explored[keys.LATENT_SAMPLE], z.expand(T, -1))
             torch.testing.assert_close(explored[keys.NEXT, keys.LATENT_SAMPLE], z.expand(T, -1))
 
+    def test_random_exploration_with_task_labels_still_collects_under_the_protocol(
+        self, monkeypatch
+    ):
+        trainer = make_trainer(
+            ("R",), protocol="explore_exploit", exploration="random", real_latent="task"
+        )
+        trainer.pretrain()
+        T, N = trainer.env_class.horizon, len(trainer.tasks)
+        revealed = {}
+        original = type(trainer).explore
+
+        def spy(self):
+            revealed["z"] = original(self)
+            return revealed["z"]
+
+        monkeypatch.setattr(type(trainer), "explore", spy)
+        trainer.collect()
+        assert trainer.real_frames == 3 * N * T  # pretraining's, the exploration, the policy's
+        for row, task_id in enumerate(trainer.tasks.task_ids.tolist()):
+            exploited = trainer.replay.transitions(task_id)[2 * T :]
+            held = exploited[keys.LATENT_SAMPLE]
+            torch.testing.assert_close(held, revealed["z"][row].expand_as(held))
+        # The updates read the task's z of the label encoder now, not the z acted on.
+        seen = TestPolicyUpdate._spy_on_loss(trainer, monkeypatch)
+        trainer.prepare_policy_data()
+        trainer.policy_update()
+        batch = seen["batch"]
+        loc, _ = trainer._posteriors
+        rows = trainer._row_of[batch[keys.TASK_ID]]
+        torch.testing.assert_close(batch[keys.LATENT_SAMPLE], loc.mean(1)[rows])
+
     def test_random_exploration_needs_one_policy_episode_only(self):
         config = MetaDreamerConfig(protocol="explore_exploit", exploration="random")
         assert config.episodes_per_iteration == 1

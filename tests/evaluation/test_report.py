@@ -300,6 +300,10 @@ POLICY_BASE = {
     ("navigation2d", "R8IR8"): -180.0,
     ("navigation2d", "R16"): -170.0,
     ("navigation2d", "oracle"): -100.0,
+    ("navigation2d", "R8x"): -200.0,
+    ("navigation2d", "R16x"): -160.0,
+    ("navigation2d", "R8I8x"): -130.0,
+    ("navigation2d", "R8IR8x"): -170.0,
     ("cartpole", "R8I8"): 150.0,
 }
 POLICY_OFFSET = {
@@ -319,6 +323,10 @@ POLICY_CURVES = {
     ("navigation2d", "R8IR8"): (-280.0, -200.0, -190.0),  # reaches R8's final at 2000
     ("navigation2d", "R16"): (-280.0, -210.0, -170.0),
     ("navigation2d", "oracle"): (-150.0, -120.0, -100.0),
+    ("navigation2d", "R8x"): (-300.0, -230.0, -190.0),
+    ("navigation2d", "R16x"): (-280.0, -200.0, -160.0),
+    ("navigation2d", "R8I8x"): (-290.0, -190.0, -130.0),
+    ("navigation2d", "R8IR8x"): (-280.0, -190.0, -170.0),  # reaches R8x's final at 2000
     ("cartpole", "R8I8"): (50.0, 100.0, 140.0),
 }
 
@@ -618,10 +626,12 @@ class TestPolicyCommand:
         monkeypatch.chdir(tmp_path)
         main(["policy", "--seeds", "1", "--jobs", "1", "--runs", str(tmp_path / "runs")])
         assert fake_runs.calls == [
+            "navigation2d__R8x__0",
+            "navigation2d__R16x__0",
+            "navigation2d__R8I8x__0",
+            "navigation2d__R8IR8x__0",
             "navigation2d__R8__0",
-            "navigation2d__R16__0",
             "navigation2d__R8I8__0",
-            "navigation2d__R8IR8__0",
             "navigation2d__oracle__0",
             "cartpole__R8I8__0",
         ]

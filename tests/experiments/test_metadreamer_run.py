@@ -68,6 +68,8 @@ EXPECTED_VARIANTS = {
     "R16I8": (16, ("R", "I"), False),
     "R8I8s": (8, ("R", "I"), False),
     "R8x": (8, ("R",), False),
+    "R16x": (16, ("R",), False),
+    "R8IR8x": (8, ("R", "IR"), False),
     "R8I8x": (8, ("R", "I"), False),
     "oracle": (8, ("R",), True),
     "blind": (8, ("R",), True),
@@ -381,6 +383,7 @@ class TestVariants:
         explores = variant.endswith("x")
         assert built["config"].protocol == ("explore_exploit" if explores else "online")
         assert built["config"].exploration == ("random" if explores else "policy")
+        assert built["config"].real_latent == ("task" if explores else "online")
         assert built["config"].iterations == TINY_LOOP["iterations"]
         assert built["model_config"] == config.model_config()
         assert built["seed"] == 3

@@ -103,8 +103,10 @@ class MetaDreamerConfig:
     real_latent: str = "online"
     """z of a real transition. "online": the z of the meta-test ``protocol``, which real
     episodes are also collected under (the behaviour acts on it; `modules.latent`). Or, from
-    ``posterior_windows`` random context windows of its task, with episodes collected on the
-    task's "task" z: "task", the mean of their posterior means; "mean", one window's
+    ``posterior_windows`` random context windows of its task, recomputed with the label
+    encoder before every round of policy updates (so that labels move with it), with
+    episodes collected on the task's "task" z (under random exploration: on the z the
+    protocol reveals): "task", the mean of their posterior means; "mean", one window's
     posterior mean; "sample", a sample of it (PEARL's choice)."""
     protocol: str = "online"
     """Meta-test protocol, reproduced by collection: "online" (each episode's posterior,
@@ -377,9 +379,13 @@ class MetaDreamerTrainer:
 
     @property
     def explores_randomly(self) -> bool:
-        """Whether each iteration's real episodes act on the posterior of a random episode."""
+        """Whether each iteration's real episodes act on the posterior of a random episode.
+
+        Whatever ``real_latent`` labels them with: collection reproduces the protocol.
+        """
         c = self.config
-        return self.online_latents and c.protocol == "explore_exploit" and c.exploration == "random"
+        random_exploration = c.protocol == "explore_exploit" and c.exploration == "random"
+        return not c.oracle and random_exploration
 
     def _oracle_latents(self, tasks: TaskSet) -> torch.Tensor:
         """The oracle's input: the normalised true factors, or zeros for the blind twin."""

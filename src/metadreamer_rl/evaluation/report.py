@@ -131,7 +131,7 @@ PROFILE_PANELS = {
 
 # The `policy` command: MetaDreamer data variants run per family by default.
 POLICY_VARIANTS: dict[str, tuple[str, ...]] = {
-    "navigation2d": ("R8", "R16", "R8I8", "R8IR8", "oracle"),
+    "navigation2d": ("R8x", "R16x", "R8I8x", "R8IR8x", "R8", "R8I8", "oracle"),
     "cartpole": ("R8I8",),
 }
 # The metrics.json values it records: (record metric, split or None, key).
@@ -427,9 +427,13 @@ tasks of the last meta-test episode's undiscounted return, z inferred under the 
 protocol (`MetaDreamerConfig.protocol`; by default each episode's own posterior, updated online,
 which is also how training collects its real episodes) from the task's own transitions (the
 oracle is given the normalised true factors instead); first episode: the first meta-test
-episode's. Baselines, on the same tasks: the runs' policy with z fixed at the prior
-mean (z = 0), and one episode of uniformly random actions. Cells are mean ± std over seeds
-(sample std); real transitions and train time are per run.
+episode's. Variants ending in "x" run explore-then-exploit: the first episode takes uniformly
+random actions (the kind of data the encoder is pretrained on), the later ones act on the
+posterior of its first context window, held; training collects one such exploration episode
+per task and iteration besides the policy's (twice the real transitions of its twin) and
+labels real transitions with their task's current z. Baselines, on the same tasks: the runs'
+policy with z fixed at the prior mean (z = 0), and one episode of uniformly random actions.
+Cells are mean ± std over seeds (sample std); real transitions and train time are per run.
 """
 _LATENT_TEXT = """\
 The latent's quality on the interpolation-test tasks at the last learning-curve point

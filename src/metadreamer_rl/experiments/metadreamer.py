@@ -97,6 +97,8 @@ class DataVariant:
     instead of ``train_grid``'s grid."""
     protocol: tuple[str, str] | None = None
     """``(protocol, exploration)`` of `MetaDreamerConfig` it sets (None: the loop's own)."""
+    real_latent: str | None = None
+    """The `MetaDreamerConfig.real_latent` it sets (None: the loop's own)."""
 
     def train_tasks(self, family: TaskFamily) -> TaskSet:
         """The real meta-training tasks of ``family``."""
@@ -110,6 +112,8 @@ class DataVariant:
         owned = {"sources": self.sources, "oracle": self.oracle, "blind": self.blind}
         if self.protocol is not None:
             owned["protocol"], owned["exploration"] = self.protocol
+        if self.real_latent is not None:
+            owned["real_latent"] = self.real_latent
         return owned
 
 
@@ -134,9 +138,18 @@ VARIANTS: dict[str, DataVariant] = {
     "R8I8s": DataVariant((4, 2), ("R", "I"), layout=STAGGERED_8),
     # Explore-exploit with random-action exploration: the context is the kind of data the
     # encoder is pretrained on, and the policy acts on one held z per episode. Each iteration
-    # collects the exploration episode besides the policy's: twice the real transitions.
-    "R8x": DataVariant((4, 2), ("R",), protocol=("explore_exploit", "random")),
-    "R8I8x": DataVariant((4, 2), ("R", "I"), protocol=("explore_exploit", "random")),
+    # collects the exploration episode besides the policy's: twice the real transitions. Real
+    # transitions carry their task's z as the label encoder gives it before each round of
+    # updates: one z per task that moves with the encoder, where the z acted on goes stale.
+    **{
+        name: DataVariant(grid, sources, protocol=("explore_exploit", "random"), real_latent="task")
+        for name, grid, sources in (
+            ("R8x", (4, 2), ("R",)),
+            ("R16x", (4, 4), ("R",)),
+            ("R8IR8x", (4, 2), ("R", "IR")),
+            ("R8I8x", (4, 2), ("R", "I")),
+        )
+    },
     "oracle": DataVariant((4, 2), ("R",), oracle=True),
     "blind": DataVariant((4, 2), ("R",), oracle=True, blind=True),
 }
