@@ -409,7 +409,8 @@ class TestRenderPolicy:
             "extrapolation: post-adaptation | real transitions | train time [s] |"
         )
         assert header in nav
-        assert _row(nav, "R8") == [
+        returns = nav.split("Fraction of the gap")[0]  # the return table, before the gap one
+        assert _row(returns, "R8") == [
             "R8",
             "2",
             "-210.0 ± 14.1",
@@ -418,11 +419,12 @@ class TestRenderPolicy:
             "4000 ± 0",
             "110 ± 14",
         ]
-        assert _row(nav, "R8I8")[2:5] == ["-155.0 ± 14.1", "-205.0 ± 14.1", "-175.0 ± 14.1"]
-        assert _row(nav, "oracle SAC (true factors)")[2] == "-100.0 ± 14.1"
+        assert _row(returns, "R8I8")[2:5] == ["-155.0 ± 14.1", "-205.0 ± 14.1", "-175.0 ± 14.1"]
+        assert _row(returns, "oracle SAC (true factors)")[2] == "-100.0 ± 14.1"
         assert "| oracle |" not in nav
-        variants = [line.split("|")[1].strip() for line in nav.splitlines() if "| 2 |" in line]
-        assert variants[:5] == ["R8", "R16", "R8IR8", "R8I8", "oracle SAC (true factors)"]
+        rows = [line.split("|")[1].strip() for line in returns.splitlines() if "| 2 |" in line]
+        variants = ["R8", "R16", "R8IR8", "R8I8", "R8x", "R16x", "R8IR8x", "R8I8x"]
+        assert rows[:9] == [*variants, "oracle SAC (true factors)"]
 
     def test_baseline_rows_come_from_the_same_runs(self, policy_markdown):
         nav = _section(policy_markdown, "navigation2d")
@@ -438,6 +440,19 @@ class TestRenderPolicy:
         assert _row(nav, "prior z = 0 (R8 runs)")[2:5] == ["-310.0 ± 14.1", "-", "-330.0 ± 14.1"]
         random = _row(nav, "uniformly random actions (R8I8 runs)")
         assert random[2:5] == ["-305.0 ± 14.1", "-", "-325.0 ± 14.1"]
+
+    def test_gap_closed_per_seed_against_the_oracle_of_that_seed(self, policy_markdown):
+        gap = _section(policy_markdown, "navigation2d").split("Fraction of the gap")[1]
+        # R8I8x, seed 0: (-140 - -290) / (-110 - -290); seed 1: (-120 - -270) / (-90 - -270).
+        assert "| R8I8x | 2 | 83.3 ± 0.0% | 83.3 ± 0.0% |" in gap
+        assert "| R8 | 2 | 57.7 ± 0.0% | 57.7 ± 0.0% |" in gap
+        assert "| oracle |" not in gap
+
+    def test_curve_comparisons_within_each_protocol(self, policy_markdown):
+        nav = _section(policy_markdown, "navigation2d")
+        assert "| R8I8x final − R8x final | +60.0 |" in nav
+        reach = "to reach R8x's final return |"
+        assert f"| real transitions for R8IR8x (n = 2) {reach} 2000 |" in nav
 
     def test_curve_comparisons(self, policy_markdown):
         nav = _section(policy_markdown, "navigation2d")
@@ -500,7 +515,8 @@ class TestRenderPolicy:
             plt.close(fig)  # its artists stay readable
         nav = drawn[report.FIGURES / "navigation2d__policy_learning_curves.png"].axes[0]
         labels = [line.get_label() for line in nav.get_lines()]
-        assert labels == ["R8", "R16", "R8IR8", "R8I8", "oracle SAC (true factors), final"]
+        variants = ["R8", "R16", "R8IR8", "R8I8", "R8x", "R16x", "R8IR8x", "R8I8x"]
+        assert labels == [*variants, "oracle SAC (true factors), final"]
         assert nav.get_lines()[0].get_xydata().tolist() == [
             [1000.0, -300.0],
             [2000.0, -240.0],
@@ -508,7 +524,7 @@ class TestRenderPolicy:
         ]
         assert nav.get_lines()[-1].get_linestyle() == "--"
         assert list(nav.get_lines()[-1].get_ydata()) == [-100.0, -100.0]
-        assert len(nav.collections) == 4  # the std bands
+        assert len(nav.collections) == len(variants)  # the std bands
         cartpole = drawn[report.FIGURES / "cartpole__policy_learning_curves.png"].axes[0]
         assert [line.get_label() for line in cartpole.get_lines()] == ["R8I8"]
 

@@ -481,33 +481,76 @@ def _latent_lines(
     return [*_LATENT_TEXT.splitlines(), "", header, "|---|---|---|---|---|", *rows, ""]
 
 
-def _comparison_lines(curve: dict[str, tuple[int, list]]) -> list[str]:
-    """The curve-derived comparisons of one family (none without R8's curve)."""
-    points = {variant: pts for variant, (_, pts) in curve.items() if pts}
-    if "R8" not in points:
+_GAP_TEXT = """\
+Fraction of the gap from uniformly random actions to the oracle that each policy closes, per
+seed on the same held-out tasks: (policy - random) / (oracle - random), the random return from
+the policy's own run and the oracle's from the oracle run of that seed; mean ± std over seeds.
+"""
+
+
+def _gap_lines(family: str, variants: dict[str, list[int]], values: dict[tuple, list]) -> list:
+    """The gap-closed table of one family (none without an oracle run)."""
+    if "oracle" not in variants:
         return []
+
+    def by_seed(variant: str, metric: str) -> dict[int, float]:
+        seeds = variants[variant]
+        return dict(zip(seeds, values[(family, variant, metric)], strict=True))
+
+    rows = []
+    for variant in variants:
+        if variant == "oracle":
+            continue
+        cells = []
+        for split in ("interpolation", "extrapolation"):
+            policy = by_seed(variant, f"{split}/post_adaptation_return")
+            random = by_seed(variant, f"{split}/random_return")
+            oracle = by_seed("oracle", f"{split}/post_adaptation_return")
+            fractions = [
+                (policy[s] - random[s]) / (oracle[s] - random[s])
+                for s in sorted(set(policy) & set(oracle))
+            ]
+            cells.append(f"{_number(*(100 * v for v in _mean_std(fractions)))}%")
+        rows.append(f"| {variant} | {len(variants[variant])} | {' | '.join(cells)} |")
+    header = "| policy | seeds | interpolation: gap closed | extrapolation: gap closed |"
+    return [*_GAP_TEXT.splitlines(), "", header, "|---|---|---|---|", *rows, ""]
+
+
+def _comparison_lines(curve: dict[str, tuple[int, list]]) -> list[str]:
+    """The curve-derived comparisons of one family, per protocol whose R8 twin has a curve.
+
+    Variants compare with their twins of the same meta-test protocol (suffix ``x``: random
+    exploration, then exploit): R8I8 against R8, R8IR8 to R8's final return.
+    """
+    points = {variant: pts for variant, (_, pts) in curve.items() if pts}
     n = {variant: runs for variant, (runs, _) in curve.items()}
-    r8_final = points["R8"][-1][1]
-    lines = [*_CURVE_TEXT.splitlines(), "", "| quantity | value |", "|---|---|"]
-    for variant in ("R8", MAIN_VARIANT):
-        if variant in points:
-            frames, final, _ = points[variant][-1]
-            lines.append(
-                f"| {variant} final (n = {n[variant]}) | {_number(final)} at "
-                f"{_number(frames, digits=0)} real transitions |"
-            )
-    if MAIN_VARIANT in points:
-        difference = points[MAIN_VARIANT][-1][1] - r8_final
-        lines.append(f"| {MAIN_VARIANT} final − R8 final | {difference:+.1f} |")
-    for variant in ("R8IR8", "R8"):
-        if variant in points:
-            reached = _first_reaching(points[variant], r8_final)
-            value = "not reached" if reached is None else _number(reached, digits=0)
-            lines.append(
-                f"| real transitions for {variant} (n = {n[variant]}) to reach R8's final "
-                f"return | {value} |"
-            )
-    return [*lines, ""]
+    lines = []
+    for suffix in ("", "x"):
+        base, main, with_ir = (f"{v}{suffix}" for v in ("R8", MAIN_VARIANT, "R8IR8"))
+        if base not in points:
+            continue
+        base_final = points[base][-1][1]
+        for variant in (base, main):
+            if variant in points:
+                frames, final, _ = points[variant][-1]
+                lines.append(
+                    f"| {variant} final (n = {n[variant]}) | {_number(final)} at "
+                    f"{_number(frames, digits=0)} real transitions |"
+                )
+        if main in points:
+            difference = points[main][-1][1] - base_final
+            lines.append(f"| {main} final − {base} final | {difference:+.1f} |")
+        for variant in (with_ir, base):
+            if variant in points:
+                reached = _first_reaching(points[variant], base_final)
+                value = "not reached" if reached is None else _number(reached, digits=0)
+                lines.append(
+                    f"| real transitions for {variant} (n = {n[variant]}) to reach {base}'s "
+                    f"final return | {value} |"
+                )
+    if not lines:
+        return []
+    return [*_CURVE_TEXT.splitlines(), "", "| quantity | value |", "|---|---|", *lines, ""]
 
 
 def _policy_lines(
@@ -565,7 +608,8 @@ def _policy_lines(
                     column(variant, f"extrapolation/{kind}_return"),
                 ]
                 lines.append(_policy_row(label, len(variants[variant]), returns))
-        lines += ["", *_latent_lines(family, variants, curves)]
+        lines += ["", *_gap_lines(family, variants, values)]
+        lines += _latent_lines(family, variants, curves)
         lines += [*_comparison_lines(mean_curves[family])]
         figure = FIGURES / f"{family}{POLICY_FIGURE}"
         if figure.exists():
