@@ -1,8 +1,9 @@
 """The README's main job: MetaDreamer on Navigation-2D, end to end, in minutes on a CPU.
 
-Meta-trains MetaDreamer (variant R8I8: 8 real goals plus 8 imaginary ones per iteration, the
+Meta-trains MetaDreamer (variant R8I8x: 8 real goals plus 8 imaginary ones per iteration, the
 library's defaults) with a progress bar, meta-tests it on held-out goals (interpolation and
-extrapolation tasks, the GRU posterior updated online, the protocol training collects under),
+extrapolation tasks; explore-then-exploit: one episode of random actions, then the policy on the
+GRU posterior of its first context window, held; the protocol training collects under),
 trains the oracle (the same SAC given the true goal) for comparison, prints the returns next to
 the prior-z and random policies, and writes figures: the learning curve and the adapted
 policy's paths to held-out goals. Rerunning resumes (or reuses) the runs.
@@ -82,7 +83,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("outputs/demo"), help="output folder")
     parser.add_argument("--seed", type=int, default=0, help="seed of tasks and training")
-    parser.add_argument("--variant", default="R8I8", choices=list(VARIANTS), help="data variant")
+    parser.add_argument("--variant", default="R8I8x", choices=list(VARIANTS), help="data variant")
     parser.add_argument(
         "--no-oracle", action="store_true", help="skip the oracle run (SAC given the true goal)"
     )
