@@ -6,7 +6,7 @@
 # (metadreamer_rl.experiments.metadreamer: LOOP_DEFAULTS, MODEL_DEFAULTS).
 
 family: navigation2d        # navigation2d | cartpole | highway_merge_v0 | highway_merge_v1 | walker2d | pick_place
-variant: R8                 # R8 | R16 | R8IR8 | R8I8 | R16I8 | R8I8s | oracle | blind (sets sources, oracle, blind)
+variant: R8                 # R8 | R16 | R8IR8 | R8I8 | R16I8 | R8I8s | R8x | R16x | R8IR8x | R8I8x | oracle | blind (see VARIANTS)
 seed: 0
 device: cpu
 logger: csv                 # csv | wandb (offline) | none

@@ -156,7 +156,7 @@ VARIANTS: dict[str, DataVariant] = {
 
 # Per-family overrides of `MetaDreamerConfig` (being tuned).
 # Navigation-2D's encoder, trained on 8 goals' few episodes, memorises their trajectories
-# (docs/results.md, "Adaptation"). It learns the tasks between the real ones from its decoder's
+# (the measurements: commit 862f771's message). It learns the tasks between the real ones from its decoder's
 # imagination (`alpha_imagined`), which needs a decoder whose rewards are right between the real
 # tasks: the physics-informed reward (the goal distance, the goal read from z). The plain reward
 # network's imagined rewards mislead it (the more so the larger `alpha_imagined`). Pretraining
