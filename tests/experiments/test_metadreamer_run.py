@@ -384,6 +384,8 @@ class TestVariants:
         assert built["config"].protocol == ("explore_exploit" if explores else "online")
         assert built["config"].exploration == ("random" if explores else "policy")
         assert built["config"].real_latent == ("task" if explores else "online")
+        imagines = sources != ("R",)
+        assert built["config"].fresh_imagination is (explores and imagines)
         assert built["config"].iterations == TINY_LOOP["iterations"]
         assert built["model_config"] == config.model_config()
         assert built["seed"] == 3

@@ -99,6 +99,8 @@ class DataVariant:
     """``(protocol, exploration)`` of `MetaDreamerConfig` it sets (None: the loop's own)."""
     real_latent: str | None = None
     """The `MetaDreamerConfig.real_latent` it sets (None: the loop's own)."""
+    fresh_imagination: bool | None = None
+    """The `MetaDreamerConfig.fresh_imagination` it sets (None: the loop's own)."""
 
     def train_tasks(self, family: TaskFamily) -> TaskSet:
         """The real meta-training tasks of ``family``."""
@@ -114,6 +116,8 @@ class DataVariant:
             owned["protocol"], owned["exploration"] = self.protocol
         if self.real_latent is not None:
             owned["real_latent"] = self.real_latent
+        if self.fresh_imagination is not None:
+            owned["fresh_imagination"] = self.fresh_imagination
         return owned
 
 
@@ -140,9 +144,17 @@ VARIANTS: dict[str, DataVariant] = {
     # encoder is pretrained on, and the policy acts on one held z per episode. Each iteration
     # collects the exploration episode besides the policy's: twice the real transitions. Real
     # transitions carry their task's z as the label encoder gives it before each round of
-    # updates: one z per task that moves with the encoder, where the z acted on goes stale.
+    # updates: one z per task that moves with the encoder, where the z acted on goes stale. For
+    # the same reason imagined transitions are kept for one iteration only (their task latents
+    # come from the label encoder of the iteration that imagined them).
     **{
-        name: DataVariant(grid, sources, protocol=("explore_exploit", "random"), real_latent="task")
+        name: DataVariant(
+            grid,
+            sources,
+            protocol=("explore_exploit", "random"),
+            real_latent="task",
+            fresh_imagination=True if sources != ("R",) else None,
+        )
         for name, grid, sources in (
             ("R8x", (4, 2), ("R",)),
             ("R16x", (4, 4), ("R",)),
@@ -156,12 +168,12 @@ VARIANTS: dict[str, DataVariant] = {
 
 # Per-family overrides of `MetaDreamerConfig` (being tuned).
 # Navigation-2D's encoder, trained on 8 goals' few episodes, memorises their trajectories
-# (the measurements: commit 862f771's message). It learns the tasks between the real ones from its decoder's
-# imagination (`alpha_imagined`), which needs a decoder whose rewards are right between the real
-# tasks: the physics-informed reward (the goal distance, the goal read from z). The plain reward
-# network's imagined rewards mislead it (the more so the larger `alpha_imagined`). Pretraining
-# is long enough for that encoder to settle; the policy reads z from a slow label encoder so
-# that the later updates do not pull its inputs away.
+# (measured in commit 862f771's message). It learns the tasks between the real ones from its
+# decoder's imagination (`alpha_imagined`), which needs a decoder whose rewards are right
+# between the real tasks: the physics-informed reward (the goal distance, the goal read from
+# z). The plain reward network's imagined rewards mislead it (the more so the larger
+# `alpha_imagined`). Pretraining is long enough for that encoder to settle; the policy reads z
+# from a slow label encoder so that the later updates do not pull its inputs away.
 LOOP_DEFAULTS: dict[str, dict[str, Any]] = {
     "navigation2d": {
         "label_encoder_tau": 0.2,
