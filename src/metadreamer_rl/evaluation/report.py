@@ -488,14 +488,15 @@ the policy's own run and the oracle's from the oracle run of that seed; mean ± 
 """
 
 
-def _gap_lines(family: str, variants: dict[str, list[int]], values: dict[tuple, list]) -> list:
+def _gap_lines(family: str, variants: dict[str, list[int]], records: list[dict]) -> list:
     """The gap-closed table of one family (none without an oracle run)."""
     if "oracle" not in variants:
         return []
-
-    def by_seed(variant: str, metric: str) -> dict[int, float]:
-        seeds = variants[variant]
-        return dict(zip(seeds, values[(family, variant, metric)], strict=True))
+    # Keyed by seed: a policy's seed pairs with the oracle's, whatever order records came in.
+    seeded: dict[tuple, dict[int, float]] = defaultdict(dict)
+    for r in records:
+        if r["table"] == "policy" and r["family"] == family:
+            seeded[(r["variant"], r["metric"])][r["seed"]] = r["value"]
 
     rows = []
     for variant in variants:
@@ -503,9 +504,9 @@ def _gap_lines(family: str, variants: dict[str, list[int]], values: dict[tuple, 
             continue
         cells = []
         for split in ("interpolation", "extrapolation"):
-            policy = by_seed(variant, f"{split}/post_adaptation_return")
-            random = by_seed(variant, f"{split}/random_return")
-            oracle = by_seed("oracle", f"{split}/post_adaptation_return")
+            policy = seeded[(variant, f"{split}/post_adaptation_return")]
+            random = seeded[(variant, f"{split}/random_return")]
+            oracle = seeded[("oracle", f"{split}/post_adaptation_return")]
             fractions = [
                 (policy[s] - random[s]) / (oracle[s] - random[s])
                 for s in sorted(set(policy) & set(oracle))
@@ -608,7 +609,7 @@ def _policy_lines(
                     column(variant, f"extrapolation/{kind}_return"),
                 ]
                 lines.append(_policy_row(label, len(variants[variant]), returns))
-        lines += ["", *_gap_lines(family, variants, values)]
+        lines += ["", *_gap_lines(family, variants, records)]
         lines += _latent_lines(family, variants, curves)
         lines += [*_comparison_lines(mean_curves[family])]
         figure = FIGURES / f"{family}{POLICY_FIGURE}"
