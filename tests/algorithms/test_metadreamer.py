@@ -328,6 +328,33 @@ class TestLatentPath:
         rows = trainer._row_of[batch[keys.TASK_ID]]
         torch.testing.assert_close(batch[keys.LATENT_SAMPLE], loc.mean(1)[rows])
 
+    @pytest.mark.parametrize(
+        ("protocol", "exploration", "extra"),
+        [
+            ("online", "policy", 0),
+            ("explore_exploit", "policy", 0),
+            ("explore_exploit", "random", 1),
+        ],
+    )
+    def test_the_replay_keeps_every_real_episode_of_a_run(self, protocol, exploration, extra):
+        episodes = 2 if exploration == "policy" and protocol == "explore_exploit" else 1
+        trainer = make_trainer(
+            ("R",),
+            protocol=protocol,
+            exploration=exploration,
+            iterations=2,
+            episodes_per_iteration=episodes,
+            policy_updates_per_iteration=1,
+        )
+        trainer.pretrain()
+        while trainer.iteration < trainer.config.iterations:
+            trainer.train_iteration()
+        T = trainer.env_class.horizon
+        per_task = (trainer.config.initial_episodes + 2 * (episodes + extra)) * T
+        assert trainer.real_frames == per_task * len(trainer.tasks)
+        for task_id in trainer.tasks.task_ids.tolist():
+            assert trainer.replay.num_transitions(task_id) == per_task  # none dropped
+
     def test_random_exploration_needs_one_policy_episode_only(self):
         config = MetaDreamerConfig(protocol="explore_exploit", exploration="random")
         assert config.episodes_per_iteration == 1

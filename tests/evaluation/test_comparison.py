@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+import re
 
 import matplotlib.pyplot as plt
 import pytest
 
+from metadreamer_rl.evaluation import report
 from metadreamer_rl.evaluation.comparison import (
     data_efficiency,
     first_crossing,
@@ -16,7 +18,7 @@ from metadreamer_rl.evaluation.comparison import (
     threshold_return,
 )
 from metadreamer_rl.evaluation.report import render_markdown
-from metadreamer_rl.experiments.comparison import parse_method
+from metadreamer_rl.experiments.comparison import comparison_runs, parse_method, parse_overrides
 
 
 def _curve(points: list[tuple[float, float]]) -> list[dict[str, float]]:
@@ -134,3 +136,32 @@ class TestMethodNames:
     def test_bad_names_are_named(self, name):
         with pytest.raises(ValueError, match=name):
             parse_method(name)
+
+
+class TestOverrides:
+    def test_items_nest_by_method_and_field_with_json_values(self):
+        parsed = parse_overrides(
+            ["pearl.algo.iterations=256", "pearl.eval_every=10", "maml.algo.note=fast"]
+        )
+        assert parsed == {
+            "pearl": {"algo": {"iterations": 256}, "eval_every": 10},
+            "maml": {"algo": {"note": "fast"}},
+        }
+
+    @pytest.mark.parametrize(
+        "item", ["pearl.algo.iterations", "sac.algo.lr=1", "pearl=3", "pearl..lr=1"]
+    )
+    def test_malformed_items_are_named(self, item):
+        with pytest.raises(ValueError, match=re.escape(item)):
+            parse_overrides([item])
+
+    def test_the_overrides_reach_the_run_configs(self, tmp_path):
+        overrides = parse_overrides(["pearl.algo.iterations=256"])
+        (run,) = comparison_runs(["navigation2d"], ["PEARL-R8"], [0], tmp_path, overrides)
+        assert run.config.algo["iterations"] == 256
+        assert run.config.algo["train_steps_per_iteration"] == 1000  # the family's defaults kept
+
+    def test_the_command_rejects_a_bad_item_before_any_run(self, capsys):
+        with pytest.raises(SystemExit):
+            report.main(["compare", "--set", "pearl.iterations"])
+        assert "pearl.iterations" in capsys.readouterr().err

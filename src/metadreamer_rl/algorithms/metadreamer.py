@@ -233,6 +233,18 @@ class MetaDreamerConfig:
         if problems:
             raise ValueError(f"MetaDreamerConfig: invalid values {', '.join(problems)}")
 
+    @property
+    def explores_randomly(self) -> bool:
+        """Whether each iteration adds a random-action exploration episode per task."""
+        random_exploration = self.protocol == "explore_exploit" and self.exploration == "random"
+        return not self.oracle and random_exploration
+
+    @property
+    def real_episodes(self) -> int:
+        """Real episodes per task over a whole run: pretraining's, then every iteration's."""
+        per_iteration = self.episodes_per_iteration + int(self.explores_randomly)
+        return self.initial_episodes + self.iterations * per_iteration
+
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> MetaDreamerConfig:
         """Builds a config, rejecting unknown fields by name."""
@@ -286,9 +298,11 @@ class MetaDreamerTrainer:
         self.label_encoder.requires_grad_(c.label_encoder_tau == 1)
         horizon = self.env_class.horizon
         L = self.model_config.context_length
-        per_task = (c.initial_episodes + c.iterations * c.episodes_per_iteration) * horizon
+        # Room for every real episode of the run: none is dropped.
         self.replay = TaskReplay(
-            capacity_per_task=max(per_task, L), context_length=L, device=self.device
+            capacity_per_task=max(c.real_episodes * horizon, L),
+            context_length=L,
+            device=self.device,
         )
         self.imagined = TensorDictReplayBuffer(
             storage=LazyTensorStorage(c.imagined_capacity), batch_size=c.batch_size
@@ -383,9 +397,7 @@ class MetaDreamerTrainer:
 
         Whatever ``real_latent`` labels them with: collection reproduces the protocol.
         """
-        c = self.config
-        random_exploration = c.protocol == "explore_exploit" and c.exploration == "random"
-        return not c.oracle and random_exploration
+        return self.config.explores_randomly
 
     def _oracle_latents(self, tasks: TaskSet) -> torch.Tensor:
         """The oracle's input: the normalised true factors, or zeros for the blind twin."""

@@ -42,7 +42,11 @@ from metadreamer_rl.experiments import (
     run_encoder_decoder,
     run_metadreamer,
 )
-from metadreamer_rl.experiments.comparison import DEFAULT_METHODS, run_comparison
+from metadreamer_rl.experiments.comparison import (
+    DEFAULT_METHODS,
+    parse_overrides,
+    run_comparison,
+)
 from metadreamer_rl.experiments.encoder_decoder import PROFILES_FILE, PROFILES_PLOT
 from metadreamer_rl.experiments.runner import read_learning_curve
 from metadreamer_rl.families.highway_merge.outcomes import outcome_tables, render_outcomes
@@ -879,10 +883,23 @@ def main(argv: list[str] | None = None) -> None:
     compare.add_argument(
         "--runs", default="runs/report", help="folder of the run directories (policy/, baselines/)"
     )
+    compare.add_argument(
+        "--set",
+        dest="overrides",
+        nargs="+",
+        default=[],
+        metavar="METHOD.FIELD=VALUE",
+        help="run-config fields of one method's runs, e.g. pearl.algo.iterations=256",
+    )
     outcomes = sub.add_parser("outcomes", help="Highway-Merging: scripted merges per factor value")
     outcomes.add_argument("--families", nargs="+", default=["highway_merge_v0", "highway_merge_v1"])
     outcomes.add_argument("--starts", type=int, default=512, help="start states per table row")
     args = parser.parse_args(argv)
+    if args.command == "compare":
+        try:  # before any run starts
+            args.overrides = parse_overrides(args.overrides)
+        except ValueError as error:
+            parser.error(str(error))
 
     command = "python -m metadreamer_rl.evaluation.report " + " ".join(
         argv if argv is not None else sys.argv[1:]
@@ -907,6 +924,7 @@ def main(argv: list[str] | None = None) -> None:
             runs_dir=args.runs,
             jobs=args.jobs,
             fractions=args.fractions,
+            overrides=args.overrides,
         )
         configs = {k: v for result in comparison.values() for k, v in result["configs"].items()}
         new, curves, ran = [], {}, set()

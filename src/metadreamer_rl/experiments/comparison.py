@@ -36,6 +36,7 @@ __all__ = [
     "ComparisonRun",
     "comparison_runs",
     "parse_method",
+    "parse_overrides",
     "run_comparison",
     "save_comparison",
 ]
@@ -53,6 +54,35 @@ BASELINES = ("PEARL-R8", "PEARL-R16", "MAML-R8")
 REFERENCE = "PEARL-R8"
 """The method every ratio is relative to."""
 _METHODS = {"MetaDreamer": "metadreamer", "PEARL": "pearl", "MAML": "maml"}
+
+
+def parse_overrides(items: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """``["pearl.algo.iterations=256"]`` -> ``{"pearl": {"algo": {"iterations": 256}}}``.
+
+    Each item is ``METHOD.FIELD[.FIELD...]=VALUE`` with METHOD one of "metadreamer", "pearl",
+    "maml" and VALUE read as JSON (``256``, ``0.5``, ``true``, ``"mean"``) or else kept as a
+    string; raises ValueError naming a malformed item. The run configs validate the fields.
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        path, sep, raw = item.partition("=")
+        method, *fields = path.split(".")
+        if not sep or method not in _METHODS.values() or not fields or not all(fields):
+            raise ValueError(
+                f"override {item!r} must be METHOD.FIELD=VALUE with METHOD one of "
+                f"{sorted(_METHODS.values())} (e.g. 'pearl.algo.iterations=256')"
+            )
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        node = out.setdefault(method, {})
+        for name in fields[:-1]:
+            node = node.setdefault(name, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"override {item!r}: {name!r} is already set to a value")
+        node[fields[-1]] = value
+    return out
 
 
 def parse_method(name: str) -> tuple[str, str]:
