@@ -354,6 +354,8 @@ class TestLatentPath:
         assert trainer.real_frames == per_task * len(trainer.tasks)
         for task_id in trainer.tasks.task_ids.tolist():
             assert trainer.replay.num_transitions(task_id) == per_task  # none dropped
+            # Only keys every source writes: any other would hold uninitialised memory.
+            assert "is_init" not in trainer.replay.transitions(task_id).keys(True)
 
     def test_random_exploration_needs_one_policy_episode_only(self):
         config = MetaDreamerConfig(protocol="explore_exploit", exploration="random")

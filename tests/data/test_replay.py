@@ -312,6 +312,24 @@ def test_state_dict_round_trip_restores_every_task():
     torch.testing.assert_close(restored.sample(64)["observation"], expected["observation"])
 
 
+@pytest.mark.parametrize("written", [14, 10, 7], ids=["wrapped", "just-full", "not-full"])
+def test_a_restored_replay_samples_as_the_original_does(written):
+    """A full buffer keeps windows from crossing its newest-to-oldest seam after a resume."""
+    replay = TaskReplay(capacity_per_task=10, context_length=4)
+    replay.extend(_stream(0, 0, written))
+    replay.extend(_stream(1, 0, 6))
+    restored = TaskReplay(capacity_per_task=10, context_length=4)
+    restored.load_state_dict(replay.state_dict())
+    for source in (replay, restored):
+        torch.manual_seed(0)
+        windows = source.sample_context(200, task_ids=[0, 1])[RUNNING]
+        assert (windows.diff(dim=-1) == 1).all()  # never across the seam
+        source.drawn = windows
+    assert torch.equal(restored.drawn, replay.drawn)
+    assert torch.equal(restored.transitions(0)[RUNNING], replay.transitions(0)[RUNNING])
+    assert restored.transitions(0)[RUNNING].tolist() == list(range(max(0, written - 10), written))
+
+
 def test_load_state_dict_refuses_other_sizes():
     replay = TaskReplay(capacity_per_task=300, context_length=8)
     with pytest.raises(ValueError, match="capacity_per_task"):

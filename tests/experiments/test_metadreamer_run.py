@@ -223,9 +223,16 @@ class TestResume:
             ("navigation2d", "R8", {}),
             ("navigation2d", "R8IR8", {}),
             ("navigation2d", "R8I8", IMAGINARY_LOOP),
+            ("navigation2d", "R8I8x", IMAGINARY_LOOP),
             ("cartpole", "R8", {}),
         ],
-        ids=["navigation2d-R8", "navigation2d-R8IR8", "navigation2d-R8I8", "cartpole-R8"],
+        ids=[
+            "navigation2d-R8",
+            "navigation2d-R8IR8",
+            "navigation2d-R8I8",
+            "navigation2d-R8I8x",
+            "cartpole-R8",
+        ],
     )
     def test_interrupted_run_resumes_and_ends_as_an_uninterrupted_one(
         self, finished, tmp_path, monkeypatch, capsys, family, variant, loop

@@ -111,8 +111,8 @@ class TaskReplay:
         if n == 0:
             raise KeyError(f"no transitions stored for task {task_id}")
         buffer = self._buffers[task_id]
-        # Once full, the circular storage's oldest entry sits at the writer's cursor.
-        start = buffer._writer._cursor % n if n == self.capacity_per_task else 0
+        # Once full, the circular storage's oldest entry sits where the next write goes.
+        start = buffer.write_count % n if n == self.capacity_per_task else 0
         order = (torch.arange(n) + start) % n
         return buffer.storage[order].to(self.device)
 
@@ -178,4 +178,14 @@ class TaskReplay:
             )
         self._buffers = {}
         for tid, buffer_state in state["buffers"].items():
-            self._buffer(int(tid)).load_state_dict(buffer_state)
+            buffer = self._buffer(int(tid))
+            buffer.load_state_dict(buffer_state)
+            if len(buffer) == self.capacity_per_task:
+                # The storage's state leaves out where the last write ended, which
+                # `SliceSampler` treats as the end of a trajectory: windows of a full
+                # (circular) buffer would cross from the newest into the oldest data after a
+                # resume, and sampling would differ from the uninterrupted run's. Rewriting
+                # the newest transition in place marks it again (only when full: a write
+                # counts towards the storage's length, which a full one caps).
+                last = (buffer.write_count - 1) % self.capacity_per_task
+                buffer.storage.set(last, buffer.storage[last])
