@@ -254,7 +254,9 @@ def walker_throughput_section(run: Run, benchmarks: list[dict]) -> list[str]:
         "Each timed round of the batched env runs a fixed number of `env.step_and_maybe_reset`",
         "calls on pre-drawn random valid actions (the rows stepped in turn on one MuJoCo",
         "model); the reference is one gymnasium `Walker2d-v5` on random actions, reset when an",
-        "episode ends.",
+        'episode ends. "MuJoCo alone" is `mujoco.mj_step` for frame_skip steps on one model',
+        "with no env code around it: the most one thread can step exact Walker2d-v5 dynamics,",
+        "so its ratio bounds what any single-threaded batched env can reach.",
         "Rates use the median round time; spread is the interquartile range over the median.",
     ]
     return _against_reference_section(

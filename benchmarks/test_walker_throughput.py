@@ -3,7 +3,9 @@
 Transitions per second of `Walker2DEnv` at B = 1, 16, 64, stepped as a TorchRL collector does
 (`test_env_throughput._run_round`), next to gymnasium's `Walker2d-v5` (one env, gymnasium API)
 measured in the same run. Goal: at least 3x the single env's transitions/s at B = 64; the
-report gives the verdict (MuJoCo's step dominates both, so this is not asserted).
+report gives the verdict (MuJoCo's step dominates both, so this is not asserted). Beside them,
+MuJoCo alone: ``mj_step`` for ``frame_skip`` steps on one model and data with no env code
+around it, the most one thread can step exact Walker2d-v5 dynamics, whatever the wrapper.
 
 Run: ``.venv/bin/pytest benchmarks/test_walker_throughput.py --torch-threads 1
 --benchmark-json docs/benchmarks/walker_throughput.json`` (`report.py` renders it).
@@ -12,16 +14,21 @@ Run: ``.venv/bin/pytest benchmarks/test_walker_throughput.py --torch-threads 1
 from __future__ import annotations
 
 import gymnasium
+import mujoco
+import numpy as np
 import pytest
 import torch
 
 from metadreamer_rl import keys
 from metadreamer_rl.families import Walker2DEnv
+from metadreamer_rl.families.walker2d import WALKER2D
+from metadreamer_rl.families.walker2d.simulator import load_walker_model
 
 # Sibling in benchmarks/: the env-throughput suite's timed rounds.
 from test_env_throughput import _run_gym_round, _run_round
 
 GROUP = "walker_throughput"
+FRAME_SKIP = int(WALKER2D.constants["frame_skip"])
 BATCH_SIZES = (1, 16, 64)
 STEPS_PER_ROUND = 50  # batched env.step calls per timed round
 GYM_STEPS_PER_ROUND = 1000  # single-env gymnasium steps per timed round
@@ -67,3 +74,33 @@ def test_gymnasium_walker_throughput(benchmark) -> None:
         _run_gym_round, args=(env, actions), rounds=ROUNDS, warmup_rounds=WARMUP_ROUNDS
     )
     env.close()
+
+
+def _run_mujoco_round(model: mujoco.MjModel, data: mujoco.MjData, controls: np.ndarray) -> None:
+    """``len(controls)`` env steps of bare MuJoCo: ``frame_skip`` ``mj_step`` calls each."""
+    for ctrl in controls:
+        data.ctrl[:] = ctrl
+        mujoco.mj_step(model, data, nstep=FRAME_SKIP)
+        if not -1.0 < data.qpos[2] - 1.25 < 1.0:  # fallen far: start again, as an env would
+            mujoco.mj_resetData(model, data)
+
+
+def test_bare_mujoco_walker_ceiling(benchmark) -> None:
+    model = load_walker_model()
+    data = mujoco.MjData(model)
+    controls = np.random.default_rng(0).uniform(-1, 1, (GYM_STEPS_PER_ROUND, model.nu))
+    benchmark.group = GROUP
+    benchmark.extra_info.update(
+        env="MuJoCo alone (mj_step x frame_skip)",
+        family="walker2d",
+        batch_size=1,
+        api="mujoco.mj_step(model, data, nstep=frame_skip)",
+        env_steps_per_round=GYM_STEPS_PER_ROUND,
+        transitions_per_round=GYM_STEPS_PER_ROUND,
+    )
+    benchmark.pedantic(
+        _run_mujoco_round,
+        args=(model, data, controls),
+        rounds=ROUNDS,
+        warmup_rounds=WARMUP_ROUNDS,
+    )
