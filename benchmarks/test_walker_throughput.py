@@ -55,20 +55,27 @@ def test_batched_walker_throughput(benchmark, batch_size: int) -> None:
     assert bool(torch.isfinite(state["td"][keys.OBSERVATION]).all())
 
 
+def _describe_single(benchmark, env: str, api: str, *, reference: bool = False) -> None:
+    """The report's fields for a one-walker subject stepped `GYM_STEPS_PER_ROUND` times."""
+    benchmark.group = GROUP
+    benchmark.extra_info.update(
+        env=env,
+        family="walker2d",
+        batch_size=1,
+        api=api,
+        env_steps_per_round=GYM_STEPS_PER_ROUND,
+        transitions_per_round=GYM_STEPS_PER_ROUND,
+        reference=reference,
+    )
+
+
 def test_gymnasium_walker_throughput(benchmark) -> None:
     env = gymnasium.make("Walker2d-v5")
     env.reset(seed=0)
     env.action_space.seed(0)
     actions = [env.action_space.sample() for _ in range(GYM_STEPS_PER_ROUND)]
-    benchmark.group = GROUP
-    benchmark.extra_info.update(
-        env="gymnasium Walker2d-v5",
-        family="walker2d",
-        batch_size=1,
-        api="gymnasium.make('Walker2d-v5').step",
-        env_steps_per_round=GYM_STEPS_PER_ROUND,
-        transitions_per_round=GYM_STEPS_PER_ROUND,
-        reference=True,
+    _describe_single(
+        benchmark, "gymnasium Walker2d-v5", "gymnasium.make('Walker2d-v5').step", reference=True
     )
     benchmark.pedantic(
         _run_gym_round, args=(env, actions), rounds=ROUNDS, warmup_rounds=WARMUP_ROUNDS
@@ -81,7 +88,8 @@ def _run_mujoco_round(model: mujoco.MjModel, data: mujoco.MjData, controls: np.n
     for ctrl in controls:
         data.ctrl[:] = ctrl
         mujoco.mj_step(model, data, nstep=FRAME_SKIP)
-        if not -1.0 < data.qpos[2] - 1.25 < 1.0:  # fallen far: start again, as an env would
+        height, angle = data.qpos[1], data.qpos[2]
+        if not (0.8 < height < 2.0 and -1.0 < angle < 1.0):  # Walker2d-v5's health rule
             mujoco.mj_resetData(model, data)
 
 
@@ -89,14 +97,8 @@ def test_bare_mujoco_walker_ceiling(benchmark) -> None:
     model = load_walker_model()
     data = mujoco.MjData(model)
     controls = np.random.default_rng(0).uniform(-1, 1, (GYM_STEPS_PER_ROUND, model.nu))
-    benchmark.group = GROUP
-    benchmark.extra_info.update(
-        env="MuJoCo alone (mj_step x frame_skip)",
-        family="walker2d",
-        batch_size=1,
-        api="mujoco.mj_step(model, data, nstep=frame_skip)",
-        env_steps_per_round=GYM_STEPS_PER_ROUND,
-        transitions_per_round=GYM_STEPS_PER_ROUND,
+    _describe_single(
+        benchmark, "MuJoCo alone (mj_step x frame_skip)", "mujoco.mj_step(model, data, nstep)"
     )
     benchmark.pedantic(
         _run_mujoco_round,
