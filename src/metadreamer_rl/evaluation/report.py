@@ -26,7 +26,6 @@ import shutil
 import sys
 from collections import defaultdict
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -48,6 +47,7 @@ from metadreamer_rl.experiments.comparison import (
     run_comparison,
 )
 from metadreamer_rl.experiments.encoder_decoder import PROFILES_FILE, PROFILES_PLOT
+from metadreamer_rl.experiments.jobs import map_jobs
 from metadreamer_rl.experiments.runner import read_learning_curve
 from metadreamer_rl.families.highway_merge.outcomes import outcome_tables, render_outcomes
 from metadreamer_rl.plotting import (
@@ -226,8 +226,7 @@ def run_table1(args: argparse.Namespace) -> tuple[list[dict], dict[str, dict]]:
     results = [_finished(*job) for job in jobs]
     todo = [job for job, result in zip(jobs, results, strict=True) if result is None]
     if todo:
-        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-            fresh = iter(pool.map(_run_one, todo))
+        fresh = iter(map_jobs(_run_one, todo, args.jobs))
         results = [result if result is not None else next(fresh) for result in results]
     records, configs = [], {}
     for (config_dict, run_dir), table, metrics in zip(jobs, tables, results, strict=True):
@@ -251,14 +250,6 @@ def write_profiles_figure(run_dirs: dict[str, Path]) -> Path | None:
     if not profiles:
         return None
     return save_figure(plot_rear_acceleration_profiles(profiles), FIGURES / PROFILES_FIGURE)
-
-
-def _map_jobs(function: Any, jobs: list, workers: int) -> list:
-    """``function`` over ``jobs``: in this process for one worker, else one process each."""
-    if workers == 1:
-        return [function(job) for job in jobs]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(function, jobs))
 
 
 def _run_policy_one(job: tuple[dict[str, Any], str]) -> dict[str, Any]:
@@ -288,7 +279,7 @@ def run_policy(
                 jobs.append((config.to_dict(), str(run_dir)))
     results = [_finished(*job) for job in jobs]
     todo = [job for job, result in zip(jobs, results, strict=True) if result is None]
-    fresh = iter(_map_jobs(_run_policy_one, todo, args.jobs))
+    fresh = iter(map_jobs(_run_policy_one, todo, args.jobs))
     results = [result if result is not None else next(fresh) for result in results]
     records, configs, curves = [], {}, {}
     for (config_dict, run_dir), metrics in zip(jobs, results, strict=True):

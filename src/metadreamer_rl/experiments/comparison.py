@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +24,7 @@ from metadreamer_rl.evaluation.comparison import (
     render_data_efficiency,
 )
 from metadreamer_rl.experiments.baselines import BaselineRunConfig, run_baseline
+from metadreamer_rl.experiments.jobs import map_jobs
 from metadreamer_rl.experiments.metadreamer import MetaDreamerRunConfig, run_metadreamer
 from metadreamer_rl.experiments.runner import read_learning_curve
 from metadreamer_rl.plotting import save_figure
@@ -188,11 +188,7 @@ def run_comparison(
         raise ValueError("fractions must hold at least one threshold fraction")
     runs = comparison_runs(families, methods, seeds, runs_dir, overrides)
     todo = [run.job() for run in runs]
-    if jobs == 1:
-        metrics = [_run_job(job) for job in todo]
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            metrics = list(pool.map(_run_job, todo))
+    metrics = map_jobs(_run_job, todo, jobs)
     baselines = [name for name in BASELINES if name in methods]
     out: dict[str, dict[str, Any]] = {}
     for family in families:

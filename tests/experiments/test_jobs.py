@@ -1,0 +1,76 @@
+"""`map_jobs`: results in order, and workers that end with a killed parent."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from metadreamer_rl.experiments.jobs import map_jobs
+
+
+def _square(x: int) -> int:
+    return x * x
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_results_come_in_the_order_of_the_jobs(workers):
+    assert map_jobs(_square, [3, 1, 2], workers) == [9, 1, 4]
+
+
+def test_bad_worker_count_is_named():
+    with pytest.raises(ValueError, match="workers"):
+        map_jobs(_square, [1], 0)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie (dead, not yet reaped by its new parent) counts as gone.
+    with open(f"/proc/{pid}/stat") as handle:
+        return handle.read().split(")")[-1].split()[0] != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_workers_end_when_the_parent_is_killed(tmp_path):
+    script = textwrap.dedent(
+        f"""
+        import os, time
+        from metadreamer_rl.experiments.jobs import map_jobs
+
+        def work(i):
+            open(os.path.join({str(tmp_path)!r}, f"{{os.getpid()}}.pid"), "w").close()
+            time.sleep(120)
+
+        if __name__ == "__main__":
+            map_jobs(work, [0, 1], 2)
+        """
+    )
+    (tmp_path / "parent.py").write_text(script)
+    parent = subprocess.Popen([sys.executable, str(tmp_path / "parent.py")])
+    try:
+        deadline = time.monotonic() + 60
+        while len(list(tmp_path.glob("*.pid"))) < 2:
+            assert time.monotonic() < deadline, "the workers did not start"
+            time.sleep(0.1)
+        workers = [int(p.stem) for p in tmp_path.glob("*.pid")]
+        assert all(_alive(pid) for pid in workers)
+        parent.send_signal(signal.SIGKILL)  # no cleanup in the parent at all
+        parent.wait()
+        deadline = time.monotonic() + 20
+        while any(_alive(pid) for pid in workers):
+            assert time.monotonic() < deadline, "workers outlived their killed parent"
+            time.sleep(0.1)
+    finally:
+        parent.kill()
+        for pid_file in tmp_path.glob("*.pid"):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(int(pid_file.stem), signal.SIGKILL)
