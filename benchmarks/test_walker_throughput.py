@@ -29,6 +29,11 @@ from test_env_throughput import _run_gym_round, _run_round
 
 GROUP = "walker_throughput"
 FRAME_SKIP = int(WALKER2D.constants["frame_skip"])
+# The family's health limits, read as floats: `is_healthy` works on tensors, too slow here.
+Z_LOW, Z_HIGH, ANGLE_LOW, ANGLE_HIGH = (
+    float(WALKER2D.constants[name])
+    for name in ("healthy_z_low", "healthy_z_high", "healthy_angle_low", "healthy_angle_high")
+)
 BATCH_SIZES = (1, 16, 64)
 STEPS_PER_ROUND = 50  # batched env.step calls per timed round
 GYM_STEPS_PER_ROUND = 1000  # single-env gymnasium steps per timed round
@@ -89,7 +94,7 @@ def _run_mujoco_round(model: mujoco.MjModel, data: mujoco.MjData, controls: np.n
         data.ctrl[:] = ctrl
         mujoco.mj_step(model, data, nstep=FRAME_SKIP)
         height, angle = data.qpos[1], data.qpos[2]
-        if not (0.8 < height < 2.0 and -1.0 < angle < 1.0):  # Walker2d-v5's health rule
+        if not (Z_LOW < height < Z_HIGH and ANGLE_LOW < angle < ANGLE_HIGH):  # v5's health rule
             mujoco.mj_resetData(model, data)
 
 

@@ -320,12 +320,12 @@ def test_a_restored_replay_samples_as_the_original_does(written):
     replay.extend(_stream(1, 0, 6))
     restored = TaskReplay(capacity_per_task=10, context_length=4)
     restored.load_state_dict(replay.state_dict())
-    for source in (replay, restored):
+    drawn = {}
+    for name, source in (("original", replay), ("restored", restored)):
         torch.manual_seed(0)
-        windows = source.sample_context(200, task_ids=[0, 1])[RUNNING]
-        assert (windows.diff(dim=-1) == 1).all()  # never across the seam
-        source.drawn = windows
-    assert torch.equal(restored.drawn, replay.drawn)
+        drawn[name] = source.sample_context(200, task_ids=[0, 1])[RUNNING]
+        assert (drawn[name].diff(dim=-1) == 1).all()  # never across the seam
+    assert torch.equal(drawn["restored"], drawn["original"])
     assert torch.equal(restored.transitions(0)[RUNNING], replay.transitions(0)[RUNNING])
     assert restored.transitions(0)[RUNNING].tolist() == list(range(max(0, written - 10), written))
 
