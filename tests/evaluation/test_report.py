@@ -229,7 +229,8 @@ class TestTable1Command:
         monkeypatch.chdir(tmp_path)
         ran = []
 
-        def finished(config_dict, run_dir):
+        def finished(config_class, job):
+            config_dict, _ = job
             ran.append((config_dict["variant"], config_dict["seed"]))
             return {"disentanglement_score": 1.0}
 
@@ -576,6 +577,7 @@ class FakeRuns:
             writer.writeheader()
             writer.writerows(_curve_rows(means, seed))
         (run_dir / "config.json").write_text(json.dumps(config.to_dict()))
+        (run_dir / "resolved_config.json").write_text(json.dumps(config.resolved_configs()))
         (run_dir / "metrics.json").write_text(json.dumps(metrics))
         return metrics
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import shutil
@@ -288,6 +289,28 @@ class TestResume:
         assert _run(config, run_dir, progress=True) == finished_metrics
         assert "is finished" in capsys.readouterr().out
         assert (run_dir / "checkpoint.pt").read_bytes() == checkpoint
+
+    @pytest.mark.parametrize("recorded", [True, False], ids=["recorded", "from-checkpoint"])
+    def test_a_finished_run_is_not_reused_once_a_library_default_changes(
+        self, finished, tmp_path, monkeypatch, recorded
+    ):
+        # config.json holds only the fields a run sets; a new default must not let a run
+        # trained under the old one pass for finished. Runs written before
+        # resolved_config.json existed are checked against their checkpoint instead.
+        config, finished_dir, finished_metrics = finished
+        run_dir = tmp_path / config.run_name()
+        shutil.copytree(finished_dir, run_dir)
+        if not recorded:
+            (run_dir / "resolved_config.json").unlink()
+        unchanged = experiment.EncoderDecoderConfig.from_dict
+        assert _run(config, run_dir) == finished_metrics  # reused while the defaults hold
+
+        def new_default(data):
+            return dataclasses.replace(unchanged(data), grad_clip=123.0)
+
+        monkeypatch.setattr(experiment.EncoderDecoderConfig, "from_dict", new_default)
+        with pytest.raises(CheckpointError, match="grad_clip"):
+            _run(config, run_dir)
 
     def test_a_run_stopped_after_its_last_checkpoint_only_evaluates(self, finished, tmp_path):
         config, finished_dir, finished_metrics = finished

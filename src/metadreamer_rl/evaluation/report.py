@@ -48,7 +48,7 @@ from metadreamer_rl.experiments.comparison import (
 )
 from metadreamer_rl.experiments.encoder_decoder import PROFILES_FILE, PROFILES_PLOT
 from metadreamer_rl.experiments.jobs import map_jobs
-from metadreamer_rl.experiments.runner import read_learning_curve
+from metadreamer_rl.experiments.runner import finished_metrics, read_learning_curve
 from metadreamer_rl.families.highway_merge.outcomes import outcome_tables, render_outcomes
 from metadreamer_rl.plotting import (
     plot_learning_curves,
@@ -168,12 +168,11 @@ reports 100-1000x fewer real transitions than PEARL on its driving task; the num
 what these runs measure on these families."""
 
 
-def _finished(config_dict: dict[str, Any], run_dir: str) -> dict[str, Any] | None:
-    """The metrics of a finished run of exactly this config, else None."""
-    done, saved = Path(run_dir) / "metrics.json", Path(run_dir) / "config.json"
-    if done.exists() and saved.exists() and json.loads(saved.read_text()) == config_dict:
-        return json.loads(done.read_text())
-    return None
+def _finished(config_class, job: tuple[dict[str, Any], str]) -> dict[str, Any] | None:
+    """The metrics of a finished run of exactly this config, defaults included, else None."""
+    config_dict, run_dir = job
+    resolved = config_class.from_dict(config_dict).resolved_configs()
+    return finished_metrics(run_dir, config_dict, resolved)
 
 
 def _run_job(config_class, run, job: tuple[dict[str, Any], str]) -> dict[str, Any]:
@@ -223,7 +222,7 @@ def run_table1(args: argparse.Namespace) -> tuple[list[dict], dict[str, dict]]:
                 run_dir = Path(args.runs) / config.run_name()
                 jobs.append((asdict(config), str(run_dir)))
                 tables.append("table1" if variant == "metadreamer" else "ablation")
-    results = [_finished(*job) for job in jobs]
+    results = [_finished(EncoderDecoderRunConfig, job) for job in jobs]
     todo = [job for job, result in zip(jobs, results, strict=True) if result is None]
     if todo:
         fresh = iter(map_jobs(_run_one, todo, args.jobs))
@@ -277,7 +276,7 @@ def run_policy(
                 config = MetaDreamerRunConfig.for_family(family, variant=variant, seed=seed)
                 run_dir = Path(args.runs) / "policy" / config.run_name()
                 jobs.append((config.to_dict(), str(run_dir)))
-    results = [_finished(*job) for job in jobs]
+    results = [_finished(MetaDreamerRunConfig, job) for job in jobs]
     todo = [job for job, result in zip(jobs, results, strict=True) if result is None]
     fresh = iter(map_jobs(_run_policy_one, todo, args.jobs))
     results = [result if result is not None else next(fresh) for result in results]

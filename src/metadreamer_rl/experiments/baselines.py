@@ -105,6 +105,10 @@ class BaselineRunConfig(RunSettings):
         config_class, _ = METHODS[self.method]
         return config_class.from_dict(dict(self.algo))
 
+    def resolved_configs(self) -> dict[str, Any]:
+        """The trainer's config, defaults included, as its checkpoint holds it."""
+        return {"config": asdict(self.algo_config())}
+
     def run_name(self) -> str:
         """``{family}__{method}-{variant}__{seed}``."""
         return f"{self.family}__{self.method}-{self.variant}__{self.seed}"
@@ -134,6 +138,7 @@ def run_baseline(
         eval_every=config.eval_every,
         checkpoint_every=config.checkpoint_every,
         logger=config.logger,
+        resolved=config.resolved_configs(),
     )
     extra = {
         "family": config.family,

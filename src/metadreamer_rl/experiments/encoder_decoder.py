@@ -24,6 +24,7 @@ from metadreamer_rl.data import TaskReplay, collect_transitions
 from metadreamer_rl.evaluation.metrics import evaluate_encoder_decoder, posterior_mean
 from metadreamer_rl.evaluation.rear_profiles import rear_acceleration_profiles
 from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
+from metadreamer_rl.experiments.runner import RESOLVED_CONFIG_FILE
 from metadreamer_rl.families import get_env_class
 from metadreamer_rl.families.walker2d.speculate import VELOCITY_INDEX
 from metadreamer_rl.imagination import active_dimensions
@@ -179,6 +180,10 @@ class EncoderDecoderRunConfig:
         """The model config with the variant's overrides applied."""
         return EncoderDecoderConfig.from_dict({**self.model, **VARIANTS[self.variant]})
 
+    def resolved_configs(self) -> dict[str, Any]:
+        """The trainer's config, defaults included, as its checkpoint holds it."""
+        return {"config": asdict(self.model_config())}
+
     def run_name(self) -> str:
         """``{family}__{variant}__{seed}``."""
         return f"{self.family}__{self.variant}__{self.seed}"
@@ -261,6 +266,7 @@ def run_encoder_decoder(
     log_scalars(
         logger, "eval", {k: v for k, v in metrics.items() if isinstance(v, float)}, trainer.step
     )
+    (run_dir / RESOLVED_CONFIG_FILE).write_text(json.dumps(config.resolved_configs(), indent=2))
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     _write_figures(trainer, replay, tasks, run_dir, config.seed)
     return metrics

@@ -281,6 +281,10 @@ class MetaDreamerRunConfig(RunSettings):
         """The encoder-decoder config."""
         return EncoderDecoderConfig.from_dict(self.model)
 
+    def resolved_configs(self) -> dict[str, Any]:
+        """Both trainer configs, defaults included, as its checkpoint holds them."""
+        return {"config": asdict(self.loop_config()), "model_config": asdict(self.model_config())}
+
     def run_name(self) -> str:
         """``{family}__{variant}__{seed}``."""
         return f"{self.family}__{self.variant}__{self.seed}"
@@ -335,6 +339,7 @@ def run_metadreamer(
         eval_every=config.eval_every,
         checkpoint_every=config.checkpoint_every,
         logger=config.logger,
+        resolved=config.resolved_configs(),
     )
 
     def extra(trainer: MetaTrainer) -> dict[str, Any]:

@@ -5,8 +5,8 @@ MAML) through its iterations on one run directory: it resumes from ``checkpoint.
 interruption loses at most ``checkpoint_every`` iterations), records a learning-curve point
 (post-adaptation return on the held-out interpolation tasks against real transitions) after
 pretraining and every ``eval_every`` iterations, and finally tests on the interpolation and
-extrapolation tasks. A finished run (matching ``config.json`` and a ``metrics.json``) returns
-its metrics without loading anything.
+extrapolation tasks. A finished run returns its metrics without training (see
+`finished_metrics`).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import csv
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -36,6 +36,7 @@ __all__ = [
     "MetaTrainer",
     "RunSettings",
     "RunSpec",
+    "finished_metrics",
     "held_out_metrics",
     "random_policy_result",
     "read_learning_curve",
@@ -55,6 +56,9 @@ CURVE_FIELDS = (
 )
 """Columns of ``learning_curve.csv`` (the latent-quality ones are empty for trainers without
 a ``latent_quality(tasks, adapted, seed=)`` method; see `evaluation.latent_quality`)."""
+
+RESOLVED_CONFIG_FILE = "resolved_config.json"
+"""Where a finished run records its trainer's configs with every default filled in."""
 
 
 class MetaTrainer(Protocol):
@@ -140,6 +144,46 @@ class RunSpec:
     eval_every: int = 5
     checkpoint_every: int = 1
     logger: str = "csv"
+    resolved: dict[str, Any] = field(default_factory=dict)
+    """The trainer's configs with every default filled in, keyed as its ``state_dict`` holds
+    them (see `finished_metrics`)."""
+
+
+def _as_json(value: Any) -> Any:
+    return json.loads(json.dumps(value))  # tuples as lists, as a JSON file holds them
+
+
+def finished_metrics(
+    run_dir: str | Path, config: dict[str, Any], resolved: dict[str, Any]
+) -> dict[str, Any] | None:
+    """The metrics of a finished run of exactly this config, defaults included, else None.
+
+    ``config.json`` holds only the fields a run sets, so it cannot tell a run trained before a
+    library default changed. A run is finished only if its ``metrics.json`` exists, its
+    ``config.json`` equals ``config`` and its trainer's resolved configs equal ``resolved``:
+    those recorded in ``resolved_config.json``, or for runs older than that file, those in
+    its checkpoint. Otherwise the run is trained on, and its checkpoint refuses to load when
+    only a default differs, so stale results are never reused silently.
+    """
+    run_dir = Path(run_dir)
+    done, saved = run_dir / "metrics.json", run_dir / "config.json"
+    if not (done.exists() and saved.exists() and json.loads(saved.read_text()) == config):
+        return None
+    recorded = run_dir / RESOLVED_CONFIG_FILE
+    if recorded.exists():
+        matches = json.loads(recorded.read_text()) == _as_json(resolved)
+    else:
+        matches = _checkpoint_configs(run_dir / "checkpoint.pt", resolved) == _as_json(resolved)
+    return json.loads(done.read_text()) if matches else None
+
+
+def _checkpoint_configs(path: Path, resolved: dict[str, Any]) -> Any:
+    """The trainer configs named in ``resolved`` as a checkpoint holds them (None if unreadable)."""
+    try:
+        trainer = torch.load(path, map_location="cpu", weights_only=True)["trainer"]
+        return _as_json({name: trainer[name] for name in resolved})
+    except Exception:  # missing, corrupt or of another layout: not known to match
+        return None
 
 
 def random_policy_result(tasks: TaskSet, *, seed: int, device: torch.device) -> AdaptationResult:
@@ -258,14 +302,11 @@ def run_meta_training(
     run_dir = Path(run_dir)
     config_path, metrics_path = run_dir / "config.json", run_dir / "metrics.json"
     checkpoint_path = run_dir / "checkpoint.pt"
-    if (
-        metrics_path.exists()
-        and config_path.exists()
-        and json.loads(config_path.read_text()) == spec.config
-    ):
+    finished = finished_metrics(run_dir, spec.config, spec.resolved)
+    if finished is not None:
         if progress:
             print(f"{spec.name} is finished; metrics in {metrics_path}")
-        return json.loads(metrics_path.read_text())
+        return finished
 
     run_dir.mkdir(parents=True, exist_ok=True)
     trainer = make_trainer()
@@ -290,6 +331,7 @@ def run_meta_training(
     # taken as this run's once config.json matches, so it goes.
     config_path.write_text(json.dumps(spec.config, indent=2))
     metrics_path.unlink(missing_ok=True)
+    (run_dir / RESOLVED_CONFIG_FILE).unlink(missing_ok=True)
     logger = make_logger(spec.logger, run_dir, spec.name, logger_state)
 
     def checkpoint() -> None:
@@ -354,5 +396,6 @@ def run_meta_training(
         scalars = {k: v for k, v in metrics[split].items() if k != "per_task"}
         log_scalars(logger, f"test/{split}", scalars, trainer.iteration)
     _plot_curve(curve, spec.name, run_dir)
+    (run_dir / RESOLVED_CONFIG_FILE).write_text(json.dumps(spec.resolved, indent=2))
     metrics_path.write_text(json.dumps(metrics, indent=2))
     return metrics
