@@ -104,9 +104,17 @@ class TestCollectTransitions:
         td = collect_transitions(tasks, steps=4, policy=policy, seed=0)
         assert td.shape == (2, 4)
 
-    def test_bad_rollouts_per_task_raises(self):
-        with pytest.raises(ValueError, match="rollouts_per_task must be positive"):
-            collect_transitions(_tasks(NAVIGATION2D, 2), rollouts_per_task=0)
+    @pytest.mark.parametrize(
+        ("field", "value"), [("rollouts_per_task", 0), ("steps", 0), ("steps", -1), ("steps", 2.5)]
+    )
+    def test_a_bad_count_is_named(self, field, value):
+        # steps=0 once ran a whole horizon; -1 failed deep inside TorchRL's rollout.
+        with pytest.raises(ValueError, match=f"{field} must be a positive integer"):
+            collect_transitions(_tasks(NAVIGATION2D, 2), **{field: value})
+
+    def test_no_tasks_is_named(self):
+        with pytest.raises(ValueError, match="needs at least one task"):
+            collect_transitions(_tasks(NAVIGATION2D, 2)[:0])
 
 
 class TestExploration:

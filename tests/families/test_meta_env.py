@@ -316,6 +316,13 @@ class TestSetTasks:
 
 class TestBadFactors:
     @pytest.mark.parametrize(("env_class", "kwargs"), ENV_CASES)
+    def test_no_tasks_is_named(self, env_class, kwargs):
+        empty = env_class.family.grid([2, 2])[:0]
+        for tasks in (empty, empty.factors):
+            with pytest.raises(ValueError, match="needs at least one task, got none"):
+                env_class(tasks, **kwargs)
+
+    @pytest.mark.parametrize(("env_class", "kwargs"), ENV_CASES)
     @pytest.mark.parametrize("k", [0, 1])
     @pytest.mark.parametrize("side", [-1, 1])
     def test_outside_range(self, env_class, kwargs, k, side):

@@ -43,8 +43,10 @@ def collect_transitions(
     Returns:
         Transitions ``[N * rollouts_per_task, steps]``, rows grouped task by task.
     """
-    if rollouts_per_task < 1:
-        raise ValueError(f"rollouts_per_task must be positive, got {rollouts_per_task}")
+    for name, value in (("rollouts_per_task", rollouts_per_task), ("steps", steps)):
+        positive = isinstance(value, int) and not isinstance(value, bool) and value >= 1
+        if value is not None and not positive:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
     env_class = get_env_class(tasks.family.name)
     base = env_class(
         tasks.factors.repeat_interleave(rollouts_per_task, dim=0),
@@ -57,4 +59,5 @@ def collect_transitions(
     if isinstance(policy, str):
         policy = make_exploration_policy(base.action_spec, policy)
     torch.manual_seed(seed)
-    return env.rollout(steps or base.horizon, policy=policy, break_when_any_done=False)
+    steps = base.horizon if steps is None else steps
+    return env.rollout(steps, policy=policy, break_when_any_done=False)

@@ -80,6 +80,8 @@ class MetaEnv(EnvBase, abc.ABC):
         seed: int | None = None,
     ) -> None:
         factors, ids, allow = self._unpack_tasks(tasks, task_ids, allow_extrapolation)
+        if len(factors) == 0:
+            raise ValueError(f"{type(self).__name__} needs at least one task, got none")
         super().__init__(device=device or "cpu", batch_size=torch.Size([len(factors)]))
         self.allow_extrapolation = allow
         # Own copies: a TaskSet's tensors must not change with the env, nor the env with them.
