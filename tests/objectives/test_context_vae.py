@@ -23,9 +23,15 @@ DIAGNOSTIC_KEYS = (
     "kl",
     "intra",
     "inter",
-    "kl_per_dim",
-    "active_dims",
+    "num_active_dims",
 )
+
+
+def _kl_per_dim(out, latent_dim: int) -> torch.Tensor:
+    assert f"kl_dim_{latent_dim}" not in out
+    return torch.stack([out[f"kl_dim_{i}"] for i in range(latent_dim)])
+
+
 WEIGHTS = ("beta", "alpha_transition", "alpha_reward", "alpha_intra", "alpha_inter")
 # The loss term each weight multiplies.
 TERM_OF = {
@@ -121,7 +127,8 @@ class TestContextVAELoss:
     def test_output_keys_and_shapes(self, env_class, kind):
         loss = self._create_mock_loss(env_class, kind)
         out = loss(self._create_mock_data(env_class))
-        assert set(out.keys()) == set(LOSS_KEYS) | set(DIAGNOSTIC_KEYS)
+        per_dim = {f"kl_dim_{i}" for i in range(self.LATENT_DIM)}
+        assert set(out.keys()) == set(LOSS_KEYS) | set(DIAGNOSTIC_KEYS) | per_dim
         assert list(loss.out_keys) == list(LOSS_KEYS)
         assert out.batch_size == torch.Size([])
         for key in LOSS_KEYS:
@@ -133,14 +140,14 @@ class TestContextVAELoss:
             assert out[key].requires_grad == learnable, key
         for key in DIAGNOSTIC_KEYS:
             assert not out[key].requires_grad, key
-        assert out["kl_per_dim"].shape == (self.LATENT_DIM,)
-        assert out["active_dims"].shape == (self.LATENT_DIM,)
-        assert out["active_dims"].dtype == torch.bool
-        torch.testing.assert_close(out["kl"], out["kl_per_dim"].sum())
+        assert all(value.shape == () for value in out.values())  # what loggers expect
+        kl_per_dim = _kl_per_dim(out, self.LATENT_DIM)
+        torch.testing.assert_close(out["kl"], kl_per_dim.sum())
         torch.testing.assert_close(
             out["reconstruction_error"], out["transition_error"] + out["reward_error"]
         )
-        torch.testing.assert_close(out["active_dims"], out["kl_per_dim"] > loss.active_kl_threshold)
+        active = (kl_per_dim > loss.active_kl_threshold).sum().float()
+        torch.testing.assert_close(out["num_active_dims"], active)
 
     @pytest.mark.parametrize("env_class", ENV_CLASSES)
     @pytest.mark.parametrize("kind", ENCODER_KINDS)
@@ -208,7 +215,7 @@ class TestContextVAELoss:
 
         torch.testing.assert_close(out["transition_error"], transition_error)
         torch.testing.assert_close(out["reward_error"], reward_error)
-        torch.testing.assert_close(out["kl_per_dim"], kl_per_dim)
+        torch.testing.assert_close(_kl_per_dim(out, kl_per_dim.numel()), kl_per_dim)
         torch.testing.assert_close(out["intra"], intra)
         torch.testing.assert_close(out["inter"], inter)
         torch.testing.assert_close(out["loss_transition"].detach(), L * transition_error)

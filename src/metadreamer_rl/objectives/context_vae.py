@@ -97,8 +97,9 @@ class ContextVAELoss(LossModule):
     Returns (``forward``): ``loss_transition``, ``loss_reward``, ``loss_kl``, ``loss_intra``,
     ``loss_inter`` (weighted; their sum is Eq. 6), and detached diagnostics: the unweighted
     ``transition_error``, ``reward_error``, ``reconstruction_error`` (their sum), ``kl``,
-    ``intra``, ``inter``, ``kl_per_dim [Z]`` and ``active_dims [Z]``; with ``alpha_imagined``
-    also ``loss_imagined`` and the unweighted ``imagined_error``.
+    ``intra``, ``inter``, ``kl_dim_0`` ... ``kl_dim_{Z-1}`` (the KL of each latent dimension)
+    and ``num_active_dims`` (those above ``active_kl_threshold``); with ``alpha_imagined`` also
+    ``loss_imagined`` and the unweighted ``imagined_error``. Every entry is a scalar.
     """
 
     @dataclass
@@ -300,8 +301,9 @@ class ContextVAELoss(LossModule):
                 "kl": kl.detach(),
                 "intra": intra.detach(),
                 "inter": inter.detach(),
-                "kl_per_dim": kl_per_dim.detach(),
-                "active_dims": kl_per_dim.detach() > self.active_kl_threshold,
+                # Scalars only, as TorchRL's losses return, so generic loggers take every entry.
+                **{f"kl_dim_{i}": kl_i for i, kl_i in enumerate(kl_per_dim.detach())},
+                "num_active_dims": (kl_per_dim.detach() > self.active_kl_threshold).sum().float(),
             },
             batch_size=[],
         )
