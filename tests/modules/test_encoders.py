@@ -194,6 +194,30 @@ class TestContextEncoders:
         assert not torch.allclose(sampled, loc)
 
     @pytest.mark.parametrize("kind", KINDS)
+    def test_context_encoder_module_refuses_tasks_given_as_time(self, kind):
+        encoder = self._create_mock_encoder(kind, S=4, A=2)
+        module = context_encoder_module(encoder)
+        obs, act, rew, nxt = _context((), 3, 4, 2)
+        step = TensorDict(  # one step of 3 different tasks, as a collector batch holds it
+            {
+                keys.OBSERVATION: obs,
+                keys.ACTION: act,
+                keys.NEXT: {keys.REWARD: rew, keys.OBSERVATION: nxt},
+                keys.TASK_ID: torch.tensor([0, 1, 2]),
+            },
+            batch_size=[3],
+        )
+        with pytest.raises(ValueError, match="mixes tasks"):
+            module(step.clone())
+        out = module(step.unsqueeze(-1))  # [3, 1]: three contexts of one transition each
+        assert out[keys.LATENT_LOC].shape == (3, 1, encoder.latent_dim)
+        one_task = step.clone()
+        one_task[keys.TASK_ID] = torch.zeros(3, dtype=torch.int64)
+        assert module(one_task)[keys.LATENT_LOC].shape == (3, encoder.latent_dim)
+        with pytest.raises(ValueError, match="needs a time dimension"):
+            module(step[0])
+
+    @pytest.mark.parametrize("kind", KINDS)
     @pytest.mark.parametrize("bad", ["observation", "next_observation", "action", "reward"])
     def test_wrong_context_width_raises(self, kind, bad):
         encoder = self._create_mock_encoder(kind, S=2, A=2)

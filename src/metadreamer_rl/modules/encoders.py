@@ -13,10 +13,12 @@ import abc
 from typing import Literal
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import (
     ProbabilisticTensorDictModule,
     ProbabilisticTensorDictSequential,
     TensorDictModule,
+    TensorDictModuleBase,
 )
 from torch import nn
 from torchrl.modules import MLP, IndependentNormal
@@ -264,12 +266,36 @@ def make_context_encoder(
     return _ENCODERS[kind](observation_dim, action_dim, latent_dim, hidden_dim=hidden_dim, **kwargs)
 
 
+class _OneTaskPerWindow(TensorDictModuleBase):
+    """Refuses a context whose last (time) dimension mixes tasks.
+
+    A collector's per-step batch ``[B]`` of B tasks would otherwise be read as one task's
+    time series of length B. Checked where ``"task_id"`` is present.
+    """
+
+    in_keys: list = []  # noqa: RUF012 (TensorDictModuleBase declares them as lists)
+    out_keys: list = []  # noqa: RUF012
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if tensordict.ndim == 0:
+            raise ValueError("a context needs a time dimension: batch [..., L], got []")
+        task_id = tensordict.get(keys.TASK_ID, None)
+        if task_id is not None and bool((task_id != task_id[..., :1]).any()):
+            raise ValueError(
+                f"the context's last dimension (time) mixes tasks (task_id "
+                f"{task_id.reshape(-1)[:8].tolist()}...): give a per-step batch of B tasks a "
+                f"time dimension of its own, [B, 1] (tensordict.unsqueeze(-1))"
+            )
+        return tensordict
+
+
 def context_encoder_module(encoder: ContextEncoder) -> ProbabilisticTensorDictSequential:
     """Wraps an encoder for tensordicts: context keys in, ``("latent", ...)`` out.
 
     Reads ``observation``, ``action``, ``("next", "reward")``, ``("next", "observation")`` of a
     ``[..., L]`` tensordict and writes ``("latent", "loc")``, ``("latent", "scale")`` and a
     sample ``("latent", "sample")`` (the mode under ``set_interaction_type("deterministic")``).
+    The last dimension is time: a context that mixes tasks along it raises ValueError.
     """
     params = TensorDictModule(
         encoder,
@@ -286,7 +312,7 @@ def context_encoder_module(encoder: ContextEncoder) -> ProbabilisticTensorDictSe
         out_keys=[keys.LATENT_SAMPLE],
         distribution_class=IndependentNormal,
     )
-    return ProbabilisticTensorDictSequential(params, sampler)
+    return ProbabilisticTensorDictSequential(_OneTaskPerWindow(), params, sampler)
 
 
 def latent_prior_kl(loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
