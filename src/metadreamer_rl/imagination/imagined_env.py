@@ -132,8 +132,6 @@ class ImaginedMetaEnv(ModelBasedEnvBase):
             device=device,
             batch_size=torch.Size([B]),
         )
-        # Every row holds its own state, so steps must come with the full batch (as in MetaEnv).
-        self._batch_locked = True
         self.env_class = env_class
         self.decoder = decoder.to(self.device)
         self.horizon = int(horizon)
@@ -146,6 +144,14 @@ class ImaginedMetaEnv(ModelBasedEnvBase):
         self._step_count = torch.zeros(B, 1, dtype=torch.int64, device=self.device)
         self._generator = torch.Generator(device=self.device)
         self.set_seed(seed)
+
+    @property
+    def batch_locked(self) -> bool:
+        """True: every row holds its own state, so steps come with the full batch (as MetaEnv).
+
+        `ModelBasedEnvBase` unlocks its batch; this env's rows are tasks, so it stays locked.
+        """
+        return True
 
     # ---- latents and start states ------------------------------------------------------------
     @property

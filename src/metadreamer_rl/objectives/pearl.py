@@ -94,7 +94,8 @@ class PEARLLoss(nn.Module):
                 f"PEARL needs a ProductOfGaussiansEncoder, got {type(encoder).__name__}"
             )
         self.discrete = isinstance(sac_loss, DiscreteSACLoss)
-        if not self.discrete and getattr(sac_loss, "_version", None) != 1:
+        # SACLoss's first version (with a value network) is the one that keeps its params.
+        if not self.discrete and getattr(sac_loss, "value_network_params", None) is None:
             raise ValueError("continuous PEARL needs SACLoss built with a value_network")
         for name, value in (
             ("kl_lambda", kl_lambda),
