@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
 
 from metadreamer_rl.algorithms import MAMLConfig, MAMLTrainer
 from metadreamer_rl.algorithms.maml import (
@@ -294,6 +295,8 @@ class TestTrainer:
         trainer = tiny_trainer(family)
         before = {k: v.detach().clone() for k, v in trainer.params().items()}
         metrics = trainer.train_iteration()
+        assert isinstance(metrics, TensorDict)  # the trainer contract
+        assert metrics.batch_size == ()
         assert all(math.isfinite(v) for v in metrics.values()), metrics
         c, horizon = trainer.config, trainer.env_class.horizon
         bound = 2 * c.meta_batch_size * c.trajectories_per_task * horizon
@@ -357,7 +360,7 @@ class TestTrainer:
         resumed.load_state_dict(state)
         got = resumed.train_iteration()
         expected.pop("seconds"), got.pop("seconds")
-        assert got == expected
+        assert (got == expected).all()
         for (name, a), (_, b) in zip(
             trainer.policy.state_dict().items(), resumed.policy.state_dict().items(), strict=True
         ):

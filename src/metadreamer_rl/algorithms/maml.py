@@ -475,8 +475,12 @@ class MAMLTrainer:
         )
         return OuterObjective(loss_fn, kl_fn, hvp)
 
-    def train_iteration(self) -> dict[str, float]:
-        """One outer update: meta-batch, pre-update episodes, inner step, post-update, TRPO."""
+    def train_iteration(self) -> TensorDict:
+        """One outer update: meta-batch, pre-update episodes, inner step, post-update, TRPO.
+
+        Returns its scalars (counters, returns, TRPO statistics, seconds) as a TensorDict, as
+        every trainer's ``train_iteration`` does.
+        """
         c = self.config
         start = time.perf_counter()
         index = self.sample_tasks()
@@ -498,14 +502,15 @@ class MAMLTrainer:
                 value.copy_(new_params[name])
         self.iteration += 1
         self.real_transitions += int(pre.mask.sum()) + int(post.mask.sum())
-        return {
+        metrics = {
             "iteration": float(self.iteration),
             "real_transitions": float(self.real_transitions),
             "pre_update_return": float(pre.episode_returns().mean()),
             "post_update_return": float(post.episode_returns().mean()),
-            **{f"trpo_{k}": v for k, v in info.items()},
+            **{f"trpo_{k}": float(v) for k, v in info.items()},
             "seconds": time.perf_counter() - start,
         }
+        return TensorDict(metrics, [])
 
     # ---- evaluation ---------------------------------------------------------------------------
     def evaluate(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:
