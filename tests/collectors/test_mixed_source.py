@@ -116,7 +116,7 @@ def test_is_a_torchrl_collector_with_tags_and_exact_ratios():
     stats = collector.stats()
     assert stats["frames"] == 200
     assert stats["requested_frames_per_batch"] == 100
-    # trajectory ids are unique across the sources (one shared pool)
+    # trajectory ids are unique across the sources
     ids = [batch[label, "collector", "traj_ids"][:, 0] for label in collector.sources]
     assert len(torch.cat(ids).unique()) == sum(len(i) for i in ids)
     collector.update_policy_weights_()  # shared policy: a no-op that must not raise
@@ -191,9 +191,9 @@ def test_total_frames_ends_iteration():
 
 def test_state_dict_round_trip():
     source = _collector()
-    source.next()
+    before = [source.next()]
     source.set_latents(_real_latents(seed=7), _imaginary_latents(_real_latents(seed=7)))
-    source.next()
+    before.append(source.next())
     buffer = io.BytesIO()
     torch.save(source.state_dict(), buffer)
 
@@ -217,8 +217,11 @@ def test_state_dict_round_trip():
         resumed.append(collector.next())
     for label in source.sources:
         torch.testing.assert_close(resumed[0][label], resumed[1][label])
-    last_id = source.state_dict()["traj_pool"]["traj_id"]
-    assert (resumed[0]["R", "collector", "traj_ids"] >= last_id).all()  # ids are not reused
+    used = torch.cat(
+        [b[label, "collector", "traj_ids"].reshape(-1) for b in before for label in source.sources]
+    )
+    for label in source.sources:  # ids are not reused
+        assert not torch.isin(resumed[0][label, "collector", "traj_ids"], used).any(), label
     _assert_latents(resumed[0], source)
 
 

@@ -17,7 +17,6 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torchrl.collectors import BaseCollector, Collector
-from torchrl.collectors.utils import _TrajectoryPool
 from torchrl.envs import EnvBase, Transform, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
@@ -61,6 +60,8 @@ class Source(IntEnum):
 
 
 _LABELS = {Source.REAL: "R", Source.IMAGINED_REAL: "IR", Source.IMAGINARY: "I"}
+_TRAJ_IDS = ("collector", "traj_ids")
+_SOURCE_STATE = ("frames", "iter", "traj_pool")  # of a source's `Collector.state_dict`
 
 
 class MixedSourceCollector(BaseCollector):
@@ -188,9 +189,8 @@ class MixedSourceCollector(BaseCollector):
         self.requested_frames_per_batch = sum(self.frames_per_source.values())
         self.total_frames = int(total_frames)
         self.exploration_type = exploration_type
-        self._frames = 0
-        self._iter = -1
-        self._traj_pool = _TrajectoryPool()
+        self._frames_collected = 0  # our own counters: BaseCollector's are private
+        self._batches = 0
         self._collectors: dict[str, Collector] = {}
         for label, frames in self.frames_per_source.items():
             self._collectors[label] = Collector(
@@ -200,7 +200,6 @@ class MixedSourceCollector(BaseCollector):
                 total_frames=-1,
                 exploration_type=exploration_type,
                 reset_at_each_iter=reset_at_each_iter,
-                traj_pool=self._traj_pool,
                 # The policy is not recurrent: it needs no InitTracker/primer on the envs.
                 auto_register_policy_transforms=False,
             )
@@ -316,11 +315,11 @@ class MixedSourceCollector(BaseCollector):
     # ---- collection ---------------------------------------------------------------------------
     def iterator(self) -> Iterator[TensorDictBase]:
         """Yields one mixed batch per iteration until ``total_frames`` is reached."""
-        while self.total_frames < 0 or self._frames < self.total_frames:
+        while self.total_frames < 0 or self._frames_collected < self.total_frames:
             yield self._collect()
 
     def _collect(self) -> TensorDictBase:
-        self._iter += 1
+        self._batches += 1
         out: dict[str, TensorDictBase] = {}
         for label, collector in self._collectors.items():
             if label not in self._iterators:
@@ -333,12 +332,27 @@ class MixedSourceCollector(BaseCollector):
                 device=data.device,
             )
             data.set(keys.SOURCE, tag)
+            # Each source's collector numbers its own trajectories from 0; interleaving the
+            # numbers (id * sources + source) makes them unique across sources.
+            ids = data.get(_TRAJ_IDS, None)
+            if ids is not None:
+                data.set(_TRAJ_IDS, ids * len(Source) + int(Source.from_label(label)))
             out[label] = data
-        frames = sum(data.numel() for data in out.values())
-        self._frames += frames
-        self._record_stepped_frames(frames)
+        self._frames_collected += sum(data.numel() for data in out.values())
         devices = {data.device for data in out.values()}
         return TensorDict(out, batch_size=[], device=devices.pop() if len(devices) == 1 else None)
+
+    def stats(self, workers: str = "aggregate") -> dict[str, int | float | bool]:
+        """`BaseCollector.stats`'s counters over all sources: frames, batches, totals.
+
+        ``workers`` is accepted for the interface: the sources run in this process.
+        """
+        stats = {"frames": self._frames_collected, "batches": self._batches}
+        stats["requested_frames_per_batch"] = self.requested_frames_per_batch
+        if self.total_frames >= 0:
+            stats["total_frames"] = self.total_frames
+            stats["completed"] = self._frames_collected >= self.total_frames
+        return stats
 
     def set_seed(self, seed: int, static_seed: bool = False) -> int:
         """Seeds the envs of all sources in turn (R, IR, I); returns the last seed."""
@@ -379,12 +393,7 @@ class MixedSourceCollector(BaseCollector):
             Source.IMAGINED_REAL: self.imagined_real_env,
             Source.IMAGINARY: self.imaginary_env,
         }
-        out = {}
-        for source, env in envs.items():
-            generator = getattr(env, "_generator", None)
-            if isinstance(generator, torch.Generator):
-                out[source.label] = generator
-        return out
+        return {source.label: env.generator for source, env in envs.items() if env is not None}
 
     def state_dict(self) -> OrderedDict:
         """Latents, start pools, env generator states and counters (not the policy)."""
@@ -400,10 +409,14 @@ class MixedSourceCollector(BaseCollector):
             else self.imaginary_latents.clone(),
             start_observations=starts,
             generators={label: g.get_state() for label, g in self._generators().items()},
-            frames=self._frames,
-            iter=self._iter,
-            traj_pool=self._traj_pool.state_dict(),
-            collector_progress=self._progress_state_dict(),
+            frames=self._frames_collected,
+            iter=self._batches - 1,  # TorchRL's convention: the index of the last batch
+            # Each source collector's counters and trajectory-id pool, through its public
+            # state_dict (its env and policy state belong to this collector and the trainer).
+            sources={
+                label: {k: v for k, v in c.state_dict().items() if k in _SOURCE_STATE}
+                for label, c in self._collectors.items()
+            },
         )
 
     def load_state_dict(self, state_dict: Mapping[str, Any], *, reset: bool = True) -> None:
@@ -426,10 +439,13 @@ class MixedSourceCollector(BaseCollector):
                     "the state has no imaginary latents but this collector has an I env"
                 )
             self.imaginary_env.set_latents(state_dict["imaginary_latents"], starts.get("I"))
-        self._traj_pool.load_state_dict(state_dict["traj_pool"])
-        self._frames = int(state_dict["frames"])
-        self._iter = int(state_dict["iter"])
-        self._load_progress_state_dict(state_dict.get("collector_progress"))
+        # States saved before "sources" existed held one shared id pool, dropped here: their
+        # resumed trajectory ids restart, which nothing reads.
+        for label, source_state in state_dict.get("sources", {}).items():
+            if label in self._collectors:
+                self._collectors[label].load_state_dict(dict(source_state), strict=False)
+        self._frames_collected = int(state_dict["frames"])
+        self._batches = int(state_dict["iter"]) + 1
         generators = self._generators()
         for label, gen_state in state_dict["generators"].items():
             if label in generators:

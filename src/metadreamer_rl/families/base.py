@@ -96,11 +96,11 @@ class MetaEnv(EnvBase, abc.ABC):
 
     # ---- the family-specific part -------------------------------------------------------------
     @abc.abstractmethod
-    def _observation_spec(self) -> TensorSpec:
+    def _make_observation_spec(self) -> TensorSpec:
         """Spec of ``"observation"`` for the whole batch."""
 
     @abc.abstractmethod
-    def _action_spec(self) -> TensorSpec:
+    def _make_action_spec(self) -> TensorSpec:
         """Spec of ``"action"`` for the whole batch."""
 
     @abc.abstractmethod
@@ -219,7 +219,7 @@ class MetaEnv(EnvBase, abc.ABC):
         K = self.family.num_factors
         self.observation_spec = Composite(
             {
-                keys.OBSERVATION: self._observation_spec(),
+                keys.OBSERVATION: self._make_observation_spec(),
                 keys.STEP_COUNT: Bounded(
                     0, self.horizon, shape=(*B, 1), dtype=torch.int64, device=self.device
                 ),
@@ -229,7 +229,7 @@ class MetaEnv(EnvBase, abc.ABC):
             shape=B,
             device=self.device,
         )
-        self.action_spec = self._action_spec()
+        self.action_spec = self._make_action_spec()
         self.reward_spec = Unbounded(shape=(*B, 1), device=self.device)
         flag = Categorical(2, shape=(*B, 1), dtype=torch.bool, device=self.device)
         self.done_spec = Composite(
@@ -237,6 +237,11 @@ class MetaEnv(EnvBase, abc.ABC):
             shape=B,
             device=self.device,
         )
+
+    @property
+    def generator(self) -> torch.Generator:
+        """The generator of start states (``set_seed`` seeds it; checkpoints save it)."""
+        return self._generator
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:  # drawn from torch's global RNG, so torch.manual_seed governs it

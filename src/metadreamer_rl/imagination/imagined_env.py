@@ -222,6 +222,11 @@ class ImaginedMetaEnv(ModelBasedEnvBase):
         self.reward_spec = reference.reward_spec.clone()
         self.done_spec = reference.full_done_spec.clone()
 
+    @property
+    def generator(self) -> torch.Generator:
+        """The generator of start observations (``set_seed`` seeds it; checkpoints save it)."""
+        return self._generator
+
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:  # drawn from torch's global RNG, so torch.manual_seed governs it
             seed = int(torch.randint(2**31, ()))

@@ -48,10 +48,10 @@ class CartPoleEnv(MetaEnv):
         self.categorical_action_encoding = categorical_action_encoding
         super().__init__(tasks, **kwargs)
 
-    def _observation_spec(self) -> TensorSpec:
+    def _make_observation_spec(self) -> TensorSpec:
         return Unbounded(shape=(*self.batch_size, 4), device=self.device)
 
-    def _action_spec(self) -> TensorSpec:
+    def _make_action_spec(self) -> TensorSpec:
         if self.categorical_action_encoding:
             return Categorical(2, shape=self.batch_size, device=self.device)
         return OneHot(2, shape=(*self.batch_size, 2), dtype=torch.int64, device=self.device)

@@ -75,10 +75,10 @@ class HighwayMergeEnv(MetaEnv):
     def traffic_speed(self, factors: torch.Tensor) -> torch.Tensor:
         """The main-lane traffic's desired speed ``[B]`` of each task."""
 
-    def _observation_spec(self) -> TensorSpec:
+    def _make_observation_spec(self) -> TensorSpec:
         return Unbounded(shape=(*self.batch_size, OBSERVATION_DIM), device=self.device)
 
-    def _action_spec(self) -> TensorSpec:
+    def _make_action_spec(self) -> TensorSpec:
         if self.categorical_action_encoding:
             return Categorical(NUM_ACTIONS, shape=self.batch_size, device=self.device)
         return OneHot(

@@ -45,10 +45,10 @@ class Navigation2DEnv(MetaEnv):
         self.init_noise = init_noise
         super().__init__(tasks, **kwargs)
 
-    def _observation_spec(self) -> TensorSpec:
+    def _make_observation_spec(self) -> TensorSpec:
         return Bounded(-HALF_WIDTH, HALF_WIDTH, shape=(*self.batch_size, 2), device=self.device)
 
-    def _action_spec(self) -> TensorSpec:
+    def _make_action_spec(self) -> TensorSpec:
         return Bounded(-1.0, 1.0, shape=(*self.batch_size, 2), device=self.device)
 
     def _initial_state(self, num: int) -> torch.Tensor:

@@ -77,10 +77,10 @@ class PickPlaceEnv(MetaEnv):
             check_object_clear_of_goals(self.object_xy, factors[:, 0])
         return factors, ids, allow
 
-    def _observation_spec(self) -> TensorSpec:
+    def _make_observation_spec(self) -> TensorSpec:
         return Unbounded(shape=(*self.batch_size, sim.OBSERVATION_DIM), device=self.device)
 
-    def _action_spec(self) -> TensorSpec:
+    def _make_action_spec(self) -> TensorSpec:
         return Bounded(-1.0, 1.0, shape=(*self.batch_size, 4), device=self.device)
 
     def _observe(self, state: torch.Tensor) -> torch.Tensor:

@@ -57,10 +57,10 @@ class Walker2DEnv(MetaEnv):
         # MuJoCo's precision: a float32 state would drift from gymnasium's within a few steps.
         self._state = self._state.double()
 
-    def _observation_spec(self) -> TensorSpec:
+    def _make_observation_spec(self) -> TensorSpec:
         return Unbounded(shape=(*self.batch_size, self.state_dim), device=self.device)
 
-    def _action_spec(self) -> TensorSpec:
+    def _make_action_spec(self) -> TensorSpec:
         return Bounded(-1.0, 1.0, shape=(*self.batch_size, self.action_dim), device=self.device)
 
     def _gravity(self, factors: torch.Tensor) -> np.ndarray:
