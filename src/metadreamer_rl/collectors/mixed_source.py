@@ -393,7 +393,10 @@ class MixedSourceCollector(BaseCollector):
             Source.IMAGINED_REAL: self.imagined_real_env,
             Source.IMAGINARY: self.imaginary_env,
         }
-        return {source.label: env.generator for source, env in envs.items() if env is not None}
+        # Envs of this library expose the generator their start states come from; others are
+        # seeded through set_seed only.
+        generators = {source.label: getattr(env, "generator", None) for source, env in envs.items()}
+        return {label: g for label, g in generators.items() if isinstance(g, torch.Generator)}
 
     def state_dict(self) -> OrderedDict:
         """Latents, start pools, env generator states and counters (not the policy)."""
