@@ -40,6 +40,11 @@ WALKER_TARGET_BATCH, WALKER_TARGET_RATIO = 64, 3.0
 # test_baseline_budget.py, which asserts the same budget on its projection).
 BUDGET_GROUP, BUDGET_SECONDS = "baseline_budget", 15 * 60
 
+# One PEARL update beside SAC updates on its networks (benchmarks/test_baseline_budget.py), and
+# the iterations of the long PEARL runs of the data-efficiency comparison (`report compare --set
+# pearl.algo.iterations=256`: 10x MetaDreamer's real transitions) whose update time it projects.
+PEARL_UPDATE_GROUP, PEARL_LONG_ITERATIONS = "pearl_update", 256
+
 # One z-conditioned SAC update may take at most this multiple of the plain TorchRL update.
 SAC_UPDATE_TARGET_RATIO = 1.25
 
@@ -386,6 +391,50 @@ def baseline_budget_section(run: Run, benchmarks: list[dict]) -> list[str]:
     ]
 
 
+_PEARL_SUBJECTS = {
+    "sac": "SAC (`SACLoss`, twin Q, no value network), z given",
+    "sac+value": "SAC with a value network (`SACLoss` v1, PEARL's), z given",
+    "pearl": "`PEARLTrainer.update`: per-task draws, encoder, `PEARLLoss`",
+    "metadreamer-sac": "SAC on MetaDreamer's networks, z given",
+}
+
+
+def pearl_update_section(run: Run, benchmarks: list[dict]) -> list[str]:
+    """One PEARL update against SAC updates on the same networks and batch."""
+    lines = [
+        "One update each, at PEARL's Navigation-2D defaults (one meta-batch of RL",
+        "transitions): a SAC update with z given on PEARL's networks, the same with PEARL's",
+        "value network, PEARL's own update, which also draws its context and RL batches task by",
+        "task from the replays and runs the product-of-Gaussians encoder over the context, and,",
+        "for scale, the SAC update on MetaDreamer's smaller networks. Times are median round",
+        "times.",
+        "",
+        "| subject | hidden layers | RL batch | context | update time | updates/s | vs SAC "
+        "| rounds | spread |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    reference, others = _split_reference(run, PEARL_UPDATE_GROUP, benchmarks)
+    for bench in [reference, *others]:
+        info = bench["extra_info"]
+        lines.append(
+            f"| {_PEARL_SUBJECTS.get(info['subject'], info['subject'])} "
+            f"| {info['num_layers']} x {info['hidden_dim']} | {info['batch_size']} "
+            f"| {info['context_transitions']} | {_ms(_median_s(bench))} "
+            f"| {_fmt(1 / _median_s(bench))} | {_median_s(bench) / _median_s(reference):.2f}x "
+            f"| {bench['stats']['rounds']} | {_spread(bench)} |"
+        )
+    pearl = next(b for b in others if b["extra_info"]["subject"] == "pearl")
+    updates = pearl["extra_info"]["long_run_updates"]
+    hours = updates * _median_s(pearl) / 3600
+    return [
+        *lines,
+        "",
+        f"At this rate the {updates:,} updates of a {pearl['extra_info']['long_run_iterations']}"
+        f"-iteration PEARL run (the data-efficiency comparison's) take {hours:.1f} h on one "
+        "thread, before collection and evaluation.",
+    ]
+
+
 def generic_section(run: Run, benchmarks: list[dict]) -> list[str]:
     """Fallback for a group without its own section: round times and rates."""
     lines = [
@@ -435,6 +484,12 @@ SECTIONS: dict[str, Section] = {
         pytest_command=".venv/bin/pytest benchmarks/test_baseline_budget.py --torch-threads 1 "
         "--benchmark-json docs/benchmarks/baseline_budget.json",
         write=baseline_budget_section,
+    ),
+    PEARL_UPDATE_GROUP: Section(
+        title="What one PEARL update costs",
+        pytest_command=".venv/bin/pytest benchmarks/test_baseline_budget.py --torch-threads 1 "
+        "--benchmark-json docs/benchmarks/baseline_budget.json",
+        write=pearl_update_section,
     ),
 }
 

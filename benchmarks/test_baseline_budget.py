@@ -1,4 +1,5 @@
-"""Budget of the baselines: a default Navigation-2D run of PEARL and of MAML under 15 minutes.
+"""Budget of the baselines: a default Navigation-2D run of PEARL and of MAML under 15 minutes,
+and what one PEARL update costs beside a SAC update on the same networks and batch.
 
 One iteration of each method at its library defaults (`BaselineRunConfig.for_family`) is timed
 on one thread, after pretraining; the projected run time is that times the run's iterations
@@ -14,13 +15,16 @@ from __future__ import annotations
 import time
 
 import pytest
+import torch
 
+from metadreamer_rl import keys
 from metadreamer_rl.experiments.baselines import BaselineRunConfig
 from metadreamer_rl.experiments.metadreamer import MetaDreamerRunConfig, held_out_splits
 from metadreamer_rl.families.navigation2d import NAVIGATION2D
+from metadreamer_rl.modules.actor_critic import make_sac_agent, make_sac_loss, make_value_network
 
-# A sibling in benchmarks/: the report's group name and the budget it checks.
-from report import BUDGET_GROUP, BUDGET_SECONDS
+# A sibling in benchmarks/: the report's group names and the budget it checks.
+from report import BUDGET_GROUP, BUDGET_SECONDS, PEARL_LONG_ITERATIONS, PEARL_UPDATE_GROUP
 
 FAMILY = "navigation2d"
 
@@ -61,3 +65,71 @@ def test_default_run_fits_the_budget(benchmark, method: str) -> None:
     )
     if method != "metadreamer":
         assert projected < BUDGET_SECONDS, f"{method}: projected {projected:.0f} s"
+
+
+# ---- what one PEARL update costs ----------------------------------------------------------------
+PEARL_ROUNDS, PEARL_WARMUP_ROUNDS = 30, 3
+
+
+def _pearl_trainer():
+    """PEARL at its Navigation-2D defaults, after pretraining and one iteration's collection."""
+    trainer = BaselineRunConfig.for_family("pearl", FAMILY).make_trainer()
+    trainer.pretrain()
+    trainer.collect()
+    return trainer
+
+
+def _sac_update(trainer, value: bool, hidden_dim: int, num_layers: int):
+    """One SAC update on PEARL's batch, z given (no encoder, no per-task draws)."""
+    c = trainer.config
+    nets = {"latent_dim": c.latent_dim, "hidden_dim": hidden_dim, "num_layers": num_layers}
+    actor, qvalue = make_sac_agent(trainer.env_class, **nets)
+    extra = {"value_network": make_value_network(trainer.env_class, **nets)} if value else {}
+    objective = make_sac_loss(
+        actor, qvalue, discrete=False, gamma=c.gamma, alpha_init=1.0, fixed_alpha=True, **extra
+    )
+    loss = objective.loss
+    task_ids = trainer.tasks.task_ids.tolist() * (c.meta_batch // len(trainer.tasks))
+    batch = trainer.rl_replay.sample_per_task(c.batch_size_per_task, task_ids)
+    batch = batch.reshape(-1)
+    batch.set(keys.LATENT_SAMPLE, torch.randn(batch.shape[0], c.latent_dim))
+    batch.set((keys.NEXT, keys.LATENT_SAMPLE), batch.get(keys.LATENT_SAMPLE))
+    optimizer = torch.optim.Adam(loss.parameters(), lr=c.lr)
+
+    def update() -> None:
+        out = loss(batch)
+        total = sum(v for k, v in out.items() if k.startswith("loss_"))
+        optimizer.zero_grad()
+        total.backward()
+        optimizer.step()
+        objective.target_updater.step()
+
+    return update, batch.shape[0]
+
+
+@pytest.mark.parametrize("subject", ["sac", "sac+value", "pearl", "metadreamer-sac"])
+def test_pearl_update(benchmark, subject: str) -> None:
+    trainer = _pearl_trainer()
+    c = trainer.config
+    hidden_dim, num_layers = c.hidden_dim, c.num_layers
+    if subject == "metadreamer-sac":  # MetaDreamer's SAC networks, for scale
+        loop = MetaDreamerRunConfig.for_family(FAMILY, variant="R8").loop_config()
+        hidden_dim, num_layers = loop.hidden_dim, loop.num_layers
+    if subject == "pearl":
+        update, batch_size = trainer.update, c.meta_batch * c.batch_size_per_task
+    else:
+        update, batch_size = _sac_update(trainer, subject == "sac+value", hidden_dim, num_layers)
+    benchmark.group = PEARL_UPDATE_GROUP
+    benchmark.extra_info.update(
+        subject=subject,
+        family=FAMILY,
+        batch_size=batch_size,
+        context_transitions=c.meta_batch * c.embedding_batch_size if subject == "pearl" else 0,
+        hidden_dim=hidden_dim,
+        num_layers=num_layers,
+        # Updates of a run of PEARL_LONG_ITERATIONS iterations, for the report's projection.
+        long_run_updates=PEARL_LONG_ITERATIONS * c.train_steps_per_iteration,
+        long_run_iterations=PEARL_LONG_ITERATIONS,
+        reference=subject == "sac",
+    )
+    benchmark.pedantic(update, rounds=PEARL_ROUNDS, warmup_rounds=PEARL_WARMUP_ROUNDS)
