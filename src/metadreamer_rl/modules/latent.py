@@ -403,7 +403,13 @@ class LatentContext(_LatentWriter):
         self.register_buffer("latents", latents.clone())
 
     def set_latents(self, latents: torch.Tensor) -> None:
-        """Replaces the latent table (same shape ``[N, Z]``)."""
+        """Replaces the latent table (same shape ``[N, Z]``).
+
+        The new latents are written at the next reset or step. A TorchRL collector's policy
+        reads z from the tensordict it carries between steps, so its next action still sees
+        the old z unless the env is reset after this call (``collector.reset()``);
+        `MixedSourceCollector.set_latents` does that reset.
+        """
         latents = checked_latents(latents, "latents")
         if latents.shape != self.latents.shape:
             raise ValueError(
