@@ -12,17 +12,20 @@ from metadreamer_rl.evaluation import report
 from metadreamer_rl.evaluation.comparison import (
     data_efficiency,
     first_crossing,
-    mean_curve,
     plot_comparison,
     render_data_efficiency,
     threshold_return,
 )
 from metadreamer_rl.evaluation.report import render_markdown
+from metadreamer_rl.evaluation.statistics import mean_curve
 from metadreamer_rl.experiments.comparison import comparison_runs, parse_method, parse_overrides
 
 
 def _curve(points: list[tuple[float, float]]) -> list[dict[str, float]]:
-    return [{"real_frames": x, "interpolation_return": y} for x, y in points]
+    return [
+        {"iteration": i, "real_frames": x, "interpolation_return": y}
+        for i, (x, y) in enumerate(points)
+    ]
 
 
 # Returns rise from -160 (random about -165) towards each method's final value.
@@ -107,7 +110,7 @@ class TestDataEfficiency:
 
 class TestCurvesAndFigure:
     def test_mean_curve_over_seeds(self):
-        points = mean_curve(CURVES["MetaDreamer-R8I8"])
+        points = mean_curve(CURVES["MetaDreamer-R8I8"].values())
         assert [p[0] for p in points] == [3_000, 5_000, 9_000]
         assert points[1][1] == pytest.approx(-120)
         assert points[1][2] == pytest.approx(math.sqrt(200))

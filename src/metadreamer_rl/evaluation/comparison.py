@@ -20,18 +20,16 @@ from typing import Any
 
 import matplotlib.pyplot as plt
 
+from metadreamer_rl.evaluation.statistics import Curve, mean_curve, mean_std
 from metadreamer_rl.plotting import plot_learning_curves
 
 __all__ = [
     "data_efficiency",
     "first_crossing",
-    "mean_curve",
     "plot_comparison",
     "render_data_efficiency",
     "threshold_return",
 ]
-
-Curve = Sequence[Mapping[str, float]]
 
 
 def first_crossing(curve: Curve, threshold: float) -> float | None:
@@ -40,14 +38,6 @@ def first_crossing(curve: Curve, threshold: float) -> float | None:
         if row["interpolation_return"] >= threshold:
             return float(row["real_frames"])
     return None
-
-
-def _mean_std(values: Sequence[float]) -> tuple[float, float]:
-    if not values:
-        return math.nan, math.nan
-    mean = sum(values) / len(values)
-    var = sum((v - mean) ** 2 for v in values) / max(len(values) - 1, 1)
-    return mean, math.sqrt(var)
 
 
 def _final_returns(runs: Mapping[int, Curve]) -> list[float]:
@@ -65,7 +55,7 @@ def threshold_return(
     if not 0 < fraction <= 1:
         raise ValueError(f"threshold fraction must lie in (0, 1], got {fraction}")
     finals = {
-        name: _mean_std(_final_returns(curves[name]))[0]
+        name: mean_std(_final_returns(curves[name]))[0]
         for name in baselines
         if name in curves and _final_returns(curves[name])
     }
@@ -98,8 +88,8 @@ def data_efficiency(
     for name, runs in curves.items():
         crossings = [first_crossing(curve, threshold) for curve in runs.values()]
         reached = [c for c in crossings if c is not None]
-        transitions, spread = _mean_std(reached)
-        final, final_std = _mean_std(_final_returns(runs))
+        transitions, spread = mean_std(reached)
+        final, final_std = mean_std(_final_returns(runs))
         last = [float(curve[-1]["real_frames"]) for curve in runs.values() if curve]
         rows.append(
             {
@@ -110,7 +100,7 @@ def data_efficiency(
                 "transitions_std": spread if len(reached) > 1 else None,
                 "final_return": final,
                 "final_return_std": final_std,
-                "final_transitions": _mean_std(last)[0],
+                "final_transitions": mean_std(last)[0],
             }
         )
     by_name = {row["method"]: row for row in rows}
@@ -161,19 +151,6 @@ def render_data_efficiency(result: Mapping[str, Any]) -> list[str]:
     return lines
 
 
-def mean_curve(runs: Mapping[int, Curve]) -> list[tuple[float, float, float]]:
-    """``(real transitions, mean, std)`` at every curve index all seeds have."""
-    curves = [list(curve) for curve in runs.values() if curve]
-    if not curves:
-        return []
-    points = []
-    for index in range(min(len(curve) for curve in curves)):
-        rows = [curve[index] for curve in curves]
-        frames = _mean_std([float(row["real_frames"]) for row in rows])[0]
-        points.append((frames, *_mean_std([float(row["interpolation_return"]) for row in rows])))
-    return points
-
-
 def plot_comparison(
     curves: Mapping[str, Mapping[int, Curve]], threshold: float, *, title: str
 ) -> plt.Figure:
@@ -183,7 +160,7 @@ def plot_comparison(
     out.
     """
     fig = plot_learning_curves(
-        {name: [p for p in mean_curve(runs) if p[0] > 0] for name, runs in curves.items()},
+        {name: [p for p in mean_curve(runs.values()) if p[0] > 0] for name, runs in curves.items()},
         hlines={"threshold": threshold},
         ylabel="post-adaptation return, interpolation-test tasks",
         title=title,

@@ -34,6 +34,7 @@ import torch
 
 from metadreamer_rl.evaluation.comparison import plot_comparison, render_data_efficiency
 from metadreamer_rl.evaluation.rear_profiles import DEFAULT_P_VALUES
+from metadreamer_rl.evaluation.statistics import first_reaching, mean_curve, mean_std
 from metadreamer_rl.experiments import (
     METADREAMER_VARIANTS,
     EncoderDecoderRunConfig,
@@ -308,15 +309,6 @@ def _copy_figures(run_dir: Path, config: EncoderDecoderRunConfig) -> None:
         shutil.copy(figure, FIGURES / f"{config.family}__{config.variant}__{figure.name}")
 
 
-def _mean_std(values: Sequence[float]) -> tuple[float, float]:
-    values = [v for v in values if v is not None and math.isfinite(v)]
-    if not values:
-        return math.nan, math.nan
-    mean = sum(values) / len(values)
-    var = sum((v - mean) ** 2 for v in values) / max(len(values) - 1, 1)
-    return mean, math.sqrt(var)
-
-
 def _cell(name: str, mean: float, std: float | None = None) -> str:
     if math.isnan(mean):
         return "-"
@@ -363,42 +355,18 @@ def _policy_runs(records: list[dict]) -> dict[str, dict[str, list[int]]]:
     }
 
 
-def _mean_curve(
-    runs: list[list[dict]], column: str = "interpolation_return"
-) -> list[tuple[float, float, float]]:
-    """``(real transitions, mean, std)`` over runs at each iteration that every run's curve has.
-
-    Real transitions are the runs' mean at that point (the same in every run of a variant).
-    """
-    by_iteration = [{row["iteration"]: row for row in rows} for rows in runs if rows]
-    if not by_iteration:
-        return []
-    common = sorted(set.intersection(*(set(rows) for rows in by_iteration)))
-    points = []
-    for iteration in common:
-        rows = [rows[iteration] for rows in by_iteration]
-        frames, _ = _mean_std([row["real_frames"] for row in rows])
-        points.append((frames, *_mean_std([row[column] for row in rows])))
-    return points
-
-
 def policy_curves(
     records: list[dict], curves: dict[str, list[dict]]
 ) -> dict[str, dict[str, tuple[int, list[tuple[float, float, float]]]]]:
-    """Maps family -> variant -> (runs with a curve, `_mean_curve` of their curves)."""
+    """Maps family -> variant -> (runs with a curve, `mean_curve` of their curves)."""
     out: dict[str, dict[str, tuple[int, list]]] = {}
     for family, variants in _policy_runs(records).items():
         out[family] = {}
         for variant, seeds in variants.items():
             runs = [curves.get(_policy_run_name(family, variant, s)) for s in seeds]
             runs = [rows for rows in runs if rows]
-            out[family][variant] = (len(runs), _mean_curve(runs))
+            out[family][variant] = (len(runs), mean_curve(runs))
     return out
-
-
-def _first_reaching(points: list[tuple[float, float, float]], target: float) -> float | None:
-    """Real transitions of the first point whose mean is at least ``target``; None if none."""
-    return next((x for x, mean, _ in points if mean >= target), None)
 
 
 def _number(mean: float, std: float | None = None, digits: int = 1) -> str:
@@ -452,8 +420,8 @@ def _policy_row(
     A return column without values (None) is "-", and so are the cost columns (real transitions,
     train time) of a row without them.
     """
-    cells = [_number(*_mean_std(v)) if v is not None else "-" for v in returns]
-    cells += [_number(*_mean_std(v), digits=0) for v in costs] or ["-", "-"]
+    cells = [_number(*mean_std(v)) if v is not None else "-" for v in returns]
+    cells += [_number(*mean_std(v), digits=0) for v in costs] or ["-", "-"]
     return f"| {label} | {seeds} | " + " | ".join(cells) + " |"
 
 
@@ -467,7 +435,7 @@ def _latent_lines(
         finals = [curve[-1] for curve in finals if curve]
         columns = [[row[c] for row in finals if row.get(c) is not None] for c in _LATENT_COLUMNS]
         if all(columns):
-            cells = " | ".join(_number(*_mean_std(v), digits=2) for v in columns)
+            cells = " | ".join(_number(*mean_std(v), digits=2) for v in columns)
             rows.append(f"| {variant} | {len(columns[0])} | {cells} |")
     if not rows:
         return []
@@ -505,7 +473,7 @@ def _gap_lines(family: str, variants: dict[str, list[int]], records: list[dict])
                 (policy[s] - random[s]) / (oracle[s] - random[s])
                 for s in sorted(set(policy) & set(oracle))
             ]
-            cells.append(f"{_number(*(100 * v for v in _mean_std(fractions)))}%")
+            cells.append(f"{_number(*(100 * v for v in mean_std(fractions)))}%")
         rows.append(f"| {variant} | {len(variants[variant])} | {' | '.join(cells)} |")
     header = "| policy | seeds | interpolation: gap closed | extrapolation: gap closed |"
     return [*_GAP_TEXT.splitlines(), "", header, "|---|---|---|---|", *rows, ""]
@@ -537,7 +505,7 @@ def _comparison_lines(curve: dict[str, tuple[int, list]]) -> list[str]:
             lines.append(f"| {main} final − {base} final | {difference:+.1f} |")
         for variant in (with_ir, base):
             if variant in points:
-                reached = _first_reaching(points[variant], base_final)
+                reached = first_reaching(points[variant], base_final)
                 value = "not reached" if reached is None else _number(reached, digits=0)
                 lines.append(
                     f"| real transitions for {variant} (n = {n[variant]}) to reach {base}'s "
@@ -686,7 +654,7 @@ def render_markdown(
         seeds[(r["table"], r["family"], r["variant"])].add(r["seed"])
 
     def measured_row(label: str, table: str, family: str, variant: str) -> str:
-        cells = [_cell(m, *_mean_std(by_key[(table, family, variant, m)])) for m in METRICS]
+        cells = [_cell(m, *mean_std(by_key[(table, family, variant, m)])) for m in METRICS]
         n = len(seeds[(table, family, variant)])
         return f"| {label} | {n} | " + " | ".join(cells) + " |"
 
@@ -726,7 +694,7 @@ def render_markdown(
             )
             cells = []
             for part in parts:
-                mean, std = _mean_std(by_key[("table1", family, "metadreamer", part)])
+                mean, std = mean_std(by_key[("table1", family, "metadreamer", part)])
                 cells.append(f"{part.split('/', 1)[1]} {_cell(part, mean, std)}")
             lines.append(f"- {family}: " + ", ".join(cells))
         lines.append("")
