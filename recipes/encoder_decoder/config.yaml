@@ -29,6 +29,7 @@ model:                      # fields of EncoderDecoderConfig (the variant's over
   physics: null
   physics_reward: null      # the family's reward form with its task parameters read from z
   alpha_imagined: null      # weight of the encoder's imagined-context term (0: the paper's)
+  imagined_extrapolation: null  # how far past two real tasks its targets reach (0: between)
   beta: null
   alpha_transition: null
   alpha_reward: null

@@ -61,6 +61,7 @@ model:                      # fields of EncoderDecoderConfig
   physics: null
   physics_reward: null      # the family's reward form with its task parameters read from z
   alpha_imagined: null      # weight of the encoder's imagined-context term (0: the paper's)
+  imagined_extrapolation: null  # how far past two real tasks its targets reach (0: between)
   beta: null
   beta_warmup_steps: null
   alpha_transition: null

@@ -565,9 +565,10 @@ class TestImaginedContext:
         out = self._loss(Navigation2DEnv)(TestContextVAELoss()._create_mock_data(Navigation2DEnv))
         assert "loss_imagined" not in out
 
-    def test_targets_lie_on_lines_through_the_anchors(self, monkeypatch):
+    @pytest.mark.parametrize("extrapolation", [0.0, 0.25])
+    def test_targets_lie_on_lines_through_the_anchors(self, monkeypatch, extrapolation):
         torch.manual_seed(0)
-        loss = self._loss(Navigation2DEnv, alpha_imagined=1.0)
+        loss = self._loss(Navigation2DEnv, alpha_imagined=1.0, imagined_extrapolation=extrapolation)
         anchors = torch.tensor([[[0.0, 0.0, 0.0]], [[1.0, 2.0, 3.0]]])  # [2, 1, Z]
         seen = {}
 
@@ -578,14 +579,20 @@ class TestImaginedContext:
 
         monkeypatch.setattr(loss, "decoder", Recorder())
         observation = torch.zeros(2, 1, 4, 2)
-        loss.imagined_context_error(observation, torch.zeros(2, 1, 4, 2), anchors)
-        target = seen["latent"].reshape(-1, 3)
-        direction = torch.tensor([1.0, 2.0, 3.0])
-        # Every target is lambda * (1, 2, 3) with lambda in [-1.25, 1.25] (either order).
-        lam = target[:, 0]
-        assert torch.allclose(target, lam[:, None] * direction)
-        assert bool((lam.abs() <= 1.25).all())
+        lams = []
+        for _ in range(200):
+            loss.imagined_context_error(observation, torch.zeros(2, 1, 4, 2), anchors)
+            target = seen["latent"].reshape(-1, 3)
+            # Every target is lambda * (1, 2, 3): lambda in [-(1 + e), 1 + e], either order,
+            # and 0 only when both anchors are the same one.
+            lam = target[:, 0]
+            assert torch.allclose(target, lam[:, None] * torch.tensor([1.0, 2.0, 3.0]))
+            lams.append(lam)
+        lam = torch.cat(lams).abs()
+        assert bool((lam <= 1 + extrapolation).all())
+        assert bool((lam > 1).any()) == (extrapolation > 0)  # beyond an anchor only if allowed
 
-    def test_negative_weight_is_named(self):
-        with pytest.raises(ValueError, match="alpha_imagined"):
-            self._loss(Navigation2DEnv, alpha_imagined=-1.0)
+    @pytest.mark.parametrize("field", ["alpha_imagined", "imagined_extrapolation"])
+    def test_negative_values_are_named(self, field):
+        with pytest.raises(ValueError, match=field):
+            self._loss(Navigation2DEnv, **{field: -1.0})

@@ -72,6 +72,9 @@ class EncoderDecoderConfig:
     """Weight of the imagined-context term of `ContextVAELoss` (0: the paper's objective): the
     encoder also learns to infer latents drawn from the prior from windows the decoder imagines
     under them, i.e. tasks between and beyond the real ones."""
+    imagined_extrapolation: float = 0.0
+    """How far beyond the segment between two real tasks' latents the imagined-context term's
+    targets may lie, as a fraction of it (`ContextVAELoss`; 0: between them only)."""
     fit_terminal_transitions: bool = True
     """Whether the next-state error counts episode-ending transitions (see `ContextVAELoss`;
     Highway-Merging sets False: a crash's stop is no kinematics)."""
@@ -97,6 +100,7 @@ class EncoderDecoderConfig:
             "alpha_inter",
             "sigma",
             "alpha_imagined",
+            "imagined_extrapolation",
         )
         bad += [
             f"{name}={getattr(self, name)}" for name in non_negative if not getattr(self, name) >= 0
@@ -168,6 +172,7 @@ class EncoderDecoderTrainer:
             sigma=c.sigma,
             min_context=c.min_context_length,
             alpha_imagined=c.alpha_imagined,
+            imagined_extrapolation=c.imagined_extrapolation,
             fit_terminal_transitions=c.fit_terminal_transitions,
         )
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=c.lr)

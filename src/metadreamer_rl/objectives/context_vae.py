@@ -82,12 +82,17 @@ class ContextVAELoss(LossModule):
         alpha_imagined: weight of the imagined-context term (0, the paper's objective, leaves
             it out): each window's actions are replayed from its first state through the
             decoder (no gradient) under a latent z* on the line through the posterior means of
-            two random windows of the batch (``lambda`` uniform in [-0.25, 1.25]: between the
-            real tasks and a little beyond), and the encoder's posterior of that imagined
+            two random windows of the batch (``lambda`` uniform in [-e, 1 + e], e =
+            ``imagined_extrapolation``), and the encoder's posterior of that imagined
             window, after every prefix of at least ``min_context`` tuples, is trained to have
             z* as its mean (squared error). The encoder thus learns to infer the tasks between
             the real ones that the decoder imagines, where the real tasks alone leave it to
             memorise them.
+        imagined_extrapolation: how far beyond the segment between the two anchors z* may
+            lie, as a fraction of it (0: between the real tasks only). The anchors are the
+            encoder's own posterior means, so targets beyond them push those means apart,
+            which moves the next targets further out: with 16 Navigation-2D tasks, 0.25 made
+            this feedback run away during pretraining (see docs/results.md).
         fit_terminal_transitions: whether the next-state error counts the transitions that end
             an episode (``("next", "terminated")``). False leaves them out (their reward still
             counts): on Highway-Merging a crash stops the vehicles within the decision, a jump
@@ -137,6 +142,7 @@ class ContextVAELoss(LossModule):
         active_kl_threshold: float = 0.1,
         min_context: int | None = None,
         alpha_imagined: float = 0.0,
+        imagined_extrapolation: float = 0.0,
         fit_terminal_transitions: bool = True,
     ) -> None:
         super().__init__()
@@ -150,6 +156,7 @@ class ContextVAELoss(LossModule):
             "alpha_inter": alpha_inter,
             "sigma": sigma,
             "alpha_imagined": alpha_imagined,
+            "imagined_extrapolation": imagined_extrapolation,
         }
         bad = {k: v for k, v in weights.items() if not (v >= 0 and torch.isfinite(torch.tensor(v)))}
         if bad:
@@ -165,6 +172,7 @@ class ContextVAELoss(LossModule):
         self.active_kl_threshold = active_kl_threshold
         self.min_context = min_context
         self.alpha_imagined = alpha_imagined
+        self.imagined_extrapolation = imagined_extrapolation
         self.fit_terminal_transitions = bool(fit_terminal_transitions)
 
     @property
@@ -224,7 +232,8 @@ class ContextVAELoss(LossModule):
         n = len(flat)
         first_end = flat[torch.randint(n, (n,), device=flat.device)]
         second_end = flat[torch.randint(n, (n,), device=flat.device)]
-        lam = torch.empty(n, 1, device=flat.device).uniform_(-0.25, 1.25)
+        e = self.imagined_extrapolation
+        lam = torch.empty(n, 1, device=flat.device).uniform_(-e, 1.0 + e)
         target = (first_end + lam * (second_end - first_end)).reshape(anchors.shape)
         states, rewards, state = [], [], start
         with torch.no_grad():
