@@ -70,8 +70,9 @@ class EncoderDecoderConfig:
     adaptation); None trains the whole-window posterior only."""
     alpha_imagined: float = 0.0
     """Weight of the imagined-context term of `ContextVAELoss` (0: the paper's objective): the
-    encoder also learns to infer latents drawn from the prior from windows the decoder imagines
-    under them, i.e. tasks between and beyond the real ones."""
+    encoder also learns to infer latents on the line between two real tasks' posterior means
+    from windows the decoder imagines under them, i.e. tasks between the real ones (and beyond
+    them with ``imagined_extrapolation``)."""
     imagined_extrapolation: float = 0.0
     """How far beyond the segment between two real tasks' latents the imagined-context term's
     targets may lie, as a fraction of it (`ContextVAELoss`; 0: between them only)."""
