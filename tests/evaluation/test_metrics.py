@@ -354,11 +354,12 @@ SMALL = {
 
 
 def test_evaluate_oracle_encoder_decoder():
-    config = EncoderDecoderConfig(latent_dim=LATENT_DIM, context_length=12)
-    trainer = EncoderDecoderTrainer(Navigation2DEnv, config)
-    trainer.encoder, trainer.decoder = _oracle(Navigation2DEnv)
+    encoder, decoder = _oracle(Navigation2DEnv)
     tasks = Navigation2DEnv.family.grid([3, 2])
-    results = evaluate_encoder_decoder(trainer, _filled(Navigation2DEnv, tasks, 12), tasks, **SMALL)
+    replay = _filled(Navigation2DEnv, tasks, 12)
+    results = evaluate_encoder_decoder(
+        Navigation2DEnv, encoder, decoder, replay, tasks, context_length=12, **SMALL
+    )
     json.dumps(results)
     assert results["disentanglement_score"] >= 0.95
     assert results["intra_cluster_variance"] < 1e-4
@@ -384,12 +385,28 @@ def test_evaluate_untrained_cartpole_model():
     )
     trainer = EncoderDecoderTrainer(CartPoleEnv, config, seed=0)
     tasks = CartPoleEnv.family.grid([2, 2])
-    results = evaluate_encoder_decoder(trainer, _filled(CartPoleEnv, tasks, 8), tasks, **SMALL)
+    results = evaluate_encoder_decoder(
+        CartPoleEnv,
+        trainer.encoder,
+        trainer.decoder,
+        _filled(CartPoleEnv, tasks, 8),
+        tasks,
+        context_length=config.context_length,
+        **SMALL,
+    )
     json.dumps(results)
     for name in ("disentanglement_score", "intra_cluster_variance", "reconstruction_error"):
         assert math.isfinite(results[name])
     assert 0.0 <= results["disentanglement_score"] <= 1.0
     assert results["sci_error"] is None or results["sci_error"] >= 0
+
+
+def test_evaluate_refuses_tasks_of_another_family():
+    encoder, decoder = _oracle(Navigation2DEnv)
+    tasks = CartPoleEnv.family.grid([2, 2])
+    replay = _filled(CartPoleEnv, tasks, 8)
+    with pytest.raises(ValueError, match=r"family 'cartpole'.*'navigation2d'"):
+        evaluate_encoder_decoder(Navigation2DEnv, encoder, decoder, replay, tasks, context_length=8)
 
 
 def test_metric_result_to_dict():

@@ -24,7 +24,14 @@ SMALL = {"latent_dim": 3, "context_length": 8, "encoder_hidden_dim": 16, "decode
 @pytest.fixture(scope="module")
 def profiles():
     trainer = EncoderDecoderTrainer(HighwayMergeV0Env, EncoderDecoderConfig(**SMALL), seed=0)
-    return rear_acceleration_profiles(trainer, context_rollouts=2, context_windows=2, seed=0)
+    return _profiles(trainer, context_rollouts=2, context_windows=2, seed=0)
+
+
+def _profiles(trainer, **kwargs):
+    context_length = trainer.config.context_length
+    return rear_acceleration_profiles(
+        trainer.encoder, trainer.decoder, context_length=context_length, **kwargs
+    )
 
 
 def test_shapes_follow_the_tasks_and_actions(profiles):
@@ -57,15 +64,15 @@ def test_decoder_curves_are_shown_where_every_real_task_shows_its_rear_model(pro
 def test_other_families_and_bad_arguments_are_refused():
     trainer = EncoderDecoderTrainer(HighwayMergeV0Env, EncoderDecoderConfig(**SMALL))
     with pytest.raises(ValueError, match="highway_merge_v0"):
-        rear_acceleration_profiles(EncoderDecoderTrainer(Navigation2DEnv, EncoderDecoderConfig()))
+        _profiles(EncoderDecoderTrainer(Navigation2DEnv, EncoderDecoderConfig()))
     with pytest.raises(ValueError, match="increasing"):
-        rear_acceleration_profiles(trainer, p_values=(0.5, -0.5))
+        _profiles(trainer, p_values=(0.5, -0.5))
     with pytest.raises(ValueError, match="increasing"):
-        rear_acceleration_profiles(trainer, p_values=(0.5,))
+        _profiles(trainer, p_values=(0.5,))
     with pytest.raises(ValueError, match="actions"):
-        rear_acceleration_profiles(trainer, actions=("brake",))
+        _profiles(trainer, actions=("brake",))
     with pytest.raises(ValueError, match="outside"):
-        rear_acceleration_profiles(trainer, p_values=(-2.0, 0.0))
+        _profiles(trainer, p_values=(-2.0, 0.0))
 
 
 def test_plot_draws_one_panel_per_model(profiles):

@@ -28,7 +28,6 @@ from metadreamer_rl.objectives.context_vae import ContextVAELoss, cluster_losses
 from metadreamer_rl.tasks import TaskSet
 
 if TYPE_CHECKING:
-    from metadreamer_rl.algorithms.encoder_decoder import EncoderDecoderTrainer
     from metadreamer_rl.data.replay import TaskReplay
 
 __all__ = [
@@ -509,10 +508,14 @@ def sci_error(
 
 # ---- all five ------------------------------------------------------------------------------------
 def evaluate_encoder_decoder(
-    trainer: EncoderDecoderTrainer,
+    env_class: type[MetaEnv],
+    encoder: ContextEncoder,
+    decoder: ContextDecoder,
     replay: TaskReplay,
     tasks: TaskSet,
     *,
+    context_length: int,
+    fit_terminal_transitions: bool = True,
     windows_per_task: int = 8,
     imagination_steps: int | None = None,
     policy: PolicyLike = "random",
@@ -528,15 +531,20 @@ def evaluate_encoder_decoder(
     """All five metrics of a trained encoder-decoder, as a flat JSON-ready dict.
 
     Real context: ``windows_per_task`` windows of each task in ``tasks`` from ``replay``.
-    Disentanglement is scored on fresh tasks of the family (windows of the trainer's
-    ``context_length``). SCI uses up to ``max_imagined_latents`` latents interpolated (Eq. 2,
+    Disentanglement is scored on fresh tasks of the family (windows of ``context_length``).
+    SCI uses up to ``max_imagined_latents`` latents interpolated (Eq. 2,
     `interpolate_latents`) between the tasks' mean latents on the active dimensions
     (`active_dimensions` of the context posteriors), started from the context's observations.
 
     Args:
-        trainer: a trained `EncoderDecoderTrainer` (its encoder, decoder, family and config).
+        env_class: the family's batched env.
+        encoder: the trained context encoder.
+        decoder: the trained decoder.
         replay: real transitions of the meta-training tasks.
         tasks: those tasks (their ids select the replay's data; their factors are the truth).
+        context_length: L, the windows the encoder was trained on.
+        fit_terminal_transitions: whether the reconstruction error counts episode-ending
+            transitions (`ContextVAELoss`'s option of the same name).
         windows_per_task: M, real windows per task.
         imagination_steps: imagined transitions per rollout (default: the context length).
         policy: the policy for collection and imagination.
@@ -555,13 +563,12 @@ def evaluate_encoder_decoder(
         ``sci_error`` (with ``_var`` and ``/abs_error_var``; None with no active dimension)
         and ``sci_num_latents``.
     """
-    env_class, encoder, decoder = trainer.env_class, trainer.encoder, trainer.decoder
     if tasks.family.name != env_class.family.name:
         raise ValueError(
-            f"tasks are of family {tasks.family.name!r}, the trainer's is {env_class.family.name!r}"
+            f"tasks are of family {tasks.family.name!r}, the model's is {env_class.family.name!r}"
         )
-    device = trainer.device
-    steps = imagination_steps or trainer.config.context_length
+    device = _device_of(encoder)
+    steps = imagination_steps or context_length
     with _seeded(seed, device):
         context = replay.sample_context(windows_per_task, tasks.task_ids.tolist()).to(device)
     results: dict[str, Any] = {
@@ -571,7 +578,7 @@ def evaluate_encoder_decoder(
             num_train_batches=num_train_batches,
             num_test_batches=num_test_batches,
             pairs_per_batch=pairs_per_batch,
-            context_length=trainer.config.context_length,
+            context_length=context_length,
             exploration=policy,
             seed=seed,
             device=device,
@@ -582,7 +589,7 @@ def evaluate_encoder_decoder(
         encoder,
         decoder,
         context,
-        fit_terminal_transitions=trainer.config.fit_terminal_transitions,
+        fit_terminal_transitions=fit_terminal_transitions,
     ).to_dict("reconstruction_error")
     results |= sfi_error(
         env_class,

@@ -21,12 +21,13 @@ import torch
 from tensordict import TensorDictBase
 
 from metadreamer_rl import keys
-from metadreamer_rl.algorithms import EncoderDecoderTrainer
 from metadreamer_rl.data import TaskReplay, collect_transitions
+from metadreamer_rl.evaluation.metrics import window_posterior
 from metadreamer_rl.families.highway_merge import HIGHWAY_MERGE_V0, HighwayMergeV0Env
 from metadreamer_rl.families.highway_merge.layout import ACTION_NAMES, NUM_ACTIONS
 from metadreamer_rl.families.highway_merge.speculate import rear_samples
 from metadreamer_rl.imagination import ImaginedMetaEnv
+from metadreamer_rl.modules import ContextDecoder, ContextEncoder
 from metadreamer_rl.tasks import TaskSet
 
 __all__ = ["DEFAULT_ACTIONS", "DEFAULT_P_VALUES", "rear_acceleration_profiles"]
@@ -68,8 +69,10 @@ def _rear_profile(rollout: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor, 
 
 @torch.no_grad()
 def rear_acceleration_profiles(
-    trainer: EncoderDecoderTrainer,
+    encoder: ContextEncoder,
+    decoder: ContextDecoder,
     *,
+    context_length: int,
     p_values: Sequence[float] = DEFAULT_P_VALUES,
     traffic_speed: float = 25.0,
     actions: Sequence[str] = DEFAULT_ACTIONS,
@@ -80,7 +83,9 @@ def rear_acceleration_profiles(
     """The rear vehicle's acceleration profiles of real and interpolated v0 tasks.
 
     Args:
-        trainer: a trained Highway-Merging-v0 encoder-decoder.
+        encoder: a trained Highway-Merging-v0 context encoder.
+        decoder: its decoder.
+        context_length: L, the windows the encoder was trained on.
         p_values: the real tasks' ``p``, increasing; interpolated tasks lie between neighbours.
         traffic_speed: every task's main-lane traffic speed (m/s).
         actions: the ego's scripted actions (names of ``layout.ACTION_NAMES``).
@@ -96,10 +101,11 @@ def rear_acceleration_profiles(
         behind the ego on the main lane, the ego has merged, or the episode has ended); the
         decoder's curves are shown where it does in every real task.
     """
-    if trainer.env_class.family.name != HIGHWAY_MERGE_V0.name:
+    widths = (encoder.observation_dim, encoder.action_dim)
+    if widths != (HighwayMergeV0Env.state_dim, NUM_ACTIONS):
         raise ValueError(
-            f"rear acceleration profiles need a highway_merge_v0 model, "
-            f"got {trainer.env_class.family.name!r}"
+            f"rear acceleration profiles need a highway_merge_v0 model (observation and action "
+            f"widths {(HighwayMergeV0Env.state_dim, NUM_ACTIONS)}), got an encoder of {widths}"
         )
     p = torch.as_tensor(p_values, dtype=torch.float32)
     if p.ndim != 1 or len(p) < 2 or not bool((p[1:] > p[:-1]).all()):
@@ -112,13 +118,14 @@ def rear_acceleration_profiles(
     steps = len(actions)
 
     # Each real task's latent: the mean posterior over windows of random-action context.
-    context_length = trainer.config.context_length
+    device = next(encoder.parameters()).device
     replay = TaskReplay(
         capacity_per_task=context_rollouts * HighwayMergeV0Env.horizon,
         context_length=context_length,
     )
     replay.extend(collect_transitions(tasks, rollouts_per_task=context_rollouts, seed=seed))
-    loc, _ = trainer.infer(replay.sample_context(context_windows, tasks.task_ids.tolist()))
+    context = replay.sample_context(context_windows, tasks.task_ids.tolist())
+    loc, _ = window_posterior(encoder, context.to(device))
     real_latents = loc.mean(1).cpu()  # [n, Z]
     between = (real_latents[1:] + real_latents[:-1]) / 2
 
@@ -139,9 +146,9 @@ def rear_acceleration_profiles(
     latents = torch.cat([real_latents, between])
     imagined_env = ImaginedMetaEnv(
         HighwayMergeV0Env,
-        trainer.decoder,
-        latents.to(trainer.device),
-        start.expand(len(latents), -1).to(trainer.device),
+        decoder,
+        latents.to(device),
+        start.expand(len(latents), -1).to(device),
         horizon=steps,
         seed=seed,
     )

@@ -133,9 +133,13 @@ class EncoderDecoderRunConfig:
         if self.exploration not in ("random", "ou"):
             raise ValueError(f"exploration must be 'random' or 'ou', got {self.exploration!r}")
         settable = set(inspect.signature(evaluate_encoder_decoder).parameters) - {
-            "trainer",
+            "env_class",
+            "encoder",
+            "decoder",
             "replay",
             "tasks",
+            "context_length",
+            "fit_terminal_transitions",
             "policy",
             "seed",
         }
@@ -261,7 +265,16 @@ def run_encoder_decoder(
     train_seconds = time.perf_counter() - start
 
     evaluation = {"policy": config.exploration, "seed": config.seed, **config.evaluation}
-    metrics = evaluate_encoder_decoder(trainer, replay, tasks, **evaluation)
+    metrics = evaluate_encoder_decoder(
+        trainer.env_class,
+        trainer.encoder,
+        trainer.decoder,
+        replay,
+        tasks,
+        context_length=trainer.config.context_length,
+        fit_terminal_transitions=trainer.config.fit_terminal_transitions,
+        **evaluation,
+    )
     metrics["train_seconds_this_session"] = train_seconds
     log_scalars(
         logger, "eval", {k: v for k, v in metrics.items() if isinstance(v, float)}, trainer.step
@@ -326,7 +339,12 @@ def _write_figures(
         save_figure(fig, run_dir / REWARD_VELOCITY_PLOT)
         trainer.decoder.reward.to(trainer.device)
     if tasks.family.name == "highway_merge_v0":
-        profiles = rear_acceleration_profiles(trainer, seed=seed)
+        profiles = rear_acceleration_profiles(
+            trainer.encoder,
+            trainer.decoder,
+            context_length=trainer.config.context_length,
+            seed=seed,
+        )
         (run_dir / PROFILES_FILE).write_text(json.dumps(profiles))
         fig = plot_rear_acceleration_profiles({run_dir.name: profiles})
         save_figure(fig, run_dir / PROFILES_PLOT)
