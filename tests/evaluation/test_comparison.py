@@ -8,7 +8,6 @@ import re
 import matplotlib.pyplot as plt
 import pytest
 
-from metadreamer_rl.evaluation import report
 from metadreamer_rl.evaluation.comparison import (
     data_efficiency,
     first_crossing,
@@ -16,9 +15,9 @@ from metadreamer_rl.evaluation.comparison import (
     render_data_efficiency,
     threshold_return,
 )
-from metadreamer_rl.evaluation.report import render_markdown
 from metadreamer_rl.evaluation.statistics import mean_curve
 from metadreamer_rl.experiments.comparison import comparison_runs, parse_method, parse_overrides
+from metadreamer_rl.reports import main, render_markdown
 
 
 def _curve(points: list[tuple[float, float]]) -> list[dict[str, float]]:
@@ -97,12 +96,12 @@ class TestDataEfficiency:
         lower = data_efficiency(CURVES, RANDOM, fraction=0.5, baselines=("PEARL-R8", "MAML-R8"))
         text = render_markdown(
             [],
-            {"compare": "python -m metadreamer_rl.evaluation.report compare"},
+            {"compare": "python -m metadreamer_rl.reports compare"},
             comparison={"navigation2d": {"efficiency": result, "more_efficiency": [lower]}},
         )
         assert "With threshold fraction 0.5:" in text
         assert "## Data efficiency" in text
-        assert "Command: `python -m metadreamer_rl.evaluation.report compare`" in text
+        assert "Command: `python -m metadreamer_rl.reports compare`" in text
         own = {"navigation2d": {"efficiency": result, "command": "its own command"}}
         assert "Command: `its own command`" in render_markdown([], {}, comparison=own)
         assert "figures/navigation2d__comparison.png" in text
@@ -166,5 +165,5 @@ class TestOverrides:
 
     def test_the_command_rejects_a_bad_item_before_any_run(self, capsys):
         with pytest.raises(SystemExit):
-            report.main(["compare", "--set", "pearl.iterations"])
+            main(["compare", "--set", "pearl.iterations"])
         assert "pearl.iterations" in capsys.readouterr().err

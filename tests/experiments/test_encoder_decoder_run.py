@@ -13,7 +13,6 @@ import torch
 
 from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTrainer
 from metadreamer_rl.checkpoint import CheckpointError, load_checkpoint
-from metadreamer_rl.evaluation.report import METRICS
 from metadreamer_rl.experiments import VARIANTS, EncoderDecoderRunConfig, run_encoder_decoder
 from metadreamer_rl.experiments import encoder_decoder as experiment
 from metadreamer_rl.experiments.encoder_decoder import (
@@ -21,6 +20,7 @@ from metadreamer_rl.experiments.encoder_decoder import (
     FAMILY_DEFAULTS,
     MODEL_DEFAULTS,
 )
+from metadreamer_rl.reports import METRICS
 
 TINY_MODEL = {
     "encoder_hidden_dim": 16,

@@ -12,9 +12,9 @@ import pytest
 from hydra.errors import ConfigCompositionException
 from recipe_helpers import compose_recipe, load_recipe
 
-from metadreamer_rl.evaluation.report import METRICS
 from metadreamer_rl.experiments import EncoderDecoderRunConfig
 from metadreamer_rl.experiments.encoder_decoder import FAMILY_DEFAULTS
+from metadreamer_rl.reports import METRICS
 
 REPO = Path(__file__).resolve().parents[2]
 RECIPE = REPO / "recipes" / "encoder_decoder"

@@ -2,20 +2,29 @@
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import math
 from dataclasses import asdict
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import pytest
 
-from metadreamer_rl.evaluation import report
-from metadreamer_rl.evaluation.report import METRICS, main, render_markdown
-from metadreamer_rl.experiments import EncoderDecoderRunConfig, MetaDreamerRunConfig
+from metadreamer_rl.experiments import (
+    METADREAMER_VARIANTS,
+    EncoderDecoderRunConfig,
+    MetaDreamerRunConfig,
+)
+from metadreamer_rl.experiments.encoder_decoder import PROFILES_FILE
 from metadreamer_rl.experiments.metadreamer import CURVE_FIELDS
+from metadreamer_rl.reports import METRICS, cli, main, render_markdown, store
+from metadreamer_rl.reports import policy as policy_section
+from metadreamer_rl.reports import table1 as table1_section
+from metadreamer_rl.reports.paper import ABLATIONS
 
-COMMAND = "python -m metadreamer_rl.evaluation.report table1 --seeds 2"
+COMMAND = "python -m metadreamer_rl.reports table1 --seeds 2"
 # Synthetic values: (family, variant) -> metric -> one value per seed (0, 1).
 VALUES = {
     ("navigation2d", "metadreamer"): {
@@ -162,7 +171,7 @@ class TestTable1Command:
         config = json.loads((run_dir / "config.json").read_text())
         assert config["num_steps"] == 10
         assert config["logger"] == "csv"
-        command = "python -m metadreamer_rl.evaluation.report " + " ".join(argv)
+        command = "python -m metadreamer_rl.reports " + " ".join(argv)
         assert first["commands"] == {"table1": command, "table1:navigation2d": command}
         records = first["records"]
         keys = [(r["table"], r["family"], r["variant"], r["seed"], r["metric"]) for r in records]
@@ -199,7 +208,7 @@ class TestTable1Command:
             json.dumps({"commands": {"other": "x"}, "records": old + stale})
         )
         new = [{**r, "family": "navigation2d", "value": 0.0} for r in old]
-        monkeypatch.setattr(report, "run_table1", lambda args: (new, {}))
+        monkeypatch.setattr(cli, "run_table1", lambda args: (new, {}))
         main([*ARGV, "--runs", str(tmp_path / "runs")])
         results = json.loads((tmp_path / "docs" / "results.json").read_text())
         assert results["records"] == old + new
@@ -214,11 +223,11 @@ class TestTable1Command:
             json.dumps({"commands": {"table1": COMMAND}, "records": old})
         )
         new = [{**r, "family": "cartpole"} for r in _records() if r["family"] == "cartpole"]
-        monkeypatch.setattr(report, "run_table1", lambda args: (new, {}))
+        monkeypatch.setattr(cli, "run_table1", lambda args: (new, {}))
         argv = ["table1", "--families", "cartpole", "--runs", str(tmp_path / "runs")]
         main(argv)
         commands = json.loads((tmp_path / "docs" / "results.json").read_text())["commands"]
-        command = "python -m metadreamer_rl.evaluation.report " + " ".join(argv)
+        command = "python -m metadreamer_rl.reports " + " ".join(argv)
         assert commands["table1:navigation2d"] == COMMAND
         assert commands["table1:cartpole"] == command
         markdown = (tmp_path / "docs" / "results.md").read_text()
@@ -234,8 +243,8 @@ class TestTable1Command:
             ran.append((config_dict["variant"], config_dict["seed"]))
             return {"disentanglement_score": 1.0}
 
-        monkeypatch.setattr(report, "_finished", finished)
-        args = report.argparse.Namespace(
+        monkeypatch.setattr(table1_section, "finished", finished)
+        args = argparse.Namespace(
             families=["highway_merge_v0", "highway_merge_v1"],
             seeds=2,
             ablations=True,
@@ -243,7 +252,7 @@ class TestTable1Command:
             jobs=1,
             runs=str(tmp_path / "runs"),
         )
-        records, _ = report.run_table1(args)
+        records, _ = table1_section.run_table1(args)
         assert ran == [
             ("metadreamer", 0),
             ("metadreamer", 1),
@@ -270,12 +279,12 @@ class TestTable1Command:
         for variant in ("metadreamer", "no_physics"):
             run_dir = tmp_path / "runs" / f"highway_merge_v0__{variant}__0"
             run_dir.mkdir(parents=True)
-            (run_dir / report.PROFILES_FILE).write_text(json.dumps(profile))
+            (run_dir / PROFILES_FILE).write_text(json.dumps(profile))
             run_dirs[run_dir.name] = run_dir
-        path = report.write_profiles_figure(run_dirs)
-        assert path == report.FIGURES / report.PROFILES_FIGURE
+        path = table1_section.write_profiles_figure(run_dirs)
+        assert path == store.FIGURES / table1_section.PROFILES_FIGURE
         assert path.is_file()
-        assert report.write_profiles_figure({}) is None
+        assert table1_section.write_profiles_figure({}) is None
         records = [
             {**r, "family": "highway_merge_v0", "seed": 0}
             for r in _records()
@@ -283,17 +292,17 @@ class TestTable1Command:
         ]
         markdown = render_markdown(records, {"table1": COMMAND})
         assert "## Highway-Merging-v0: rear-vehicle acceleration" in markdown
-        assert f"figures/{report.PROFILES_FIGURE}" in markdown
+        assert f"figures/{table1_section.PROFILES_FIGURE}" in markdown
         assert _row(markdown, "MetaDreamer")[2] == "90.0%"
         assert _row(markdown, "no physics")[1] == "1"
         # the combined figure is not listed again with the seed-0 figures
-        assert markdown.count(report.PROFILES_FIGURE) == 1
+        assert markdown.count(table1_section.PROFILES_FIGURE) == 1
         # no paper row for a family the paper's Table 1 does not report
         assert "highway_merge_v0 (paper)" not in markdown
 
 
 # ---- the policy section ----------------------------------------------------------------------
-POLICY_COMMAND = "python -m metadreamer_rl.evaluation.report policy --seeds 2"
+POLICY_COMMAND = "python -m metadreamer_rl.reports policy --seeds 2"
 # Seed s of a metric is mean - 10 (s = 0) or mean + 10 (s = 1): sample std 14.142.
 POLICY_BASE = {
     ("navigation2d", "R8"): -210.0,
@@ -368,7 +377,7 @@ def _policy_records() -> list[dict]:
         }
         for family, variant in POLICY_BASE
         for seed in (0, 1)
-        for name, _, _ in report.POLICY_METRICS
+        for name, _, _ in policy_section.POLICY_METRICS
     ]
 
 
@@ -476,7 +485,7 @@ class TestRenderPolicy:
     def test_curve_means_use_the_points_every_seed_has(self):
         curves = _policy_curves()
         curves["navigation2d__R8__1"] = curves["navigation2d__R8__1"][:2]  # seed 1 stopped early
-        by_variant = report.policy_curves(_policy_records(), curves)["navigation2d"]
+        by_variant = policy_section.policy_curves(_policy_records(), curves)["navigation2d"]
         assert by_variant["R8"][0] == 2
         assert by_variant["R8"][1] == [
             (1000.0, -300.0, pytest.approx(math.sqrt(50))),
@@ -510,11 +519,12 @@ class TestRenderPolicy:
     def test_figures_show_each_variant_and_the_oracle_as_a_dashed_line(self, tmp_path, monkeypatch):
         monkeypatch.chdir(tmp_path)
         drawn = {}
-        monkeypatch.setattr(report, "save_figure", lambda fig, path: drawn.setdefault(path, fig))
-        report.write_policy_figures(_policy_records(), _policy_curves())
+        draw = lambda fig, path: drawn.setdefault(path, fig)  # noqa: E731
+        monkeypatch.setattr(policy_section, "save_figure", draw)
+        policy_section.write_policy_figures(_policy_records(), _policy_curves())
         for fig in drawn.values():
             plt.close(fig)  # its artists stay readable
-        nav = drawn[report.FIGURES / "navigation2d__policy_learning_curves.png"].axes[0]
+        nav = drawn[store.FIGURES / "navigation2d__policy_learning_curves.png"].axes[0]
         labels = [line.get_label() for line in nav.get_lines()]
         variants = ["R8", "R16", "R8IR8", "R8I8", "R8x", "R16x", "R8IR8x", "R8I8x"]
         assert labels == [*variants, "oracle SAC (true factors), final"]
@@ -526,12 +536,12 @@ class TestRenderPolicy:
         assert nav.get_lines()[-1].get_linestyle() == "--"
         assert list(nav.get_lines()[-1].get_ydata()) == [-100.0, -100.0]
         assert len(nav.collections) == len(variants)  # the std bands
-        cartpole = drawn[report.FIGURES / "cartpole__policy_learning_curves.png"].axes[0]
+        cartpole = drawn[store.FIGURES / "cartpole__policy_learning_curves.png"].axes[0]
         assert [line.get_label() for line in cartpole.get_lines()] == ["R8I8"]
 
     def test_the_figures_are_shown_in_the_policy_section(self, tmp_path, monkeypatch):
         monkeypatch.chdir(tmp_path)
-        paths = report.write_policy_figures(_policy_records(), _policy_curves())
+        paths = policy_section.write_policy_figures(_policy_records(), _policy_curves())
         assert sorted(p.name for p in paths) == [
             "cartpole__policy_learning_curves.png",
             "navigation2d__policy_learning_curves.png",
@@ -547,7 +557,7 @@ class TestRenderPolicy:
 
 def test_run_names_of_the_two_commands_do_not_collide():
     # results.json keys both commands' configs by run name
-    assert set(report.METADREAMER_VARIANTS).isdisjoint(report.ABLATIONS)
+    assert set(METADREAMER_VARIANTS).isdisjoint(ABLATIONS)
 
 
 class FakeRuns:
@@ -558,14 +568,14 @@ class FakeRuns:
 
     def __call__(self, config, run_dir, *, progress=True):
         self.calls.append(config.run_name())
-        run_dir = report.Path(run_dir)
+        run_dir = Path(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
         family, variant, seed = config.family, config.variant, config.seed
         metrics = {"family": family, "variant": variant, "seed": seed, "iterations": 10}
         for split in ("interpolation", "extrapolation"):
             metrics[split] = {
                 key: _policy_value(family, variant, seed, name)
-                for name, part, key in report.POLICY_METRICS
+                for name, part, key in policy_section.POLICY_METRICS
                 if part == split
             }
             metrics[split]["per_task"] = []
@@ -585,7 +595,7 @@ class FakeRuns:
 @pytest.fixture
 def fake_runs(monkeypatch):
     fake = FakeRuns()
-    monkeypatch.setattr(report, "run_metadreamer", fake)
+    monkeypatch.setattr(policy_section, "run_metadreamer", fake)
     return fake
 
 
@@ -613,15 +623,15 @@ class TestPolicyCommand:
         assert json.loads((tmp_path / "docs" / "results.json").read_text()) == results
         assert (tmp_path / "docs" / "results.md").read_text() == markdown
 
-        command = "python -m metadreamer_rl.evaluation.report " + " ".join(argv)
+        command = "python -m metadreamer_rl.reports " + " ".join(argv)
         assert results["commands"] == {"policy": command, "policy:navigation2d": command}
         records = results["records"]
         keys = [(r["table"], r["family"], r["variant"], r["seed"], r["metric"]) for r in records]
-        assert len(keys) == len(set(keys)) == 4 * len(report.POLICY_METRICS)
+        assert len(keys) == len(set(keys)) == 4 * len(policy_section.POLICY_METRICS)
         for r in records:
             assert r["table"] == "policy"
             assert r["value"] == _policy_value(r["family"], r["variant"], r["seed"], r["metric"])
-        assert {r["metric"] for r in records} == {m for m, _, _ in report.POLICY_METRICS}
+        assert {r["metric"] for r in records} == {m for m, _, _ in policy_section.POLICY_METRICS}
         assert list(results["curves"]) == names
         rows = results["curves"]["navigation2d__R8__1"]
         assert rows == _curve_rows(POLICY_CURVES[("navigation2d", "R8")], 1)
@@ -708,7 +718,7 @@ class TestPolicyCommand:
         }
         (tmp_path / "docs" / "results.json").write_text(json.dumps(before))
         new = [r for r in _records() if r["table"] == "table1"]
-        monkeypatch.setattr(report, "run_table1", lambda args: (new, {}))
+        monkeypatch.setattr(cli, "run_table1", lambda args: (new, {}))
         main([*ARGV, "--runs", str(tmp_path / "runs")])
         results = json.loads((tmp_path / "docs" / "results.json").read_text())
         assert results["records"] == _policy_records() + new
@@ -720,7 +730,6 @@ class TestPolicyCommand:
 
 
 def test_policy_section_reports_the_latent_quality_of_the_last_curve_point():
-    from metadreamer_rl.evaluation.report import _latent_lines
 
     def curve(readout, mean, gap):
         early = {"readout_error": 9.0, "readout_error_mean": 9.0, "latent_gap": 9.0}
@@ -731,11 +740,11 @@ def test_policy_section_reports_the_latent_quality_of_the_last_curve_point():
         "navigation2d__R8I8__1": curve(0.6, 0.7, 0.4),
         "navigation2d__oracle__0": [{"readout_error": None}],
     }
-    lines = _latent_lines("navigation2d", {"R8I8": [0, 1], "oracle": [0]}, curves)
+    lines = policy_section._latent_lines("navigation2d", {"R8I8": [0, 1], "oracle": [0]}, curves)
     rows = [line for line in lines if line.startswith("| R8I8")]
     assert rows == ["| R8I8 | 2 | 0.50 ± 0.14 | 0.70 ± 0.00 | 0.30 ± 0.14 |"]
     assert not any(line.startswith("| oracle") for line in lines)  # it logs no latent
-    assert _latent_lines("navigation2d", {"oracle": [0]}, curves) == []
+    assert policy_section._latent_lines("navigation2d", {"oracle": [0]}, curves) == []
 
 
 def test_each_policy_family_names_the_command_that_ran_it(tmp_path, monkeypatch):
@@ -750,3 +759,23 @@ def test_each_policy_family_names_the_command_that_ran_it(tmp_path, monkeypatch)
     assert "Command: `ran navigation2d`" in _section(markdown, "navigation2d")
     assert "Command: `ran cartpole`" in _section(markdown, "cartpole")
     assert "the latest" not in markdown
+
+
+def test_commands_recorded_under_the_former_module_name_read_under_the_current_one(tmp_path):
+    former = "python -m metadreamer_rl.evaluation.report policy --seeds 2"
+    other = "python other.py"
+    path = tmp_path / "results.json"
+    path.write_text(
+        json.dumps(
+            {
+                "commands": {"policy": former, "x": other},
+                "comparison": {"navigation2d": {"command": former}},
+            }
+        )
+    )
+    results = store.load_results(path)
+    current = "python -m metadreamer_rl.reports policy --seeds 2"
+    assert results["commands"] == {"policy": current, "x": other}
+    assert results["comparison"]["navigation2d"]["command"] == current
+    assert results["records"] == []
+    assert results["outcomes"] == {}

@@ -1,0 +1,145 @@
+"""The report command's arguments, and the run -> merge -> write sequence of each subcommand."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from metadreamer_rl.experiments import METADREAMER_VARIANTS
+from metadreamer_rl.experiments.comparison import DEFAULT_METHODS, parse_overrides, run_comparison
+from metadreamer_rl.families.highway_merge.outcomes import outcome_tables
+from metadreamer_rl.reports import store
+from metadreamer_rl.reports.comparison import write_comparison_figures
+from metadreamer_rl.reports.policy import run_policy, write_policy_figures
+from metadreamer_rl.reports.render import render_markdown
+from metadreamer_rl.reports.table1 import run_table1
+
+__all__ = ["main", "parser"]
+
+
+def parser() -> argparse.ArgumentParser:
+    """The ``table1``, ``policy``, ``compare`` and ``outcomes`` subcommands."""
+    parser = argparse.ArgumentParser(
+        prog="python -m metadreamer_rl.reports",
+        description="Runs the paper's tables and writes docs/results.md and docs/results.json.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    table1 = sub.add_parser("table1", help="encoder-decoder metrics (Table 1) and ablations")
+    table1.add_argument("--families", nargs="+", default=["navigation2d", "cartpole"])
+    table1.add_argument("--seeds", type=int, default=3)
+    table1.add_argument("--no-ablations", dest="ablations", action="store_false")
+    table1.add_argument("--steps", type=int, default=None, help="override num_steps")
+    table1.add_argument("--jobs", type=int, default=2, help="runs in parallel (one per core)")
+    table1.add_argument("--runs", default="runs/report", help="folder of the run directories")
+    policy = sub.add_parser("policy", help="MetaDreamer's meta-policy per data variant")
+    policy.add_argument("--families", nargs="+", default=["navigation2d", "cartpole"])
+    policy.add_argument("--seeds", type=int, default=3)
+    policy.add_argument(
+        "--variants",
+        nargs="+",
+        choices=list(METADREAMER_VARIANTS),
+        default=None,
+        help="variants of every family (default: POLICY_VARIANTS of each)",
+    )
+    policy.add_argument("--jobs", type=int, default=2, help="runs in parallel (one per core)")
+    policy.add_argument(
+        "--runs", default="runs/report", help="folder of the run directories (under policy/)"
+    )
+    compare = sub.add_parser("compare", help="data efficiency of MetaDreamer, PEARL and MAML")
+    compare.add_argument("--families", nargs="+", default=["navigation2d", "cartpole"])
+    compare.add_argument("--seeds", type=int, default=3)
+    compare.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS))
+    compare.add_argument(
+        "--fractions",
+        type=float,
+        nargs="+",
+        default=[0.8],
+        help="threshold fractions, one table each (the first is the main one)",
+    )
+    compare.add_argument("--jobs", type=int, default=2, help="runs in parallel (one per core)")
+    compare.add_argument(
+        "--runs", default="runs/report", help="folder of the run directories (policy/, baselines/)"
+    )
+    compare.add_argument(
+        "--set",
+        dest="overrides",
+        nargs="+",
+        default=[],
+        metavar="METHOD.FIELD=VALUE",
+        help="run-config fields of one method's runs, e.g. pearl.algo.iterations=256",
+    )
+    outcomes = sub.add_parser("outcomes", help="Highway-Merging: scripted merges per factor value")
+    outcomes.add_argument("--families", nargs="+", default=["highway_merge_v0", "highway_merge_v1"])
+    outcomes.add_argument("--starts", type=int, default=512, help="start states per table row")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of ``python -m metadreamer_rl.reports``."""
+    command_parser = parser()
+    args = command_parser.parse_args(argv)
+    if args.command == "compare":
+        try:  # before any run starts
+            args.overrides = parse_overrides(args.overrides)
+        except ValueError as error:
+            command_parser.error(str(error))
+    command = f"{store.COMMAND_PREFIX} " + " ".join(argv if argv is not None else sys.argv[1:])
+
+    records, configs, curves, ran, families = [], {}, {}, set(), list(args.families)
+    if args.command == "table1":
+        records, configs = run_table1(args)
+        tables, ran_families = {r["table"] for r in records}, {r["family"] for r in records}
+        ran = {(table, family, None) for table in tables for family in ran_families}
+    elif args.command == "policy":
+        records, configs, curves = run_policy(args)
+        ran = {store.replace_key(r) for r in records}
+        families = sorted({r["family"] for r in records})
+    elif args.command == "outcomes":
+        tables = outcome_tables(args.families, starts=args.starts)
+    else:
+        comparison = run_comparison(
+            args.families,
+            methods=args.methods,
+            seeds=range(args.seeds),
+            runs_dir=args.runs,
+            jobs=args.jobs,
+            fractions=args.fractions,
+            overrides=args.overrides,
+        )
+        configs = {k: v for result in comparison.values() for k, v in result["configs"].items()}
+
+    results = store.load_results()  # after the runs, which take hours: keeps what others wrote
+    store.merge_results(
+        results,
+        command,
+        args.command,
+        records=records,
+        ran=ran,
+        configs=configs,
+        curves=curves,
+        families=families,
+    )
+    if args.command == "outcomes":
+        results["outcomes"].update(tables)
+    if args.command == "compare":  # its configs are in "configs"
+        for family, result in comparison.items():
+            kept = {k: v for k, v in result.items() if k != "configs"}
+            results["comparison"][family] = {**kept, "command": command}
+    store.DOCS.mkdir(exist_ok=True)
+    store.RESULTS_JSON.write_text(json.dumps(results, indent=1))
+    if args.command == "policy":
+        write_policy_figures(results["records"], results["curves"])
+    if args.command == "compare":
+        write_comparison_figures(results["comparison"])
+    store.RESULTS_MD.write_text(
+        render_markdown(
+            results["records"],
+            results["commands"],
+            results["configs"],
+            results["curves"],
+            results["comparison"],
+            results["outcomes"],
+        )
+    )
+    print(f"wrote {store.RESULTS_MD} and {store.RESULTS_JSON}")

@@ -1,0 +1,57 @@
+"""The data-efficiency section: real transitions to a threshold, MetaDreamer against PEARL/MAML."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from metadreamer_rl.evaluation.comparison import plot_comparison, render_data_efficiency
+from metadreamer_rl.plotting import save_figure
+from metadreamer_rl.reports import store
+
+__all__ = ["COMPARISON_FIGURE", "data_efficiency_lines", "write_comparison_figures"]
+
+COMPARISON_FIGURE = "__comparison.png"
+"""Suffix of ``docs/figures/{family}__comparison.png``."""
+_COMPARISON_TEXT = """\
+MetaDreamer variants, PEARL and MAML trained on the same real tasks (R8 = the 4 x 2 grid, R16 =
+4 x 4) with the same seeds, tested on the same held-out interpolation tasks. Each method runs
+its library-default budget (recorded in the run configs in docs/results.json). A run reaches
+the threshold at its first learning-curve point (post-adaptation return on the interpolation
+tasks) at or above it; "real transitions to threshold" is the mean over the seeds that reached
+it, and the ratio is that over PEARL-R8's (< 1: fewer real transitions than PEARL). The paper
+reports 100-1000x fewer real transitions than PEARL on its driving task; the numbers below are
+what these runs measure on these families."""
+
+
+def data_efficiency_lines(comparison: dict[str, dict], commands: dict[str, str]) -> list[str]:
+    """The section: per family, its command, the data-efficiency tables and the figure."""
+    lines = [
+        "## Data efficiency: MetaDreamer against PEARL and MAML",
+        "",
+        *_COMPARISON_TEXT.splitlines(),
+        "",
+    ]
+    for family, result in sorted(comparison.items()):
+        command = result.get("command", commands.get("compare", ""))
+        lines += [f"### {family}", "", f"Command: `{command}`", ""]
+        lines += [*render_data_efficiency(result["efficiency"]), ""]
+        for table in result.get("more_efficiency", []):
+            lines += [f"With threshold fraction {table['fraction']:g}:", ""]
+            lines += [*render_data_efficiency(table), ""]
+        lines += [f"![{family} comparison](figures/{family}{COMPARISON_FIGURE})", ""]
+    return lines
+
+
+def write_comparison_figures(comparison: dict[str, dict]) -> list[Path]:
+    """Writes ``docs/figures/{family}__comparison.png`` per family of the comparison."""
+    return [
+        save_figure(
+            plot_comparison(
+                result["curves"],
+                result["efficiency"]["threshold"],
+                title=f"{family}: mean ± std over seeds",
+            ),
+            store.FIGURES / f"{family}{COMPARISON_FIGURE}",
+        )
+        for family, result in sorted(comparison.items())
+    ]
