@@ -14,6 +14,8 @@ from typing import Any
 
 import torch
 
+from metadreamer_rl import registry
+
 __all__ = [
     "GenerativeFactor",
     "TaskFamily",
@@ -249,14 +251,12 @@ class TaskSet:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], family: TaskFamily | None = None) -> TaskSet:
-        """Rebuilds a task set written by `to_dict` (the family is looked up by name)."""
+        """Rebuilds a task set written by `to_dict` (the family: the registered one of its name)."""
         missing = {"family", "factors"} - set(data)
         if missing:
             raise KeyError(f"task set dict lacks {sorted(missing)}")
         if family is None:
-            from metadreamer_rl.families import get_family
-
-            family = get_family(data["family"])
+            family = registry.env_class_named(data["family"]).family
         names = data.get("factor_names")
         if names is not None and tuple(names) != family.factor_names:
             raise ValueError(
