@@ -1,14 +1,24 @@
-"""Building config dataclasses from plain dicts (hydra, JSON), rejecting unknown fields."""
+"""The base of every config dataclass: plain-dict round trips and one way of checking fields.
+
+A config subclasses `Config` and is a ``@dataclass``. On construction every field annotated
+``int``, ``float`` or ``bool`` (or ``... | None``) must hold one (a bool is no number, a float
+must be finite); the names in ``positive``, ``non_negative`` and ``unit_interval`` must be
+> 0, >= 0 and in (0, 1]; ``_problems`` adds the config's own rules. All problems are named in
+one ValueError, before any work starts.
+"""
 
 from __future__ import annotations
 
+import json
+import math
 from collections.abc import Mapping
-from dataclasses import fields
-from typing import Any, TypeVar
+from dataclasses import asdict, fields
+from typing import Any, ClassVar, TypeVar
 
-__all__ = ["from_checked_dict"]
+__all__ = ["Config", "from_checked_dict"]
 
 T = TypeVar("T")
+C = TypeVar("C", bound="Config")
 
 
 def from_checked_dict(cls: type[T], data: Mapping[str, Any], what: str) -> T:
@@ -21,3 +31,81 @@ def from_checked_dict(cls: type[T], data: Mapping[str, Any], what: str) -> T:
     if unknown:
         raise ValueError(f"unknown {what} fields {unknown}; known: {sorted(known)}")
     return cls(**data)
+
+
+class Config:
+    """Base of the library's config dataclasses (see the module docstring)."""
+
+    config_name: ClassVar[str] = "config"
+    """Names the config in errors, e.g. "PEARL config"."""
+    positive: ClassVar[tuple[str, ...]] = ()
+    non_negative: ClassVar[tuple[str, ...]] = ()
+    unit_interval: ClassVar[tuple[str, ...]] = ()
+
+    def __post_init__(self) -> None:
+        self.check()
+
+    def check(self) -> None:
+        """Raises one ValueError naming every bad field (types first, then values)."""
+        problems = self._type_problems()
+        if not problems:
+            problems = self._range_problems() + self._problems()
+        if problems:
+            raise ValueError(f"{type(self).__name__}: invalid values {', '.join(problems)}")
+
+    def _problems(self) -> list[str]:
+        """The config's own rules, as ``"field=value (what it needs)"`` strings."""
+        return []
+
+    def _type_problems(self) -> list[str]:
+        problems = []
+        for f in fields(self):  # type: ignore[arg-type]
+            kind = str(f.type).replace(" ", "")
+            optional = kind.endswith("|None")
+            kind = kind.removesuffix("|None")
+            value = getattr(self, f.name)
+            if (optional and value is None) or kind not in _KINDS:
+                continue
+            need = _KINDS[kind](value)
+            if need:
+                problems.append(f"{f.name}={value!r} (need {need})")
+        return problems
+
+    def _range_problems(self) -> list[str]:
+        rules = (
+            (self.positive, lambda v: v > 0, "> 0"),
+            (self.non_negative, lambda v: v >= 0, ">= 0"),
+            (self.unit_interval, lambda v: 0 < v <= 1, "in (0, 1]"),
+        )
+        return [
+            f"{name}={getattr(self, name)!r} (need {need})"
+            for names, holds, need in rules
+            for name in names
+            if getattr(self, name) is not None and not holds(getattr(self, name))
+        ]
+
+    @classmethod
+    def from_dict(cls: type[C], data: Mapping[str, Any]) -> C:
+        """Builds a config, rejecting unknown fields by name."""
+        return from_checked_dict(cls, data, cls.config_name)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as JSON holds it (tuples as lists), as config.json and checkpoints do."""
+        return json.loads(json.dumps(asdict(self)))  # type: ignore[call-overload]
+
+
+def _int_need(value: Any) -> str | None:
+    return None if isinstance(value, int) and not isinstance(value, bool) else "an integer"
+
+
+def _float_need(value: Any) -> str | None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return "a number"
+    return None if math.isfinite(value) else "a finite number"
+
+
+def _bool_need(value: Any) -> str | None:
+    return None if isinstance(value, bool) else "a bool"
+
+
+_KINDS = {"int": _int_need, "float": _float_need, "bool": _bool_need}

@@ -291,7 +291,7 @@ class TestConfig:
     )
     @pytest.mark.parametrize("value", [0, -1])
     def test_non_positive_counts_are_refused(self, name, value):
-        with pytest.raises(ValueError, match=rf"{name} must be positive, got {value}"):
+        with pytest.raises(ValueError, match=rf"{name}={value} \(need > 0\)"):
             EncoderDecoderRunConfig(**{name: value})
 
     def test_invalid_model_values_are_refused_before_any_work(self):

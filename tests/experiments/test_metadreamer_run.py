@@ -524,11 +524,13 @@ class TestConfig:
             MetaDreamerRunConfig(logger="tensorboard")
 
     @pytest.mark.parametrize("name", ["eval_every", "checkpoint_every"])
-    @pytest.mark.parametrize("value", [0, -1, 1.5, True])
-    def test_bad_intervals_are_refused(self, name, value):
-        with pytest.raises(ValueError, match=rf"{name} must be a positive integer, got {value!r}"):
+    @pytest.mark.parametrize(
+        ("value", "need"), [(0, "> 0"), (-1, "> 0"), (1.5, "an integer"), (True, "an integer")]
+    )
+    def test_bad_intervals_are_refused(self, name, value, need):
+        with pytest.raises(ValueError, match=rf"{name}={value!r} \(need {need}\)"):
             MetaDreamerRunConfig(**{name: value})
 
     def test_a_non_integer_seed_is_refused(self):
-        with pytest.raises(ValueError, match=r"seed must be an integer, got '0'"):
+        with pytest.raises(ValueError, match=r"seed='0' \(need an integer\)"):
             MetaDreamerRunConfig(seed="0")

@@ -146,7 +146,7 @@ class TestRunConfig:
             ("+model.bogus=1", r"unknown encoder-decoder config fields \['bogus'\]"),
             ("variant=nope", r"unknown variant 'nope'"),
             ("logger=tensorboard", r"got 'tensorboard'"),
-            ("run.num_steps=0", r"num_steps must be positive"),
+            ("run.num_steps=0", r"num_steps=0 \(need > 0\)"),
         ],
     )
     def test_invalid_values_are_refused_by_the_library(self, override, message):

@@ -109,7 +109,7 @@ class TestRunConfig:
             ("+model.bogus=1", r"unknown encoder-decoder config fields \['bogus'\]"),
             ("variant=R4", r"unknown variant 'R4'"),
             ("logger=tensorboard", r"got 'tensorboard'"),
-            ("run.eval_every=0", r"eval_every must be a positive integer"),
+            ("run.eval_every=0", r"eval_every=0 \(need > 0\)"),
             ("loop.gamma=2", r"gamma=2"),
         ],
     )

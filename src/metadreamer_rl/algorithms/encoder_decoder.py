@@ -8,14 +8,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tqdm.auto import tqdm
 
 from metadreamer_rl.checkpoint import check_trainer_state
-from metadreamer_rl.config import from_checked_dict
+from metadreamer_rl.config import Config
 from metadreamer_rl.data import TaskReplay
 from metadreamer_rl.families.base import MetaEnv
 from metadreamer_rl.modules import make_context_encoder, make_decoder
@@ -25,7 +25,7 @@ __all__ = ["EncoderDecoderConfig", "EncoderDecoderTrainer"]
 
 
 @dataclass
-class EncoderDecoderConfig:
+class EncoderDecoderConfig(Config):
     """Hyperparameters of the encoder-decoder and its training."""
 
     latent_dim: int = 4
@@ -80,44 +80,34 @@ class EncoderDecoderConfig:
     """Whether the next-state error counts episode-ending transitions (see `ContextVAELoss`;
     Highway-Merging sets False: a crash's stop is no kinematics)."""
 
-    def __post_init__(self) -> None:
-        positive = (
-            "latent_dim",
-            "encoder_hidden_dim",
-            "decoder_hidden_dim",
-            "context_length",
-            "windows_per_task",
-            "tasks_per_batch",
-            "lr",
-            "grad_clip",
-        )
-        bad = [f"{name}={getattr(self, name)}" for name in positive if not getattr(self, name) > 0]
-        non_negative = (
-            "beta",
-            "beta_warmup_steps",
-            "alpha_transition",
-            "alpha_reward",
-            "alpha_intra",
-            "alpha_inter",
-            "sigma",
-            "alpha_imagined",
-            "imagined_extrapolation",
-        )
-        bad += [
-            f"{name}={getattr(self, name)}" for name in non_negative if not getattr(self, name) >= 0
-        ]
-        m = self.min_context_length
-        if m is not None and not (isinstance(m, int) and 1 <= m <= self.context_length):
-            bad.append(f"min_context_length={m} (need None or 1..context_length)")
-        if not isinstance(self.fit_terminal_transitions, bool):
-            bad.append(f"fit_terminal_transitions={self.fit_terminal_transitions!r} (need a bool)")
-        if bad:
-            raise ValueError(f"EncoderDecoderConfig: invalid values {', '.join(bad)}")
+    config_name: ClassVar[str] = "encoder-decoder config"
+    positive: ClassVar[tuple[str, ...]] = (
+        "latent_dim",
+        "encoder_hidden_dim",
+        "decoder_hidden_dim",
+        "context_length",
+        "windows_per_task",
+        "tasks_per_batch",
+        "lr",
+        "grad_clip",
+    )
+    non_negative: ClassVar[tuple[str, ...]] = (
+        "beta",
+        "beta_warmup_steps",
+        "alpha_transition",
+        "alpha_reward",
+        "alpha_intra",
+        "alpha_inter",
+        "sigma",
+        "alpha_imagined",
+        "imagined_extrapolation",
+    )
 
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> EncoderDecoderConfig:
-        """Builds a config, rejecting unknown fields by name."""
-        return from_checked_dict(cls, data, "encoder-decoder config")
+    def _problems(self) -> list[str]:
+        m = self.min_context_length
+        if m is None or 1 <= m <= self.context_length:
+            return []
+        return [f"min_context_length={m} (need None or 1..context_length)"]
 
 
 class EncoderDecoderTrainer:

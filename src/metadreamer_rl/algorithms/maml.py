@@ -26,11 +26,10 @@ TRPO update in `trpo`; this module holds the config, the meta-KL curvature and t
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
-from typing import Any, NamedTuple
+from dataclasses import asdict, dataclass
+from typing import Any, ClassVar, NamedTuple
 
 import torch
 from tensordict import TensorDict
@@ -61,7 +60,7 @@ from metadreamer_rl.algorithms.trpo import (
     unflatten,
 )
 from metadreamer_rl.checkpoint import check_trainer_state
-from metadreamer_rl.config import from_checked_dict
+from metadreamer_rl.config import Config
 from metadreamer_rl.evaluation.adaptation import AdaptationResult
 from metadreamer_rl.families import get_env_class
 from metadreamer_rl.families.base import MetaEnv
@@ -87,7 +86,7 @@ __all__ = [
 
 
 @dataclass
-class MAMLConfig:
+class MAMLConfig(Config):
     """Hyperparameters of MAML-RL (defaults: Finn et al.'s 2D navigation, sized for one core)."""
 
     iterations: int = 60
@@ -124,46 +123,25 @@ class MAMLConfig:
     init_log_std: float = 0.0
     """Initial state-independent log standard deviation (continuous actions)."""
 
-    def __post_init__(self) -> None:
-        types = {f.name: f.type for f in fields(self)}
-        for name, kind in types.items():
-            value = getattr(self, name)
-            if kind == "bool" and not isinstance(value, bool):
-                raise ValueError(f"MAMLConfig: {name} must be a bool, got {value!r}")
-            if kind == "int" and (isinstance(value, bool) or not isinstance(value, int)):
-                raise ValueError(f"MAMLConfig: {name} must be an integer, got {value!r}")
-            if kind == "float":
-                if isinstance(value, bool) or not isinstance(value, int | float):
-                    raise ValueError(f"MAMLConfig: {name} must be a number, got {value!r}")
-                if not math.isfinite(value):
-                    raise ValueError(f"MAMLConfig: {name} must be finite, got {value!r}")
-        positive = (
-            "iterations",
-            "meta_batch_size",
-            "trajectories_per_task",
-            "inner_lr",
-            "baseline_reg",
-            "max_kl",
-            "cg_iterations",
-            "max_backtracks",
-            "hidden_dim",
-        )
-        problems = [f"{n}={getattr(self, n)} (need > 0)" for n in positive if getattr(self, n) <= 0]
-        if self.cg_damping < 0:
-            problems.append(f"cg_damping={self.cg_damping} (need >= 0)")
-        if self.num_layers < 0:
-            problems.append(f"num_layers={self.num_layers} (need >= 0)")
-        if not 0 < self.gamma <= 1:
-            problems.append(f"gamma={self.gamma} (need 0 < gamma <= 1)")
-        if not 0 < self.backtrack_ratio < 1:
-            problems.append(f"backtrack_ratio={self.backtrack_ratio} (need 0 < ratio < 1)")
-        if problems:
-            raise ValueError(f"MAMLConfig: invalid values {', '.join(problems)}")
+    config_name: ClassVar[str] = "MAML config"
+    positive: ClassVar[tuple[str, ...]] = (
+        "iterations",
+        "meta_batch_size",
+        "trajectories_per_task",
+        "inner_lr",
+        "baseline_reg",
+        "max_kl",
+        "cg_iterations",
+        "max_backtracks",
+        "hidden_dim",
+    )
+    non_negative: ClassVar[tuple[str, ...]] = ("cg_damping", "num_layers")
+    unit_interval: ClassVar[tuple[str, ...]] = ("gamma",)
 
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> MAMLConfig:
-        """Builds a config, rejecting unknown fields by name."""
-        return from_checked_dict(cls, data, "MAML config")
+    def _problems(self) -> list[str]:
+        if 0 < self.backtrack_ratio < 1:
+            return []
+        return [f"backtrack_ratio={self.backtrack_ratio} (need 0 < ratio < 1)"]
 
 
 # ---- the meta-KL curvature ----------------------------------------------------------------------

@@ -26,7 +26,7 @@ from __future__ import annotations
 import copy
 import warnings
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -36,7 +36,7 @@ from metadreamer_rl import keys
 from metadreamer_rl.algorithms.encoder_decoder import EncoderDecoderConfig, EncoderDecoderTrainer
 from metadreamer_rl.checkpoint import check_trainer_state
 from metadreamer_rl.collectors.mixed_source import MixedSourceCollector, Source
-from metadreamer_rl.config import from_checked_dict
+from metadreamer_rl.config import Config
 from metadreamer_rl.data import TaskReplay, collect_transitions
 from metadreamer_rl.evaluation.adaptation import (
     AdaptationResult,
@@ -75,7 +75,7 @@ REAL_LATENTS = ("online", "task", "mean", "sample")
 
 
 @dataclass
-class MetaDreamerConfig:
+class MetaDreamerConfig(Config):
     """Hyperparameters of the meta-training loop (the encoder-decoder has its own config)."""
 
     sources: tuple[str, ...] = ("R",)
@@ -167,71 +167,74 @@ class MetaDreamerConfig:
     alpha_init: float = 0.2
     """Initial entropy temperature."""
 
+    config_name: ClassVar[str] = "MetaDreamer config"
+    positive: ClassVar[tuple[str, ...]] = (
+        "iterations",
+        "initial_episodes",
+        "episodes_per_iteration",
+        "policy_updates_per_iteration",
+        "batch_size",
+        "posterior_windows",
+        "imagined_rollouts_per_task",
+        "num_imaginary_tasks",
+        "imagination_horizon",
+        "interpolation_density",
+        "imagined_capacity",
+        "hidden_dim",
+        "num_layers",
+        "lr",
+        "tau",
+        "alpha_init",
+    )
+    non_negative: ClassVar[tuple[str, ...]] = (
+        "encoder_pretrain_steps",
+        "encoder_steps_per_iteration",
+        "interpolation_noise",
+        "interpolation_tolerance",
+        "active_kl_threshold",
+        "alpha_pr",
+        "alpha_pi",
+    )
+    unit_interval: ClassVar[tuple[str, ...]] = ("label_encoder_tau",)
+
     def __post_init__(self) -> None:
-        self.sources = tuple(self.sources)
+        self.sources = tuple(self.sources)  # a YAML or JSON list reads as a tuple
         self.imaginary_kinds = tuple(self.imaginary_kinds)
+        super().__post_init__()
+
+    def _problems(self) -> list[str]:
+        problems = []
         labels = {s.label for s in Source}
         bad = [s for s in self.sources if s not in labels]
         if bad or "R" not in self.sources or len(set(self.sources)) != len(self.sources):
-            raise ValueError(
+            problems.append(
                 f"sources must hold 'R' and optionally 'IR' and 'I', each once; got {self.sources}"
             )
         if self.blind and not self.oracle:
-            raise ValueError("blind=True is the oracle's task-blind twin: it needs oracle=True")
+            problems.append("blind=True is the oracle's task-blind twin: it needs oracle=True")
         if self.oracle and self.sources != ("R",):
-            raise ValueError(f"the oracle learns from real data only; got sources {self.sources}")
-        if self.real_latent not in REAL_LATENTS:
-            raise ValueError(f"real_latent must be one of {REAL_LATENTS}, got {self.real_latent!r}")
-        if self.protocol not in PROTOCOLS:
-            raise ValueError(f"protocol must be one of {PROTOCOLS}, got {self.protocol!r}")
-        if self.exploration not in EXPLORATIONS:
-            raise ValueError(f"exploration must be one of {EXPLORATIONS}, got {self.exploration!r}")
+            problems.append(f"the oracle learns from real data only; got sources {self.sources}")
+        for name, allowed in (
+            ("real_latent", REAL_LATENTS),
+            ("protocol", PROTOCOLS),
+            ("exploration", EXPLORATIONS),
+        ):
+            if getattr(self, name) not in allowed:
+                problems.append(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
         policy_explores = self.protocol == "explore_exploit" and self.exploration == "policy"
         if policy_explores and self.episodes_per_iteration < 2:
-            raise ValueError(
+            problems.append(
                 "protocol='explore_exploit' collects an exploration and an exploitation episode "
                 f"per task: episodes_per_iteration must be >= 2, got {self.episodes_per_iteration}"
             )
-        if not 0 < self.label_encoder_tau <= 1:
-            raise ValueError(f"label_encoder_tau must lie in (0, 1], got {self.label_encoder_tau}")
         unknown = sorted(set(self.imaginary_kinds) - set(KINDS))
         if unknown or not self.imaginary_kinds:
-            raise ValueError(
+            problems.append(
                 f"imaginary_kinds must be a non-empty subset of {KINDS}, got {self.imaginary_kinds}"
             )
-        positive = (
-            "iterations",
-            "initial_episodes",
-            "episodes_per_iteration",
-            "policy_updates_per_iteration",
-            "batch_size",
-            "posterior_windows",
-            "imagined_rollouts_per_task",
-            "num_imaginary_tasks",
-            "imagination_horizon",
-            "interpolation_density",
-            "imagined_capacity",
-            "hidden_dim",
-            "num_layers",
-            "lr",
-            "tau",
-            "alpha_init",
-        )
-        problems = [f"{n}={getattr(self, n)}" for n in positive if not getattr(self, n) > 0]
-        non_negative = (
-            "encoder_pretrain_steps",
-            "encoder_steps_per_iteration",
-            "interpolation_noise",
-            "interpolation_tolerance",
-            "active_kl_threshold",
-            "alpha_pr",
-            "alpha_pi",
-        )
-        problems += [f"{n}={getattr(self, n)}" for n in non_negative if not getattr(self, n) >= 0]
         if not 0 <= self.gamma <= 1:
             problems.append(f"gamma={self.gamma} (need 0..1)")
-        if problems:
-            raise ValueError(f"MetaDreamerConfig: invalid values {', '.join(problems)}")
+        return problems
 
     @property
     def explores_randomly(self) -> bool:
@@ -244,11 +247,6 @@ class MetaDreamerConfig:
         """Real episodes per task over a whole run: pretraining's, then every iteration's."""
         per_iteration = self.episodes_per_iteration + int(self.explores_randomly)
         return self.initial_episodes + self.iterations * per_iteration
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> MetaDreamerConfig:
-        """Builds a config, rejecting unknown fields by name."""
-        return from_checked_dict(cls, data, "MetaDreamer config")
 
 
 def normalised_factors(tasks: TaskSet) -> torch.Tensor:

@@ -44,7 +44,7 @@ Where this differs from oyster, and why:
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from tensordict import TensorDict
@@ -55,7 +55,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from metadreamer_rl import keys
 from metadreamer_rl.checkpoint import check_trainer_state
 from metadreamer_rl.collectors import LatentContext
-from metadreamer_rl.config import from_checked_dict
+from metadreamer_rl.config import Config
 from metadreamer_rl.data import TaskReplay, collect_transitions
 from metadreamer_rl.evaluation.adaptation import (
     AdaptationResult,
@@ -102,7 +102,7 @@ _STATE_KEYS = (
 
 
 @dataclass
-class PEARLConfig:
+class PEARLConfig(Config):
     """PEARL's hyperparameters; defaults from oyster's ``configs/default.py`` unless noted."""
 
     iterations: int = 50
@@ -155,67 +155,51 @@ class PEARLConfig:
     eval_posterior: str = "sample"
     """z at meta-test: a posterior "sample" (oyster) or its "mean"."""
 
-    def __post_init__(self) -> None:
-        counts = (
-            "iterations",
-            "latent_dim",
-            "hidden_dim",
-            "num_layers",
-            "encoder_hidden_dim",
-            "encoder_num_layers",
-            "meta_batch",
-            "batch_size_per_task",
-            "embedding_batch_size",
-            "initial_episodes",
-            "tasks_per_iteration",
-            "train_steps_per_iteration",
-            "eval_context_steps",
-        )
-        problems = [f"{n}={getattr(self, n)!r}" for n in counts if not _count(getattr(self, n))]
-        episodes = ("prior_episodes", "posterior_episodes", "extra_posterior_episodes")
-        problems += [
-            f"{n}={getattr(self, n)!r}" for n in episodes if not _count(getattr(self, n), 0)
-        ]
-        problems += [
-            f"{n}={getattr(self, n)!r}"
-            for n in ("lr", "tau")
-            if not (_number(getattr(self, n)) and getattr(self, n) > 0)
-        ]
-        weights = ("kl_lambda", "reward_scale", "policy_mean_reg", "policy_std_reg")
-        problems += [
-            f"{n}={getattr(self, n)!r}"
-            for n in weights
-            if not (_number(getattr(self, n)) and getattr(self, n) >= 0)
-        ]
-        if not (_number(self.gamma) and 0 <= self.gamma <= 1):
+    positive: ClassVar[tuple[str, ...]] = (
+        "iterations",
+        "latent_dim",
+        "hidden_dim",
+        "num_layers",
+        "encoder_hidden_dim",
+        "encoder_num_layers",
+        "meta_batch",
+        "batch_size_per_task",
+        "embedding_batch_size",
+        "initial_episodes",
+        "tasks_per_iteration",
+        "train_steps_per_iteration",
+        "eval_context_steps",
+        "lr",
+        "tau",
+    )
+    non_negative: ClassVar[tuple[str, ...]] = (
+        "prior_episodes",
+        "posterior_episodes",
+        "extra_posterior_episodes",
+        "kl_lambda",
+        "reward_scale",
+        "policy_mean_reg",
+        "policy_std_reg",
+    )
+    config_name: ClassVar[str] = "PEARL config"
+
+    def _problems(self) -> list[str]:
+        problems = []
+        if not 0 <= self.gamma <= 1:
             problems.append(f"gamma={self.gamma!r} (need 0..1)")
-        if not problems and self.prior_episodes + self.posterior_episodes == 0:
+        if self.prior_episodes + self.posterior_episodes == 0:
             problems.append(
                 "prior_episodes + posterior_episodes = 0 (a collected task's encoder replay "
                 "would stay empty)"
             )
         if self.eval_posterior not in _POSTERIORS:
             problems.append(f"eval_posterior={self.eval_posterior!r} (one of {_POSTERIORS})")
-        if problems:
-            raise ValueError(f"PEARLConfig: invalid values {', '.join(problems)}")
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> PEARLConfig:
-        """Builds a config, rejecting unknown fields by name."""
-        return from_checked_dict(cls, data, "PEARL config")
+        return problems
 
     @property
     def episodes_per_iteration(self) -> int:
         """Episodes collected per collected task and iteration."""
         return self.prior_episodes + self.posterior_episodes + self.extra_posterior_episodes
-
-
-def _number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-def _count(value: Any, minimum: int = 1) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= minimum
 
 
 class PEARLTrainer:

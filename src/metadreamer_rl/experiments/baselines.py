@@ -8,14 +8,12 @@ tests on the same held-out interpolation and extrapolation tasks as every MetaDr
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from metadreamer_rl.algorithms.maml import MAMLConfig, MAMLTrainer
 from metadreamer_rl.algorithms.pearl import PEARLConfig, PEARLTrainer
-from metadreamer_rl.config import from_checked_dict
 from metadreamer_rl.experiments.metadreamer import VARIANTS, held_out_splits
 from metadreamer_rl.experiments.runner import (
     MetaTrainer,
@@ -72,14 +70,20 @@ class BaselineRunConfig(RunSettings):
     algo: dict[str, Any] = field(default_factory=dict)
     """Fields of the method's config (`PEARLConfig` or `MAMLConfig`)."""
 
+    config_name: ClassVar[str] = "baseline run config"
+
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"unknown method {self.method!r}; choose one of {sorted(METHODS)}")
         get_env_class(self.family)  # raises on an unknown family
-        if self.variant not in BASELINE_VARIANTS:
-            raise ValueError(f"variant must be one of {BASELINE_VARIANTS}, got {self.variant!r}")
-        self.check_run_settings()
+        super().__post_init__()
         self.algo_config()  # validates the algorithm's fields before any work
+
+    def _problems(self) -> list[str]:
+        problems = super()._problems()
+        if self.variant not in BASELINE_VARIANTS:
+            problems.append(f"variant must be one of {BASELINE_VARIANTS}, got {self.variant!r}")
+        return problems
 
     @classmethod
     def for_family(
@@ -90,15 +94,6 @@ class BaselineRunConfig(RunSettings):
         return cls.from_dict(
             {"method": method, "family": family, **overrides, "algo": {**defaults, **(algo or {})}}
         )
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> BaselineRunConfig:
-        """Builds a config, rejecting unknown fields by name."""
-        return from_checked_dict(cls, data, "baseline run config")
-
-    def to_dict(self) -> dict[str, Any]:
-        """The config as JSON holds it, as config.json and checkpoints do."""
-        return json.loads(json.dumps(asdict(self)))
 
     def algo_config(self) -> PEARLConfig | MAMLConfig:
         """The method's config."""

@@ -11,7 +11,7 @@ import json
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from tensordict import TensorDict
@@ -19,7 +19,7 @@ from tensordict import TensorDict
 from metadreamer_rl import keys
 from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTrainer
 from metadreamer_rl.checkpoint import load_checkpoint, save_checkpoint
-from metadreamer_rl.config import from_checked_dict
+from metadreamer_rl.config import Config
 from metadreamer_rl.data import TaskReplay, collect_transitions
 from metadreamer_rl.evaluation.metrics import evaluate_encoder_decoder, posterior_mean
 from metadreamer_rl.evaluation.rear_profiles import rear_acceleration_profiles
@@ -96,7 +96,7 @@ MODEL_DEFAULTS: dict[str, Any] = {
 
 
 @dataclass
-class EncoderDecoderRunConfig:
+class EncoderDecoderRunConfig(Config):
     """Everything one encoder-decoder run depends on."""
 
     family: str = "navigation2d"
@@ -126,12 +126,28 @@ class EncoderDecoderRunConfig:
     model: dict[str, Any] = field(default_factory=dict)
     """Fields of `EncoderDecoderConfig` (before the variant's overrides)."""
 
+    config_name: ClassVar[str] = "run config"
+    positive: ClassVar[tuple[str, ...]] = (
+        "num_train_tasks",
+        "rollouts_per_task",
+        "num_steps",
+        "checkpoint_every",
+        "log_every",
+    )
+
     def __post_init__(self) -> None:
         get_env_class(self.family)  # raises on an unknown family
+        super().__post_init__()
+        self.model_config()  # validates the model fields early, before any work
+
+    def _problems(self) -> list[str]:
+        problems = []
         if self.variant not in VARIANTS:
-            raise ValueError(f"unknown variant {self.variant!r}; choose one of {sorted(VARIANTS)}")
+            problems.append(f"unknown variant {self.variant!r}; choose one of {sorted(VARIANTS)}")
         if self.exploration not in ("random", "ou"):
-            raise ValueError(f"exploration must be 'random' or 'ou', got {self.exploration!r}")
+            problems.append(f"exploration must be 'random' or 'ou', got {self.exploration!r}")
+        if self.logger not in LOGGERS:
+            problems.append(f"logger must be 'csv', 'wandb' or 'none', got {self.logger!r}")
         settable = set(inspect.signature(evaluate_encoder_decoder).parameters) - {
             "env_class",
             "encoder",
@@ -145,19 +161,8 @@ class EncoderDecoderRunConfig:
         }
         unknown = sorted(set(self.evaluation) - settable)
         if unknown:
-            raise ValueError(f"unknown evaluation fields {unknown}; known: {sorted(settable)}")
-        if self.logger not in LOGGERS:
-            raise ValueError(f"logger must be 'csv', 'wandb' or 'none', got {self.logger!r}")
-        for name in (
-            "num_train_tasks",
-            "rollouts_per_task",
-            "num_steps",
-            "checkpoint_every",
-            "log_every",
-        ):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        self.model_config()  # validates the model fields early, before any work
+            problems.append(f"unknown evaluation fields {unknown}; known: {sorted(settable)}")
+        return problems
 
     @classmethod
     def for_family(
@@ -174,11 +179,6 @@ class EncoderDecoderRunConfig:
             **{k: v for k, v in (model or {}).items() if v is not None},
         }
         return cls.from_dict({"family": family, **fields_, "model": model_})
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> EncoderDecoderRunConfig:
-        """Builds a config, rejecting unknown fields by name."""
-        return from_checked_dict(cls, data, "run config")
 
     def model_config(self) -> EncoderDecoderConfig:
         """The model config with the variant's overrides applied."""

@@ -30,7 +30,6 @@ interpolation tasks lie close to an R16 training task: the advantage more real t
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,7 +42,6 @@ from metadreamer_rl.algorithms import (
     MetaDreamerTrainer,
 )
 from metadreamer_rl.checkpoint import load_checkpoint
-from metadreamer_rl.config import from_checked_dict
 from metadreamer_rl.experiments import encoder_decoder
 from metadreamer_rl.experiments.runner import (
     CURVE_FIELDS,
@@ -232,16 +230,18 @@ class MetaDreamerRunConfig(RunSettings):
 
     def __post_init__(self) -> None:
         get_env_class(self.family)  # raises on an unknown family
-        if self.variant not in VARIANTS:
+        if self.variant not in VARIANTS:  # the variant's loop fields are read below
             raise ValueError(f"unknown variant {self.variant!r}; choose one of {list(VARIANTS)}")
-        self.check_run_settings()
-        owned = sorted(set(self.loop) & set(VARIANTS[self.variant].loop_overrides()))
-        if owned:
-            raise ValueError(
-                f"loop fields {owned} are set by the variant; choose a variant instead"
-            )
+        super().__post_init__()
         self.loop_config()  # validates the loop and model fields early, before any work
         self.model_config()
+
+    def _problems(self) -> list[str]:
+        problems = super()._problems()
+        owned = sorted(set(self.loop) & set(VARIANTS[self.variant].loop_overrides()))
+        if owned:
+            problems.append(f"loop fields {owned} are set by the variant; choose a variant instead")
+        return problems
 
     @classmethod
     def for_family(
@@ -263,15 +263,6 @@ class MetaDreamerRunConfig(RunSettings):
                 "model": {**model_defaults(family), **_not_none(model)},
             }
         )
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> MetaDreamerRunConfig:
-        """Builds a config, rejecting unknown fields by name."""
-        return from_checked_dict(cls, data, "run config")
-
-    def to_dict(self) -> dict[str, Any]:
-        """The config as JSON holds it (tuples as lists), as config.json and checkpoints do."""
-        return json.loads(json.dumps(asdict(self)))
 
     def loop_config(self) -> MetaDreamerConfig:
         """The loop config with the variant's sources and oracle flag."""

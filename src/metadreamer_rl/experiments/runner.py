@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 import torch
 from tensordict import TensorDictBase
@@ -25,6 +25,7 @@ from torchrl.envs.utils import RandomPolicy
 from tqdm.auto import tqdm
 
 from metadreamer_rl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from metadreamer_rl.config import Config
 from metadreamer_rl.evaluation.adaptation import AdaptationResult, evaluate_fixed_latents
 from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
 from metadreamer_rl.families import make_meta_env
@@ -99,7 +100,7 @@ class MetaTrainer(Protocol):
 
 
 @dataclass
-class RunSettings:
+class RunSettings(Config):
     """The run-loop fields every method's run config shares (a base of those configs)."""
 
     seed: int = 0
@@ -113,16 +114,13 @@ class RunSettings:
     device: str = "cpu"
     """Torch device."""
 
-    def check_run_settings(self) -> None:
-        """Raises ValueError naming a bad seed, interval or logger."""
-        if self.logger not in LOGGERS:
-            raise ValueError(f"logger must be 'csv', 'wandb' or 'none', got {self.logger!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
-            raise ValueError(f"seed must be an integer, got {self.seed!r}")
-        for name in ("eval_every", "checkpoint_every"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    config_name: ClassVar[str] = "run config"
+    positive: ClassVar[tuple[str, ...]] = ("eval_every", "checkpoint_every")
+
+    def _problems(self) -> list[str]:
+        if self.logger in LOGGERS:
+            return []
+        return [f"logger must be 'csv', 'wandb' or 'none', got {self.logger!r}"]
 
 
 @dataclass(frozen=True)
