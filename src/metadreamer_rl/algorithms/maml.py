@@ -1,3 +1,4 @@
+# Over 400 lines: MAML and its TRPO outer step (meta-KL products, CG, line search).
 """MAML for RL (Finn et al. 2017), the gradient-based meta-RL baseline, on the batched meta-envs.
 
 One `MAMLTrainer.train_iteration`, as in MAML-RL's 2D navigation experiment:

@@ -1,3 +1,4 @@
+# Over 400 lines: one trainer; collection, labels, imagination and SAC share its state.
 """MetaDreamer's meta-training loop: the alternation of the paper's meta-training pseudocode.
 
 Each `MetaDreamerTrainer.iteration` (after a first `pretrain` on random-policy data):

@@ -1,3 +1,4 @@
+# Over 400 lines: PEARL's config and trainer, each difference from oyster beside it.
 """PEARL (Rakelly et al. 2019), the context-based baseline, after its reference code (oyster).
 
 The loop of oyster's ``MetaRLAlgorithm.train`` with ``PEARLSoftActorCritic``'s update:

@@ -1,3 +1,4 @@
+# Over 400 lines: one collector for the R, IR and I sources, kept in step.
 """Mixing real (R), imagined-real (IR) and imaginary (I) experience in one TorchRL collector.
 
 The real env's latent comes from a latent provider of `modules.latent` (`LatentContext`, a

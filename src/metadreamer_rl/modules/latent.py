@@ -1,3 +1,4 @@
+# Over 400 lines: the three latent providers and their helpers: one latent path.
 """The latent path: one implementation of the z a policy acts on, for every use of it.
 
 A `LatentTracker` holds the z of each row of a batched env and updates it from the row's

@@ -1,3 +1,4 @@
+# Over 400 lines: the highway-env backend, one class over its own objects.
 """Highway-Merging on highway-env 1.12.1: the reference backend of the batched simulator.
 
 `HighwayMergeReferenceEnv` subclasses highway-env's `MergeEnv` and runs the scenario with
