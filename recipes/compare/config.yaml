@@ -16,6 +16,8 @@ seeds: [0, 1, 2]
 threshold_fraction: 0.8
 reference: PEARL-R8         # the method ratios are relative to
 jobs: 1                     # runs in parallel, one process and one thread each
+engine: process             # process (a local pool) | ray (pip install 'metadreamer-rl[ray]')
+ray_address: null           # with engine=ray: a running cluster's address; null: a local Ray
 torch_threads: 1
 runs_dir: runs/compare      # the runs (policy/ for MetaDreamer, baselines/ for PEARL and MAML)
 output_dir: outputs/compare # {family}__comparison.{json,md,png}

@@ -13,6 +13,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from metadreamer_rl.evaluation.comparison import render_data_efficiency
 from metadreamer_rl.experiments.comparison import comparison_runs, run_comparison, save_comparison
+from metadreamer_rl.experiments.jobs import check_engine
 
 
 def comparison_arguments(cfg: DictConfig) -> dict:
@@ -25,7 +26,10 @@ def comparison_arguments(cfg: DictConfig) -> dict:
         "fractions": [float(cfg.threshold_fraction)],
         "reference": cfg.reference,
         "overrides": OmegaConf.to_container(cfg.overrides, resolve=True),
+        "engine": cfg.engine,
+        "address": cfg.ray_address,
     }
+    check_engine(arguments["engine"], arguments["address"])
     # Builds (and so validates) every run's config before the first run starts.
     comparison_runs(
         list(cfg.families),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import signal
 import subprocess
@@ -78,3 +79,20 @@ def test_workers_end_when_the_parent_is_killed(tmp_path):
         for pid_file in tmp_path.glob("*.pid"):
             with contextlib.suppress(ProcessLookupError):
                 os.kill(int(pid_file.stem), signal.SIGKILL)
+
+
+def test_unknown_engines_and_stray_addresses_are_named():
+    with pytest.raises(ValueError, match=r"engine must be one of \('process', 'ray'\), got 'dask'"):
+        map_jobs(_square, [1], 1, engine="dask")
+    with pytest.raises(ValueError, match="needs engine='ray'"):
+        map_jobs(_square, [1], 1, address="ray://head:10001")
+    with pytest.raises(ValueError, match="cpus_per_job"):
+        map_jobs(_square, [1], 1, cpus_per_job=0)
+
+
+def test_ray_runs_each_job_as_a_task_in_the_order_of_the_jobs():
+    ray = pytest.importorskip("ray")
+    # A function of an installed module: Ray's workers import it by name.
+    assert map_jobs(math.factorial, [3, 1, 4], 2, engine="ray") == [6, 1, 24]
+    assert not ray.is_initialized()  # the local instance it started is shut down
+    assert map_jobs(math.factorial, [], 2, engine="ray") == []

@@ -250,6 +250,8 @@ class TestTable1Command:
             ablations=True,
             steps=None,
             jobs=1,
+            engine="process",
+            ray_address=None,
             runs=str(tmp_path / "runs"),
         )
         records, _ = table1_section.run_table1(args)

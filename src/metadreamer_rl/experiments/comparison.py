@@ -24,7 +24,7 @@ from metadreamer_rl.evaluation.comparison import (
     render_data_efficiency,
 )
 from metadreamer_rl.experiments.baselines import BaselineRunConfig, run_baseline
-from metadreamer_rl.experiments.jobs import map_jobs
+from metadreamer_rl.experiments.jobs import check_engine, map_jobs
 from metadreamer_rl.experiments.metadreamer import MetaDreamerRunConfig, run_metadreamer
 from metadreamer_rl.experiments.runner import read_learning_curve
 from metadreamer_rl.plotting import save_figure
@@ -163,6 +163,8 @@ def run_comparison(
     fractions: Sequence[float] = (0.8,),
     reference: str = REFERENCE,
     overrides: Mapping[str, Mapping[str, Any]] | None = None,
+    engine: str = "process",
+    address: str | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Runs every method on every family and seed; returns per family its comparison.
 
@@ -178,6 +180,8 @@ def run_comparison(
         reference: the method ratios are relative to.
         overrides: method ("metadreamer", "pearl", "maml") -> run-config fields, e.g.
             ``{"pearl": {"algo": {"iterations": 10}}}``.
+        engine: where the runs execute, "process" or "ray" (`map_jobs`).
+        address: a running Ray cluster's address (engine "ray"; None: a local Ray).
 
     Returns:
         family -> ``{"curves": method -> seed -> curve rows, "random_return": ...,
@@ -186,9 +190,10 @@ def run_comparison(
     """
     if not fractions:
         raise ValueError("fractions must hold at least one threshold fraction")
+    check_engine(engine, address)  # before any run starts
     runs = comparison_runs(families, methods, seeds, runs_dir, overrides)
     todo = [run.job() for run in runs]
-    metrics = map_jobs(_run_job, todo, jobs)
+    metrics = map_jobs(_run_job, todo, jobs, engine=engine, address=address)
     baselines = [name for name in BASELINES if name in methods]
     out: dict[str, dict[str, Any]] = {}
     for family in families:

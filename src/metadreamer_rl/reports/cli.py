@@ -8,6 +8,7 @@ import sys
 
 from metadreamer_rl.experiments import METADREAMER_VARIANTS
 from metadreamer_rl.experiments.comparison import DEFAULT_METHODS, parse_overrides, run_comparison
+from metadreamer_rl.experiments.jobs import ENGINES, check_engine
 from metadreamer_rl.families.highway_merge.outcomes import outcome_tables
 from metadreamer_rl.reports import store
 from metadreamer_rl.reports.comparison import write_comparison_figures
@@ -31,6 +32,7 @@ def parser() -> argparse.ArgumentParser:
     table1.add_argument("--no-ablations", dest="ablations", action="store_false")
     table1.add_argument("--steps", type=int, default=None, help="override num_steps")
     table1.add_argument("--jobs", type=int, default=2, help="runs in parallel (one per core)")
+    _engine_arguments(table1)
     table1.add_argument("--runs", default="runs/report", help="folder of the run directories")
     policy = sub.add_parser("policy", help="MetaDreamer's meta-policy per data variant")
     policy.add_argument("--families", nargs="+", default=["navigation2d", "cartpole"])
@@ -43,6 +45,7 @@ def parser() -> argparse.ArgumentParser:
         help="variants of every family (default: POLICY_VARIANTS of each)",
     )
     policy.add_argument("--jobs", type=int, default=2, help="runs in parallel (one per core)")
+    _engine_arguments(policy)
     policy.add_argument(
         "--runs", default="runs/report", help="folder of the run directories (under policy/)"
     )
@@ -58,6 +61,7 @@ def parser() -> argparse.ArgumentParser:
         help="threshold fractions, one table each (the first is the main one)",
     )
     compare.add_argument("--jobs", type=int, default=2, help="runs in parallel (one per core)")
+    _engine_arguments(compare)
     compare.add_argument(
         "--runs", default="runs/report", help="folder of the run directories (policy/, baselines/)"
     )
@@ -75,15 +79,31 @@ def parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _engine_arguments(subcommand: argparse.ArgumentParser) -> None:
+    subcommand.add_argument(
+        "--engine",
+        choices=list(ENGINES),
+        default="process",
+        help="where the runs execute: a local process pool (default) or Ray",
+    )
+    subcommand.add_argument(
+        "--ray-address",
+        default=None,
+        help="a running Ray cluster's address (with --engine ray; default: a local Ray)",
+    )
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of ``python -m metadreamer_rl.reports``."""
     command_parser = parser()
     args = command_parser.parse_args(argv)
-    if args.command == "compare":
-        try:  # before any run starts
+    try:  # before any run starts
+        if args.command != "outcomes":
+            check_engine(args.engine, args.ray_address)
+        if args.command == "compare":
             args.overrides = parse_overrides(args.overrides)
-        except ValueError as error:
-            command_parser.error(str(error))
+    except (ValueError, ImportError) as error:
+        command_parser.error(str(error))
     command = f"{store.COMMAND_PREFIX} " + " ".join(argv if argv is not None else sys.argv[1:])
 
     records, configs, curves, ran, families = [], {}, {}, set(), list(args.families)
@@ -106,6 +126,8 @@ def main(argv: list[str] | None = None) -> None:
             jobs=args.jobs,
             fractions=args.fractions,
             overrides=args.overrides,
+            engine=args.engine,
+            address=args.ray_address,
         )
         configs = {k: v for result in comparison.values() for k, v in result["configs"].items()}
 

@@ -73,7 +73,9 @@ def run_policy(
                 run_dir = Path(args.runs) / "policy" / config.run_name()
                 jobs.append((config.to_dict(), str(run_dir)))
     done = [finished(MetaDreamerRunConfig, job) for job in jobs]
-    results = run_or_reuse(jobs, done, _run_policy_one, args.jobs)
+    results = run_or_reuse(
+        jobs, done, _run_policy_one, args.jobs, engine=args.engine, address=args.ray_address
+    )
     records, configs, curves = [], {}, {}
     for (config_dict, run_dir), metrics in zip(jobs, results, strict=True):
         config = MetaDreamerRunConfig.from_dict(config_dict)

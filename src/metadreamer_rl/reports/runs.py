@@ -37,8 +37,14 @@ def run_or_reuse(
     done: list[dict[str, Any] | None],
     worker: Callable[[Job], dict[str, Any]],
     num_workers: int,
+    *,
+    engine: str = "process",
+    address: str | None = None,
 ) -> list[dict[str, Any]]:
-    """Every job's metrics: ``done``'s where a job has finished, ``worker``'s for the rest."""
+    """Every job's metrics: ``done``'s where a job has finished, ``worker``'s for the rest.
+
+    The rest run ``num_workers`` at a time on ``engine`` (`map_jobs`).
+    """
     todo = [job for job, result in zip(jobs, done, strict=True) if result is None]
-    fresh = iter(map_jobs(worker, todo, num_workers))
+    fresh = iter(map_jobs(worker, todo, num_workers, engine=engine, address=address))
     return [result if result is not None else next(fresh) for result in done]

@@ -81,7 +81,9 @@ def run_table1(args: argparse.Namespace) -> tuple[list[dict], dict[str, dict]]:
                 jobs.append((asdict(config), str(run_dir)))
                 tables.append("table1" if variant == "metadreamer" else "ablation")
     done = [finished(EncoderDecoderRunConfig, job) for job in jobs]
-    results = run_or_reuse(jobs, done, _run_one, args.jobs)
+    results = run_or_reuse(
+        jobs, done, _run_one, args.jobs, engine=args.engine, address=args.ray_address
+    )
     records, configs = [], {}
     for (config_dict, run_dir), table, metrics in zip(jobs, tables, results, strict=True):
         config = EncoderDecoderRunConfig.from_dict(config_dict)
