@@ -125,6 +125,16 @@ class EncoderDecoderTrainer:
         >>> loc, scale = trainer.infer(replay.sample_context(4))   # [N, M, Z]
     """
 
+    STATE_KEYS: ClassVar[tuple[str, ...]] = (
+        "config",
+        "family",
+        "networks",
+        "optimizer",
+        "step",
+        "generator",
+    )
+    """What `state_dict` holds."""
+
     def __init__(
         self,
         env_class: type[MetaEnv],
@@ -253,7 +263,7 @@ class EncoderDecoderTrainer:
         check_trainer_state(
             state,
             what="encoder-decoder",
-            keys=("config", "family", "networks", "optimizer", "step", "generator"),
+            keys=self.STATE_KEYS,
             family=self.env_class.family.name,
             configs={"config": self.config},
         )

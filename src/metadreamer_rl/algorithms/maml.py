@@ -235,6 +235,16 @@ class MAMLTrainer:
         >>> result.first_episode_return, result.post_adaptation_return  # pre- and post-update
     """
 
+    STATE_KEYS: ClassVar[tuple[str, ...]] = (
+        "config",
+        "family",
+        "policy",
+        "generator",
+        "iteration",
+        "real_transitions",
+    )
+    """What `state_dict` holds."""
+
     def __init__(
         self,
         tasks: TaskSet,
@@ -534,7 +544,7 @@ class MAMLTrainer:
         check_trainer_state(
             state,
             what="MAML",
-            keys=("config", "family", "policy", "generator", "iteration", "real_transitions"),
+            keys=self.STATE_KEYS,
             family=self.tasks.family.name,
             configs={"config": self.config},
         )

@@ -27,7 +27,7 @@ from __future__ import annotations
 import copy
 import warnings
 from dataclasses import asdict
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -93,6 +93,25 @@ class MetaDreamerTrainer:
         ...     metrics = trainer.train_iteration()
         >>> trainer.evaluate(splits.interpolation).post_adaptation_return
     """
+
+    STATE_KEYS: ClassVar[tuple[str, ...]] = (
+        "config",
+        "model_config",
+        "family",
+        "encoder_decoder",
+        "label_encoder",
+        "sac",
+        "optimizer",
+        "replay",
+        "imagined",
+        "collector",
+        "generator",
+        "pretrained",
+        "iteration",
+        "real_frames",
+        "policy_updates",
+    )
+    """What `state_dict` holds."""
 
     def __init__(
         self,
@@ -573,7 +592,7 @@ class MetaDreamerTrainer:
         check_trainer_state(
             state,
             what="MetaDreamer",
-            keys=self.state_dict_keys(),
+            keys=self.STATE_KEYS,
             family=self.tasks.family.name,
             configs={"config": self.config, "model_config": self.model_config},
         )
@@ -590,24 +609,3 @@ class MetaDreamerTrainer:
         self.iteration = int(state["iteration"])
         self.real_frames = int(state["real_frames"])
         self.policy_updates = int(state["policy_updates"])
-
-    @staticmethod
-    def state_dict_keys() -> tuple[str, ...]:
-        """The keys a `state_dict` holds."""
-        return (
-            "config",
-            "model_config",
-            "family",
-            "encoder_decoder",
-            "label_encoder",
-            "sac",
-            "optimizer",
-            "replay",
-            "imagined",
-            "collector",
-            "generator",
-            "pretrained",
-            "iteration",
-            "real_frames",
-            "policy_updates",
-        )

@@ -87,19 +87,6 @@ _STORED_KEYS = (
     (keys.NEXT, keys.DONE),
     (keys.NEXT, keys.TERMINATED),
 )
-_STATE_KEYS = (
-    "config",
-    "family",
-    "loss",
-    "optimizer",
-    "rl_replay",
-    "encoder_replay",
-    "generator",
-    "pretrained",
-    "iteration",
-    "real_frames",
-    "updates",
-)
 
 
 @dataclass
@@ -219,6 +206,21 @@ class PEARLTrainer:
         ...     metrics = trainer.train_iteration()
         >>> trainer.evaluate(held_out_tasks).post_adaptation_return
     """
+
+    STATE_KEYS: ClassVar[tuple[str, ...]] = (
+        "config",
+        "family",
+        "loss",
+        "optimizer",
+        "rl_replay",
+        "encoder_replay",
+        "generator",
+        "pretrained",
+        "iteration",
+        "real_frames",
+        "updates",
+    )
+    """What `state_dict` holds."""
 
     def __init__(
         self,
@@ -456,7 +458,7 @@ class PEARLTrainer:
         check_trainer_state(
             state,
             what="PEARL",
-            keys=_STATE_KEYS,
+            keys=self.STATE_KEYS,
             family=self.tasks.family.name,
             configs={"config": self.config},
         )
