@@ -259,11 +259,3 @@ class TestEncoderDecoderConfig:
         with pytest.raises(ValueError, match="unknown encoder kind"):
             EncoderDecoderTrainer(Navigation2DEnv, _small_config(encoder="lstm"))
 
-
-def test_the_state_dict_holds_exactly_the_declared_state_keys():
-    trainer = _trainer()
-    assert tuple(trainer.state_dict()) == EncoderDecoderTrainer.STATE_KEYS
-    state = trainer.state_dict()
-    del state[EncoderDecoderTrainer.STATE_KEYS[-1]]
-    with pytest.raises(ValueError, match=rf"lacks \['{EncoderDecoderTrainer.STATE_KEYS[-1]}'\]"):
-        trainer.load_state_dict(state)

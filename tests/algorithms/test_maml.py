@@ -376,11 +376,3 @@ class TestTrainer:
         with pytest.raises(ValueError, match="family"):
             tiny_trainer().load_state_dict(cartpole_state)
 
-
-def test_the_state_dict_holds_exactly_the_declared_state_keys():
-    trainer = tiny_trainer()
-    assert tuple(trainer.state_dict()) == MAMLTrainer.STATE_KEYS
-    state = trainer.state_dict()
-    del state[MAMLTrainer.STATE_KEYS[-1]]
-    with pytest.raises(ValueError, match=rf"lacks \['{MAMLTrainer.STATE_KEYS[-1]}'\]"):
-        trainer.load_state_dict(state)

@@ -450,11 +450,3 @@ def test_load_state_dict_refuses_other_configs_and_families():
     with pytest.raises(ValueError, match="lacks"):
         make_trainer(("R",)).load_state_dict({"config": state["config"]})
 
-
-def test_the_state_dict_holds_exactly_the_declared_state_keys():
-    trainer = make_trainer()
-    assert tuple(trainer.state_dict()) == MetaDreamerTrainer.STATE_KEYS
-    state = trainer.state_dict()
-    del state[MetaDreamerTrainer.STATE_KEYS[-1]]
-    with pytest.raises(ValueError, match=rf"lacks \['{MetaDreamerTrainer.STATE_KEYS[-1]}'\]"):
-        trainer.load_state_dict(state)

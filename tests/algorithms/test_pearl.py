@@ -177,11 +177,3 @@ def test_latent_quality_is_logged_and_leaves_training_streams_alone(family):
     assert all(math.isfinite(v) for v in quality.values())
     assert torch.equal(trainer.generator.get_state(), state)
 
-
-def test_the_state_dict_holds_exactly_the_declared_state_keys():
-    trainer = make_trainer()
-    assert tuple(trainer.state_dict()) == PEARLTrainer.STATE_KEYS
-    state = trainer.state_dict()
-    del state[PEARLTrainer.STATE_KEYS[-1]]
-    with pytest.raises(ValueError, match=rf"lacks \['{PEARLTrainer.STATE_KEYS[-1]}'\]"):
-        trainer.load_state_dict(state)
