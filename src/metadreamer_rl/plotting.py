@@ -118,7 +118,8 @@ def plot_latents_vs_factors(
                 latents[:, d],
                 s=8,
                 c=other if is_active else "0.7",
-                cmap="viridis" if is_active else None,
+                # coloured by the next factor, where there is one
+                cmap="viridis" if is_active and other is not None else None,
             )
             if d == Z - 1:
                 ax.set_xlabel(factor_names[k])
