@@ -258,4 +258,3 @@ class TestEncoderDecoderConfig:
     def test_unknown_encoder_fails_at_construction(self):
         with pytest.raises(ValueError, match="unknown encoder kind"):
             EncoderDecoderTrainer(Navigation2DEnv, _small_config(encoder="lstm"))
-

@@ -375,4 +375,3 @@ class TestTrainer:
         cartpole_state = tiny_trainer(CARTPOLE).state_dict()
         with pytest.raises(ValueError, match="family"):
             tiny_trainer().load_state_dict(cartpole_state)
-

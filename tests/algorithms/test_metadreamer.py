@@ -449,4 +449,3 @@ def test_load_state_dict_refuses_other_configs_and_families():
         make_trainer(("R",), family=CARTPOLE).load_state_dict(state)
     with pytest.raises(ValueError, match="lacks"):
         make_trainer(("R",)).load_state_dict({"config": state["config"]})
-

@@ -176,4 +176,3 @@ def test_latent_quality_is_logged_and_leaves_training_streams_alone(family):
     assert set(quality) == {"readout_error", "readout_error_mean", "latent_gap"}
     assert all(math.isfinite(v) for v in quality.values())
     assert torch.equal(trainer.generator.get_state(), state)
-
