@@ -8,6 +8,7 @@ import json
 import math
 
 import pytest
+import test_registry_contract as contract
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Bounded, TensorSpec
@@ -83,6 +84,21 @@ def test_the_env_meets_torchrl_s_contract():
     assert torch.allclose(reward, -(rollout[keys.NEXT, keys.OBSERVATION][:, 0] - goals).abs())
     with pytest.raises(ValueError, match="goal"):
         make_meta_env(TaskSet(DRIFT1D, torch.tensor([[1.5]])))
+
+
+@pytest.mark.parametrize(
+    "check",
+    [
+        contract.test_torchrl_s_checks_pass,
+        contract.test_random_steps_stay_inside_the_specs_and_count,
+        contract.test_the_same_seed_gives_the_same_rollout,
+        contract.test_set_tasks_and_its_refusals,
+        contract.test_a_factor_past_its_physical_range_is_named,
+    ],
+    ids=lambda check: check.__name__.removeprefix("test_"),
+)
+def test_the_registry_contract_holds(check):
+    check(Drift1DEnv)
 
 
 def test_the_family_is_found_by_name_everywhere():
