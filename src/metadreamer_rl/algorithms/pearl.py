@@ -37,9 +37,9 @@ Where this differs from oyster, and why:
 * Tasks are drawn without replacement within an iteration and for a meta-batch of at most the
   number of tasks (with replacement beyond it: 16 from 8 training tasks).
 * Meta-test (`evaluate`) is the library's `meta_test` under its ``explore_exploit``
-  protocol, oyster's: the first episode acts on the prior mean while its first
-  ``eval_context_steps`` transitions (default: the whole episode) fill the task's context; the
-  second, post-adaptation episode acts on that posterior.
+  protocol: the first episode acts on the prior mean (oyster's ``clear_z`` draws a sample of
+  the prior instead) while its first ``eval_context_steps`` transitions (default: the whole
+  episode) fill the task's context; the second, post-adaptation episode acts on that posterior.
 """
 
 from __future__ import annotations
