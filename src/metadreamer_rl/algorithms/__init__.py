@@ -8,6 +8,7 @@ from metadreamer_rl.algorithms.metadreamer import (
     normalised_factors,
 )
 from metadreamer_rl.algorithms.pearl import PEARLConfig, PEARLTrainer
+from metadreamer_rl.algorithms.trainer import MetaTrainer
 
 __all__ = [
     "EncoderDecoderConfig",
@@ -16,6 +17,7 @@ __all__ = [
     "MAMLTrainer",
     "MetaDreamerConfig",
     "MetaDreamerTrainer",
+    "MetaTrainer",
     "PEARLConfig",
     "PEARLTrainer",
     "normalised_factors",

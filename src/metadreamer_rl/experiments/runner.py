@@ -17,13 +17,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Protocol
+from typing import Any, ClassVar
 
 import torch
-from tensordict import TensorDictBase
 from torchrl.envs.utils import RandomPolicy
 from tqdm.auto import tqdm
 
+from metadreamer_rl.algorithms.trainer import MetaTrainer
 from metadreamer_rl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from metadreamer_rl.config import Config
 from metadreamer_rl.evaluation.adaptation import AdaptationResult, evaluate_fixed_latents
@@ -60,43 +60,6 @@ a ``latent_quality(tasks, adapted, seed=)`` method; see `evaluation.latent_quali
 
 RESOLVED_CONFIG_FILE = "resolved_config.json"
 """Where a finished run records its trainer's configs with every default filled in."""
-
-
-class MetaTrainer(Protocol):
-    """What `run_meta_training` needs of a method's trainer."""
-
-    iteration: int
-    """Iterations done."""
-    real_frames: int
-    """Real environment transitions consumed so far."""
-    device: torch.device
-
-    @property
-    def updates(self) -> int:
-        """Gradient updates of the policy (or meta-policy) so far."""
-        ...
-
-    def pretrain(self, *, progress: bool = False) -> None:
-        """Work before the first iteration (initial data, model pretraining); idempotent."""
-
-    def train_iteration(self) -> TensorDictBase:
-        """One iteration; returns scalars to log."""
-        ...
-
-    def evaluate(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:
-        """Meta-test: the last episode of each task is the post-adaptation one."""
-        ...
-
-    def evaluate_prior(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:
-        """The policy before adapting to the task."""
-        ...
-
-    def state_dict(self) -> dict[str, Any]:
-        """Everything needed to resume exactly."""
-        ...
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restores `state_dict`; raises ValueError on a mismatch."""
 
 
 @dataclass
