@@ -84,6 +84,22 @@ class TestDataEfficiency:
         assert rows["MAML-R8"]["final_return"] == pytest.approx(-135)
         assert rows["MAML-R8"]["final_transitions"] == 100_000
 
+    def test_a_reference_that_never_reaches_bounds_the_ratio_by_its_budget(self):
+        slow = {**CURVES, "PEARL-R8": {0: _curve([(1_000, -160), (40_000, -150)])}}
+        result = data_efficiency(slow, RANDOM, fraction=0.8, baselines=("PEARL-R8", "MAML-R8"))
+        rows = {row["method"]: row for row in result["rows"]}
+        # Threshold from MAML's final -135: -141; PEARL (-150 after 40k) never reaches it.
+        assert result["threshold_from"] == "MAML-R8"
+        assert rows["PEARL-R8"]["reached"] == 0
+        assert rows["MetaDreamer-R8I8"]["transitions"] == 5_000
+        assert rows["MetaDreamer-R8I8"]["ratio_to_reference"] is None
+        assert rows["MetaDreamer-R8I8"]["ratio_bound"] == pytest.approx(5_000 / 40_000)
+        assert rows["MAML-R8"]["ratio_bound"] == pytest.approx(100_000 / 40_000)
+        text = "\n".join(render_data_efficiency(result))
+        assert "| MetaDreamer-R8I8 | 2 / 2 | 5,000 ± 0 | < 0.125 |" in text
+        reached = data_efficiency(CURVES, RANDOM, baselines=("PEARL-R8", "MAML-R8"))
+        assert all(row["ratio_bound"] is None for row in reached["rows"])
+
     def test_markdown_names_the_threshold_and_unreached_methods(self):
         result = data_efficiency(CURVES, RANDOM, baselines=("PEARL-R8", "MAML-R8"))
         text = "\n".join(render_data_efficiency(result))

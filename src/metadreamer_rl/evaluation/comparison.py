@@ -78,7 +78,9 @@ def data_efficiency(
     Returns a JSON-ready dict: ``threshold``, ``threshold_from`` (the baseline), ``fraction``,
     ``random_return``, ``reference`` and ``rows``, one per method, with ``seeds``, ``reached``
     (seeds that reached the threshold), ``transitions`` / ``transitions_std`` (mean and std
-    over the seeds that reached it; None if none did), ``ratio_to_reference``,
+    over the seeds that reached it; None if none did), ``ratio_to_reference``, ``ratio_bound``
+    (where the reference never reached the threshold: the method's transitions over the
+    reference's whole budget, an upper bound of the ratio; else None),
     ``final_return`` / ``final_return_std`` and ``final_transitions``.
     """
     threshold, best = threshold_return(
@@ -104,12 +106,18 @@ def data_efficiency(
             }
         )
     by_name = {row["method"]: row for row in rows}
-    reference_transitions = by_name.get(reference, {}).get("transitions")
+    reference_row = by_name.get(reference, {})
+    reference_transitions = reference_row.get("transitions")
+    # A reference that no seed brought to the threshold needed more than its whole budget.
+    never = reference_row.get("reached") == 0 and reference_row.get("final_transitions")
     for row in rows:
-        ratio = None
+        ratio = bound = None
         if row["transitions"] is not None and reference_transitions:
             ratio = row["transitions"] / reference_transitions
+        elif row["transitions"] is not None and never:
+            bound = row["transitions"] / reference_row["final_transitions"]
         row["ratio_to_reference"] = ratio
+        row["ratio_bound"] = bound
     return {
         "threshold": threshold,
         "threshold_from": best,
@@ -140,6 +148,8 @@ def render_data_efficiency(result: Mapping[str, Any]) -> list[str]:
         if row["transitions_std"] is not None:
             transitions += f" ± {row['transitions_std']:,.0f}"
         ratio = "-" if row["ratio_to_reference"] is None else f"{row['ratio_to_reference']:.3g}"
+        if row.get("ratio_bound") is not None:  # results written before bounds have none
+            ratio = f"< {row['ratio_bound']:.3g}"
         final = f"{row['final_return']:.1f}"
         if row["seeds"] > 1:
             final += f" ± {row['final_return_std']:.1f}"

@@ -18,7 +18,9 @@ MetaDreamer variants, PEARL and MAML trained on the same real tasks (R8 = the 4 
 its library-default budget (recorded in the run configs in docs/results.json). A run reaches
 the threshold at its first learning-curve point (post-adaptation return on the interpolation
 tasks) at or above it; "real transitions to threshold" is the mean over the seeds that reached
-it, and the ratio is that over PEARL-R8's (< 1: fewer real transitions than PEARL). The paper
+it, and the ratio is that over PEARL-R8's (< 1: fewer real transitions than PEARL); where no
+PEARL-R8 seed reaches the threshold, the cell bounds the ratio from above by PEARL-R8's whole
+budget ("< x": the method's transitions over PEARL-R8's real transitions at its end). The paper
 reports 100-1000x fewer real transitions than PEARL on its driving task; the numbers below are
 what these runs measure on these families."""
 
