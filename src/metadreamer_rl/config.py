@@ -60,7 +60,9 @@ class Config:
     def _type_problems(self) -> list[str]:
         problems = []
         for f in fields(self):  # type: ignore[arg-type]
-            kind = str(f.type).replace(" ", "")
+            # A string under `from __future__ import annotations`, else the type itself.
+            kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+            kind = kind.replace(" ", "")
             optional = kind.endswith("|None")
             kind = kind.removesuffix("|None")
             value = getattr(self, f.name)

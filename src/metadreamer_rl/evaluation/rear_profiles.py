@@ -22,7 +22,7 @@ from tensordict import TensorDictBase
 
 from metadreamer_rl import keys
 from metadreamer_rl.data import TaskReplay, collect_transitions
-from metadreamer_rl.evaluation.metrics import window_posterior
+from metadreamer_rl.evaluation.metrics.base import device_of, window_posterior
 from metadreamer_rl.families.highway_merge import HIGHWAY_MERGE_V0, HighwayMergeV0Env
 from metadreamer_rl.families.highway_merge.layout import ACTION_NAMES, NUM_ACTIONS
 from metadreamer_rl.families.highway_merge.speculate import rear_samples
@@ -118,7 +118,7 @@ def rear_acceleration_profiles(
     steps = len(actions)
 
     # Each real task's latent: the mean posterior over windows of random-action context.
-    device = next(encoder.parameters()).device
+    device = device_of(encoder)
     replay = TaskReplay(
         capacity_per_task=context_rollouts * HighwayMergeV0Env.horizon,
         context_length=context_length,

@@ -24,7 +24,7 @@ from metadreamer_rl.evaluation.comparison import (
     render_data_efficiency,
 )
 from metadreamer_rl.experiments.baselines import BaselineRunConfig, run_baseline
-from metadreamer_rl.experiments.jobs import check_engine, map_jobs
+from metadreamer_rl.experiments.jobs import map_jobs
 from metadreamer_rl.experiments.metadreamer import MetaDreamerRunConfig, run_metadreamer
 from metadreamer_rl.experiments.runner import read_learning_curve
 from metadreamer_rl.plotting import save_figure
@@ -190,7 +190,6 @@ def run_comparison(
     """
     if not fractions:
         raise ValueError("fractions must hold at least one threshold fraction")
-    check_engine(engine, address)  # before any run starts
     runs = comparison_runs(families, methods, seeds, runs_dir, overrides)
     todo = [run.job() for run in runs]
     metrics = map_jobs(_run_job, todo, jobs, engine=engine, address=address)

@@ -81,16 +81,7 @@ def run_policy(
         config = MetaDreamerRunConfig.from_dict(config_dict)
         for name, split, key in POLICY_METRICS:
             value = (metrics[split] if split else metrics)[key]
-            records.append(
-                {
-                    "table": "policy",
-                    "family": config.family,
-                    "variant": config.variant,
-                    "seed": config.seed,
-                    "metric": name,
-                    "value": value,
-                }
-            )
+            records.append(store.record("policy", config, name, value))
         configs[config.run_name()] = config_dict
         curves[config.run_name()] = read_learning_curve(run_dir)
     return records, configs, curves

@@ -24,6 +24,7 @@ __all__ = [
     "load_results",
     "merge_results",
     "policy_run_name",
+    "record",
     "replace_key",
 ]
 
@@ -68,6 +69,18 @@ def replace_key(record: dict) -> tuple:
     """What a command's records replace: table1 a table's family, policy a family's variant."""
     variant = record["variant"] if record["table"] == "policy" else None
     return record["table"], record["family"], variant
+
+
+def record(table: str, config: Any, metric: str, value: Any) -> dict[str, Any]:
+    """One record of ``metric`` of a run: its table, family, variant and seed from its config."""
+    return {
+        "table": table,
+        "family": config.family,
+        "variant": config.variant,
+        "seed": config.seed,
+        "metric": metric,
+        "value": value,
+    }
 
 
 def policy_run_name(family: str, variant: str, seed: int) -> str:

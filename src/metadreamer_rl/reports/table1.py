@@ -48,14 +48,7 @@ def _run_one(job: Job) -> dict[str, Any]:
 
 def _records(table: str, config: EncoderDecoderRunConfig, metrics: dict[str, Any]) -> list[dict]:
     return [
-        {
-            "table": table,
-            "family": config.family,
-            "variant": config.variant,
-            "seed": config.seed,
-            "metric": name,
-            "value": value,
-        }
+        store.record(table, config, name, value)
         for name, value in metrics.items()
         if isinstance(value, (int, float)) or value is None
     ]
