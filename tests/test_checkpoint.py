@@ -1,96 +1,140 @@
-"""Checkpoint files: round trip, atomic writes, and loud refusals of corrupt or foreign files."""
+"""Run checkpoints: round trip, atomic writes, and loud refusals of corrupt or foreign files."""
 
 from __future__ import annotations
 
 import re
+import zipfile
 from dataclasses import asdict, dataclass
 
 import pytest
 import torch
+from torchrl.checkpoint import Checkpoint
 
-from metadreamer_rl import checkpoint as checkpoint_module
 from metadreamer_rl.checkpoint import (
+    CHECKPOINT_FILE,
     FORMAT_VERSION,
     CheckpointError,
+    RunCheckpoint,
     check_trainer_state,
-    load_checkpoint,
-    save_checkpoint,
 )
 
 KIND = "test_run"
 CONFIG = {"family": "navigation2d", "seed": 0, "num_steps": 20, "model": {"beta": 4.0}}
 
 
-def _state() -> dict:
-    return {
-        "trainer": {"step": 10, "weights": torch.arange(6.0).reshape(2, 3)},
-        "torch_rng": torch.get_rng_state(),
-        "logger": None,
-    }
+class _Counter(torch.nn.Module):
+    """A stateful component: weights and a step that is not a parameter."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.net = torch.nn.Linear(3, 2)
+        self.step = 0
+
+    def state_dict(self, *args, **kwargs):
+        return {"net": self.net.state_dict(), "step": self.step}
+
+    def load_state_dict(self, state, *args, **kwargs):
+        if "step" not in state:
+            raise ValueError("counter state lacks 'step'")
+        self.net.load_state_dict(state["net"])
+        self.step = state["step"]
 
 
-def _save(path, **overrides):
-    kwargs = {"kind": KIND, "config": CONFIG, **overrides}
-    return save_checkpoint(path, _state(), **kwargs)
+def _checkpoint(path, counter=None, run=None, *, kind=KIND, config=CONFIG):
+    counter = counter if counter is not None else _Counter()
+    run = run if run is not None else {}
+    return RunCheckpoint(path, kind=kind, config=config, trainer=counter, run=run)
+
+
+def _saved(path, step=10):
+    counter = _Counter()
+    counter.step = step
+    _checkpoint(path, counter, {"curve": [{"iteration": 0, "return": -1.5}]}).save()
+    return counter
 
 
 class TestRoundTrip:
-    def test_load_returns_the_saved_state_tagged_with_kind_version_and_config(self, tmp_path):
-        path = tmp_path / "checkpoint.pt"
-        state = _state()
-        assert save_checkpoint(path, state, kind=KIND, config=CONFIG) == path
-        loaded = load_checkpoint(path, kind=KIND, config=CONFIG)
-        assert loaded["kind"] == KIND
-        assert loaded["format_version"] == FORMAT_VERSION
-        assert loaded["config"] == CONFIG
-        assert loaded["trainer"]["step"] == 10
-        assert torch.equal(loaded["trainer"]["weights"], state["trainer"]["weights"])
-        assert torch.equal(loaded["torch_rng"], state["torch_rng"])
-        assert loaded["logger"] is None
+    def test_weights_steps_and_progress_come_back(self, tmp_path):
+        path = tmp_path / CHECKPOINT_FILE
+        saved = _saved(path)
+        counter, run = _Counter(), {"stale": True}
+        _checkpoint(path, counter, run).restore()
+        assert counter.step == 10
+        assert torch.equal(counter.net.weight, saved.net.weight)
+        assert run == {"curve": [{"iteration": 0, "return": -1.5}]}
 
-    def test_accepts_a_string_path_and_creates_missing_parents(self, tmp_path):
-        path = tmp_path / "a" / "b" / "checkpoint.pt"
-        _save(str(path))
+    def test_the_torch_rng_is_restored_last(self, tmp_path):
+        path = tmp_path / CHECKPOINT_FILE
+        torch.manual_seed(5)
+        _saved(path)
+        expected = torch.rand(3)
+        torch.manual_seed(99)
+        _checkpoint(path).restore()
+        assert torch.equal(torch.rand(3), expected)
+
+    def test_restoring_only_the_trainer_leaves_the_rest(self, tmp_path):
+        path = tmp_path / CHECKPOINT_FILE
+        _saved(path)
+        counter, run = _Counter(), {"kept": 1}
+        _checkpoint(path, counter, run).restore({"trainer"})
+        assert counter.step == 10
+        assert run == {"kept": 1}
+
+    def test_a_file_is_written_in_missing_parents_as_one_torchrl_archive(self, tmp_path):
+        path = tmp_path / "a" / "b" / CHECKPOINT_FILE
+        _saved(str(path))
         assert path.is_file()
-        assert load_checkpoint(str(path), kind=KIND)["trainer"]["step"] == 10
+        assert zipfile.is_zipfile(path)
+        manifest = Checkpoint.manifest(path)
+        assert manifest["metadata"] == {
+            "kind": KIND,
+            "format_version": FORMAT_VERSION,
+            "config": CONFIG,
+        }
+        assert set(manifest["components"]) == {"trainer", "run", "rng"}
 
-    def test_without_a_config_the_config_is_not_checked(self, tmp_path):
-        path = _save(tmp_path / "checkpoint.pt")
-        assert load_checkpoint(path, kind=KIND)["config"] == CONFIG
+    def test_a_config_with_tuples_matches_itself(self, tmp_path):
+        # The manifest is JSON (tuples come back as lists): the same config must still load.
+        config = {**CONFIG, "grid": (4, 2)}
+        path = tmp_path / CHECKPOINT_FILE
+        _checkpoint(path, config=config).save()
+        _checkpoint(path, config=config).restore()
 
-    def test_overwriting_replaces_the_old_checkpoint(self, tmp_path):
-        path = _save(tmp_path / "checkpoint.pt")
-        save_checkpoint(path, {"trainer": {"step": 20}}, kind=KIND, config=CONFIG)
-        assert load_checkpoint(path, kind=KIND, config=CONFIG)["trainer"] == {"step": 20}
+    def test_the_rng_name_is_reserved(self, tmp_path):
+        with pytest.raises(ValueError, match="'rng' is reserved"):
+            RunCheckpoint(tmp_path / CHECKPOINT_FILE, kind=KIND, config={}, rng={})
 
 
 class TestAtomicWrite:
     def test_no_temporary_file_is_left_behind(self, tmp_path):
-        _save(tmp_path / "checkpoint.pt")
-        _save(tmp_path / "checkpoint.pt")
-        assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt"]
+        _saved(tmp_path / CHECKPOINT_FILE)
+        _saved(tmp_path / CHECKPOINT_FILE)
+        assert sorted(p.name for p in tmp_path.iterdir()) == [CHECKPOINT_FILE]
 
     def test_a_crash_mid_write_leaves_the_old_checkpoint_intact(self, tmp_path, monkeypatch):
-        path = _save(tmp_path / "checkpoint.pt")
+        path = tmp_path / CHECKPOINT_FILE
+        _saved(path)
         before = path.read_bytes()
 
-        def crashing_save(obj, f, *args, **kwargs):
-            with open(f, "wb") as handle:
-                handle.write(b"PK\x03\x04 half a zip")
+        def crashing_state_dict(*args, **kwargs):
             raise KeyboardInterrupt
 
-        monkeypatch.setattr(checkpoint_module.torch, "save", crashing_save)
+        counter = _Counter()
+        monkeypatch.setattr(counter, "state_dict", crashing_state_dict)
         with pytest.raises(KeyboardInterrupt):
-            save_checkpoint(path, {"trainer": {"step": 99}}, kind=KIND, config=CONFIG)
-        monkeypatch.undo()
+            _checkpoint(path, counter).save()
         assert path.read_bytes() == before
-        assert load_checkpoint(path, kind=KIND, config=CONFIG)["trainer"]["step"] == 10
+        restored = _Counter()
+        _checkpoint(path, restored).restore()
+        assert restored.step == 10
+        assert sorted(p.name for p in tmp_path.iterdir()) == [CHECKPOINT_FILE]
 
 
 class TestRefusals:
     @pytest.mark.parametrize("damage", ["truncated", "garbage", "empty"])
     def test_an_unreadable_file_raises_naming_the_path_and_corruption(self, tmp_path, damage):
-        path = _save(tmp_path / "checkpoint.pt")
+        path = tmp_path / CHECKPOINT_FILE
+        _saved(path)
         data = path.read_bytes()
         if damage == "truncated":
             path.write_bytes(data[: len(data) // 2])
@@ -99,50 +143,79 @@ class TestRefusals:
         else:
             path.write_bytes(b"")
         with pytest.raises(CheckpointError, match="corrupt") as info:
-            load_checkpoint(path, kind=KIND, config=CONFIG)
+            _checkpoint(path).restore()
         assert str(path) in str(info.value)
         assert "delete it" in str(info.value)
 
     def test_a_missing_file_raises_checkpoint_error(self, tmp_path):
-        path = tmp_path / "nothing.pt"
+        path = tmp_path / CHECKPOINT_FILE
+        assert not _checkpoint(path).exists()
         with pytest.raises(CheckpointError, match=re.escape(str(path))):
-            load_checkpoint(path, kind=KIND)
+            _checkpoint(path).restore()
 
-    @pytest.mark.parametrize("payload", [[1, 2, 3], {"step": 10}], ids=["list", "untagged_dict"])
-    def test_a_foreign_torch_file_is_refused(self, tmp_path, payload):
-        path = tmp_path / "checkpoint.pt"
-        torch.save(payload, path)
+    def test_a_version_1_file_is_named_and_refused(self, tmp_path):
+        old = tmp_path / "checkpoint.pt"
+        torch.save({"kind": KIND, "format_version": 1, "config": CONFIG}, old)
+        checkpoint = _checkpoint(tmp_path / CHECKPOINT_FILE)
+        assert checkpoint.exists()  # so a run does not silently start from scratch
+        with pytest.raises(CheckpointError, match="older metadreamer_rl") as info:
+            checkpoint.restore()
+        assert str(old) in str(info.value)
+        assert "delete it" in str(info.value)
+
+    def test_a_foreign_torchrl_checkpoint_is_refused(self, tmp_path):
+        path = tmp_path / CHECKPOINT_FILE
+        Checkpoint(format="archive", value={"step": 1}).save(path)
         with pytest.raises(CheckpointError, match="not a metadreamer_rl checkpoint") as info:
-            load_checkpoint(path, kind=KIND)
+            _checkpoint(path).restore()
         assert str(path) in str(info.value)
 
     def test_another_kind_is_refused_naming_both_kinds(self, tmp_path):
-        path = _save(tmp_path / "checkpoint.pt", kind="policy_run")
+        path = tmp_path / CHECKPOINT_FILE
+        _checkpoint(path, kind="policy_run").save()
         with pytest.raises(CheckpointError, match=r"'policy_run' checkpoint, expected 'test_run'"):
-            load_checkpoint(path, kind=KIND, config=CONFIG)
+            _checkpoint(path).restore()
 
-    @pytest.mark.parametrize("version", [0, FORMAT_VERSION + 1, None])
+    @pytest.mark.parametrize("version", [1, FORMAT_VERSION + 1, None])
     def test_another_format_version_is_refused(self, tmp_path, version):
-        path = tmp_path / "checkpoint.pt"
-        payload = {"kind": KIND, "config": CONFIG, **_state()}
+        path = tmp_path / CHECKPOINT_FILE
+        metadata = {"kind": KIND, "config": CONFIG}
         if version is not None:
-            payload["format_version"] = version
-        torch.save(payload, path)
+            metadata["format_version"] = version
+        Checkpoint(format="archive", value={}).save(path, metadata=metadata)
         with pytest.raises(CheckpointError, match=f"format version {version}") as info:
-            load_checkpoint(path, kind=KIND, config=CONFIG)
+            _checkpoint(path).restore()
         assert str(path) in str(info.value)
         assert f"reads {FORMAT_VERSION}" in str(info.value)
 
     def test_another_config_is_refused_naming_the_differing_fields(self, tmp_path):
-        path = _save(tmp_path / "checkpoint.pt")
+        path = tmp_path / CHECKPOINT_FILE
+        _saved(path)
         changed = {**CONFIG, "num_steps": 30, "model": {"beta": 1.0}, "extra": True}
         del changed["seed"]
+        counter = _Counter()
         with pytest.raises(CheckpointError, match="another config") as info:
-            load_checkpoint(path, kind=KIND, config=changed)
+            _checkpoint(path, counter, config=changed).restore()
         message = str(info.value)
         assert str(path) in message
         assert "['extra', 'model', 'num_steps', 'seed']" in message
         assert "family" not in message
+        assert counter.step == 0  # refused before anything was loaded
+
+    def test_a_component_that_refuses_its_state_is_named(self, tmp_path):
+        path = tmp_path / CHECKPOINT_FILE
+        linear = torch.nn.Linear(1, 1)
+        RunCheckpoint(path, kind=KIND, config=CONFIG, trainer=linear, run={}).save()
+        with pytest.raises(CheckpointError, match="does not fit this run") as info:
+            _checkpoint(path).restore()
+        assert "lacks 'step'" in str(info.value)
+        assert "delete it" in str(info.value)
+
+    def test_a_component_missing_from_the_file_is_named(self, tmp_path):
+        path = tmp_path / CHECKPOINT_FILE
+        RunCheckpoint(path, kind=KIND, config=CONFIG, trainer=_Counter()).save()
+        with pytest.raises(CheckpointError, match=r"missing=\['run'\]"):
+            _checkpoint(path).restore()
 
 
 @dataclass

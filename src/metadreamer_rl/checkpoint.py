@@ -1,26 +1,31 @@
-"""Checkpoint files: atomic writes, and loads that fail loudly instead of restarting silently.
+"""Run checkpoints on `torchrl.checkpoint`: one archive per run, refused loudly when unfit.
 
-A checkpoint is a dict saved with `torch.save`, tagged with its kind, a format version and the
-config of the run that wrote it; `load_checkpoint` refuses a file of another kind, version or
-config, and a file that cannot be read, with an error naming the file and the problem.
+A `RunCheckpoint` is a `torchrl.checkpoint.Checkpoint` of a run's live components (a trainer, the
+run's progress, the process RNGs), written atomically as one archive and tagged with the run's
+kind and config in its manifest. Restoring reads the manifest first and refuses a file of another
+kind, format version or config, naming what differs, before anything is loaded.
+
+TorchRL's `RunCheckpointer` is not used: its rotation keeps step-numbered copies and its manifest
+metadata holds only the step, while a run here keeps one file that must be refused by config.
 """
 
 from __future__ import annotations
 
-import os
-from collections.abc import Iterable, Mapping
+import json
+from collections.abc import Collection, Iterable, Mapping
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-import torch
+from torchrl.checkpoint import Checkpoint, GlobalRNGState, StateDictCheckpointAdapter
+from torchrl.checkpoint import CheckpointError as TorchRLCheckpointError
 
 __all__ = [
+    "CHECKPOINT_FILE",
     "FORMAT_VERSION",
     "CheckpointError",
+    "RunCheckpoint",
     "check_trainer_state",
-    "load_checkpoint",
-    "save_checkpoint",
 ]
 
 
@@ -33,60 +38,121 @@ class _Absent:
 
 _ABSENT = _Absent()
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""Version 1 was a single ``torch.save`` file, ``checkpoint.pt``."""
+CHECKPOINT_FILE = "checkpoint.torchrl"
+"""A run directory's checkpoint (a torchrl.checkpoint archive)."""
+_VERSION_1_FILE = "checkpoint.pt"
+_RNG = "rng"
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(TorchRLCheckpointError):
     """A checkpoint exists but cannot be used to resume this run."""
 
 
-def save_checkpoint(
-    path: str | Path, state: Mapping[str, Any], *, kind: str, config: Mapping[str, Any]
-) -> Path:
-    """Writes ``state`` to ``path`` atomically (a crash mid-write leaves the old file intact)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    payload = {"kind": kind, "format_version": FORMAT_VERSION, "config": dict(config), **state}
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
-    return path
+class RunCheckpoint:
+    """The checkpoint of one run: its stateful components, its kind and its config.
 
+    Args:
+        path: the archive, usually ``run_dir / CHECKPOINT_FILE``.
+        kind: what wrote it (``"policy_run"``, ...); another kind is refused.
+        config: the run's config as a dict; a checkpoint of another config is refused.
+        **components: objects with ``state_dict`` / ``load_state_dict`` (saved with
+            ``torch.save`` payloads, which keep optimiser states and replay storages as they
+            are) or JSON values (a mutable dict or list is restored in place). The process
+            RNGs are added as ``"rng"`` and restored last.
 
-def load_checkpoint(
-    path: str | Path, *, kind: str, config: Mapping[str, Any] | None = None
-) -> dict[str, Any]:
-    """Reads a checkpoint written by `save_checkpoint` and checks that it fits this run.
-
-    Raises:
-        CheckpointError: the file is unreadable or corrupt, or holds another kind, format
-            version or config (the differing fields are named).
+    Examples:
+        >>> import tempfile, torch
+        >>> net = torch.nn.Linear(2, 1)
+        >>> with tempfile.TemporaryDirectory() as tmp:
+        ...     _ = RunCheckpoint(f"{tmp}/run.torchrl", kind="demo", config={}, net=net).save()
+        ...     copy = torch.nn.Linear(2, 1)
+        ...     RunCheckpoint(f"{tmp}/run.torchrl", kind="demo", config={}, net=copy).restore()
+        >>> torch.equal(copy.weight, net.weight)
+        True
     """
-    path = Path(path)
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # any unpickling/zip error means the same thing to the user
-        raise CheckpointError(
-            f"checkpoint {path} is corrupt or unreadable ({type(error).__name__}: {error}); "
-            "delete it to start the run from scratch"
-        ) from error
-    if not isinstance(payload, dict) or "kind" not in payload:
-        raise CheckpointError(f"{path} is not a metadreamer_rl checkpoint")
-    if payload["kind"] != kind:
-        raise CheckpointError(f"{path} is a {payload['kind']!r} checkpoint, expected {kind!r}")
-    if payload.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(
-            f"{path} has format version {payload.get('format_version')}, this library reads "
-            f"{FORMAT_VERSION}"
-        )
-    if config is not None and payload["config"] != dict(config):
-        saved = payload["config"]
-        changed = sorted(k for k in set(saved) | set(config) if saved.get(k) != config.get(k))
-        raise CheckpointError(
-            f"{path} was written by a run with another config (fields {changed} differ); "
-            "use another run directory or delete the checkpoint"
-        )
-    return payload
+
+    def __init__(
+        self, path: str | Path, *, kind: str, config: Mapping[str, Any], **components: Any
+    ) -> None:
+        if _RNG in components:
+            raise ValueError(f"component name {_RNG!r} is reserved for the process RNGs")
+        # As the JSON manifest will hold it (tuples as lists), so that equal configs compare equal.
+        self.path, self.kind, self.config = Path(path), kind, json.loads(json.dumps(dict(config)))
+        self._checkpoint = Checkpoint(format="archive")
+        torch_payload = StateDictCheckpointAdapter(payload_format="torch")
+        for name, component in {**components, _RNG: GlobalRNGState()}.items():
+            stateful = callable(getattr(component, "state_dict", None))
+            self._checkpoint.register(name, component, adapter=torch_payload if stateful else None)
+
+    def exists(self) -> bool:
+        """Whether a checkpoint (of this or an older format) is there to resume from."""
+        return self.path.exists() or self._version_1_file().exists()
+
+    def save(self) -> Path:
+        """Writes every component; a crash mid-write leaves the previous file intact."""
+        metadata = {"kind": self.kind, "format_version": FORMAT_VERSION, "config": self.config}
+        return self._checkpoint.save(self.path, metadata=metadata)
+
+    def restore(self, components: Collection[str] | None = None) -> None:
+        """Loads ``components`` (default: all) into the live objects, the RNGs last.
+
+        Raises:
+            CheckpointError: the file is missing, unreadable or corrupt, of an older format,
+                of another kind, format version or config (the fields are named), or a
+                component does not fit its object.
+        """
+        self.check()
+        names = set(self._checkpoint.components) if components is None else set(components)
+        try:
+            self._checkpoint.load(self.path, components=names - {_RNG})
+            if _RNG in names:
+                self._checkpoint.load(self.path, components={_RNG})
+        except Exception as error:  # a torchrl error or the component's own refusal
+            raise CheckpointError(
+                f"{self.path} does not fit this run ({type(error).__name__}: {error}); "
+                "delete it to start the run from scratch"
+            ) from error
+
+    def _version_1_file(self) -> Path:
+        return self.path.with_name(_VERSION_1_FILE)
+
+    def check(self) -> None:
+        """Refuses a checkpoint this run cannot resume from (see `restore`), loading nothing."""
+        if not self.path.exists() and self._version_1_file().exists():
+            raise CheckpointError(
+                f"{self._version_1_file()} was written by an older metadreamer_rl (format "
+                f"version 1); delete it to start the run from scratch"
+            )
+        try:
+            metadata = Checkpoint.manifest(self.path)["metadata"]
+        except Exception as error:  # missing, not a zip, a bad manifest: the same to the user
+            raise CheckpointError(
+                f"checkpoint {self.path} is missing, corrupt or unreadable "
+                f"({type(error).__name__}: {error}); delete it to start the run from scratch"
+            ) from error
+        if not isinstance(metadata, dict) or "kind" not in metadata:
+            raise CheckpointError(f"{self.path} is not a metadreamer_rl checkpoint")
+        if metadata["kind"] != self.kind:
+            raise CheckpointError(
+                f"{self.path} is a {metadata['kind']!r} checkpoint, expected {self.kind!r}"
+            )
+        if metadata.get("format_version") != FORMAT_VERSION:
+            raise CheckpointError(
+                f"{self.path} has format version {metadata.get('format_version')}, this "
+                f"library reads {FORMAT_VERSION}"
+            )
+        saved = metadata.get("config")
+        if saved != self.config:
+            saved = saved if isinstance(saved, dict) else {}
+            changed = sorted(
+                k for k in saved.keys() | self.config.keys() if saved.get(k) != self.config.get(k)
+            )
+            raise CheckpointError(
+                f"{self.path} was written by a run with another config (fields {changed} "
+                "differ); use another run directory or delete the checkpoint"
+            )
 
 
 def check_trainer_state(

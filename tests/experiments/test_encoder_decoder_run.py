@@ -10,9 +10,10 @@ from dataclasses import asdict
 
 import pytest
 import torch
+from torchrl.checkpoint import Checkpoint
 
 from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTrainer
-from metadreamer_rl.checkpoint import CheckpointError, load_checkpoint
+from metadreamer_rl.checkpoint import CHECKPOINT_FILE, CheckpointError, RunCheckpoint
 from metadreamer_rl.experiments import VARIANTS, EncoderDecoderRunConfig, run_encoder_decoder
 from metadreamer_rl.experiments import encoder_decoder as experiment
 from metadreamer_rl.experiments.encoder_decoder import (
@@ -55,7 +56,10 @@ def _config(family: str = "navigation2d", model: dict | None = None, **overrides
 
 
 def _checkpoint(run_dir, config: EncoderDecoderRunConfig) -> dict:
-    return load_checkpoint(run_dir / "checkpoint.pt", kind=CHECKPOINT_KIND, config=asdict(config))
+    """The trainer state a run's checkpoint holds, after checking its kind and config."""
+    path = run_dir / CHECKPOINT_FILE
+    RunCheckpoint(path, kind=CHECKPOINT_KIND, config=asdict(config)).check()
+    return {"trainer": Checkpoint.read_component(path, "trainer")}
 
 
 def _logged_steps(run_dir, config: EncoderDecoderRunConfig, name: str) -> list[int]:
@@ -100,7 +104,7 @@ def finished(tmp_path_factory):
 class TestOutputs:
     def test_writes_config_checkpoint_metrics_and_figures(self, finished):
         config, run_dir, _ = finished
-        for name in ("config.json", "checkpoint.pt", "metrics.json"):
+        for name in ("config.json", CHECKPOINT_FILE, "metrics.json"):
             assert (run_dir / name).is_file(), name
         for name in ("latents_vs_factors.png", "reward_sweeps.png"):
             assert (run_dir / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
@@ -191,11 +195,11 @@ class TestResume:
 
     def test_a_corrupt_checkpoint_raises_instead_of_restarting(self, tmp_path):
         config = _config()
-        (tmp_path / "checkpoint.pt").write_bytes(b"\x00half a checkpoint")
+        (tmp_path / CHECKPOINT_FILE).write_bytes(b"\x00half a checkpoint")
         with pytest.raises(CheckpointError, match="corrupt") as info:
             run_encoder_decoder(config, tmp_path, progress=False)
-        assert str(tmp_path / "checkpoint.pt") in str(info.value)
-        assert (tmp_path / "checkpoint.pt").read_bytes() == b"\x00half a checkpoint"
+        assert str(tmp_path / CHECKPOINT_FILE) in str(info.value)
+        assert (tmp_path / CHECKPOINT_FILE).read_bytes() == b"\x00half a checkpoint"
         assert not (tmp_path / "metrics.json").exists()
 
     @pytest.mark.parametrize(
@@ -213,7 +217,7 @@ class TestResume:
         assert _checkpoint(run_dir, config)["trainer"]["step"] == config.num_steps
 
     def test_a_refused_config_change_leaves_the_run_directory_as_it_was(self, finished, tmp_path):
-        # config.json must keep describing checkpoint.pt and metrics.json: the report reuses a
+        # config.json must keep describing the checkpoint and metrics.json: the report reuses a
         # run whose config.json equals its config and whose metrics.json exists.
         config, finished_dir, _ = finished
         run_dir = tmp_path / config.run_name()

@@ -10,9 +10,10 @@ import shutil
 
 import pytest
 import torch
+from torchrl.checkpoint import Checkpoint
 
 from metadreamer_rl.algorithms import MetaDreamerTrainer
-from metadreamer_rl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from metadreamer_rl.checkpoint import CHECKPOINT_FILE, CheckpointError, RunCheckpoint
 from metadreamer_rl.experiments import MetaDreamerRunConfig, run_metadreamer
 from metadreamer_rl.experiments import metadreamer as experiment
 from metadreamer_rl.experiments.encoder_decoder import FAMILY_DEFAULTS
@@ -89,7 +90,14 @@ def _config(family: str = "navigation2d", *, variant: str = "R8", loop=None, **o
 
 
 def _checkpoint(run_dir, config: MetaDreamerRunConfig) -> dict:
-    return load_checkpoint(run_dir / "checkpoint.pt", kind=CHECKPOINT_KIND, config=config.to_dict())
+    """The trainer state, run progress and RNGs of a run's checkpoint (kind, config checked)."""
+    path = run_dir / CHECKPOINT_FILE
+    RunCheckpoint(path, kind=CHECKPOINT_KIND, config=config.to_dict()).check()
+    return {
+        "trainer": Checkpoint.read_component(path, "trainer"),
+        "rng": Checkpoint.read_component(path, "rng"),
+        **Checkpoint.read_component(path, "run"),
+    }
 
 
 def _curve_csv(run_dir) -> list[dict]:
@@ -142,7 +150,7 @@ def finished(tmp_path_factory):
 class TestOutputs:
     def test_writes_config_checkpoint_curve_logs_and_metrics(self, finished):
         config, run_dir, _ = finished
-        for name in ("config.json", "checkpoint.pt", "metrics.json", "learning_curve.csv"):
+        for name in ("config.json", CHECKPOINT_FILE, "metrics.json", "learning_curve.csv"):
             assert (run_dir / name).is_file(), name
         assert (run_dir / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert json.loads((run_dir / "config.json").read_text()) == config.to_dict()
@@ -264,7 +272,7 @@ class TestResume:
         actor = resumed["trainer"]["sac"]
         for name, tensor in expected["trainer"]["sac"].items():
             assert torch.equal(actor[name], tensor), name
-        assert torch.equal(resumed["torch_rng"], expected["torch_rng"])
+        assert torch.equal(resumed["rng"]["torch_cpu"], expected["rng"]["torch_cpu"])
         assert _without_timing(metrics) == _without_timing(expected_metrics)
 
     def test_the_logger_resumes_its_files(self, finished, tmp_path, monkeypatch):
@@ -284,19 +292,19 @@ class TestResume:
         config, finished_dir, finished_metrics = finished
         run_dir = tmp_path / config.run_name()
         shutil.copytree(finished_dir, run_dir)
-        checkpoint = (run_dir / "checkpoint.pt").read_bytes()
+        checkpoint = (run_dir / CHECKPOINT_FILE).read_bytes()
         monkeypatch.setattr(experiment, "MetaDreamerTrainer", None)  # nothing may be built
         assert _run(config, run_dir, progress=True) == finished_metrics
         assert "is finished" in capsys.readouterr().out
-        assert (run_dir / "checkpoint.pt").read_bytes() == checkpoint
+        assert (run_dir / CHECKPOINT_FILE).read_bytes() == checkpoint
 
-    @pytest.mark.parametrize("recorded", [True, False], ids=["recorded", "from-checkpoint"])
+    @pytest.mark.parametrize("recorded", [True, False], ids=["recorded", "re-evaluated"])
     def test_a_finished_run_is_not_reused_once_a_library_default_changes(
         self, finished, tmp_path, monkeypatch, recorded
     ):
         # config.json holds only the fields a run sets; a new default must not let a run
-        # trained under the old one pass for finished. Runs written before
-        # resolved_config.json existed are checked against their checkpoint instead.
+        # trained under the old one pass for finished. A run without resolved_config.json is
+        # re-evaluated from its checkpoint, whose trainer state refuses the new default.
         config, finished_dir, finished_metrics = finished
         run_dir = tmp_path / config.run_name()
         shutil.copytree(finished_dir, run_dir)
@@ -327,7 +335,7 @@ class TestResume:
         config, finished_dir, _ = finished
         run_dir = tmp_path / config.run_name()
         shutil.copytree(finished_dir, run_dir)
-        (run_dir / "checkpoint.pt").unlink()
+        (run_dir / CHECKPOINT_FILE).unlink()
         other = _config(seed=1, logger="none")
         with monkeypatch.context() as patch:
             _interrupt_on_call(patch, 1)
@@ -337,31 +345,32 @@ class TestResume:
         assert not (run_dir / "metrics.json").exists()
 
     def test_a_corrupt_checkpoint_raises_instead_of_restarting(self, tmp_path):
-        (tmp_path / "checkpoint.pt").write_bytes(b"\x00half a checkpoint")
+        (tmp_path / CHECKPOINT_FILE).write_bytes(b"\x00half a checkpoint")
         with pytest.raises(CheckpointError, match="corrupt") as info:
             _run(_config(), tmp_path)
-        assert str(tmp_path / "checkpoint.pt") in str(info.value)
-        assert (tmp_path / "checkpoint.pt").read_bytes() == b"\x00half a checkpoint"
+        assert str(tmp_path / CHECKPOINT_FILE) in str(info.value)
+        assert (tmp_path / CHECKPOINT_FILE).read_bytes() == b"\x00half a checkpoint"
         assert not (tmp_path / "metrics.json").exists()
         assert not (tmp_path / "config.json").exists()
 
     def test_a_checkpoint_of_another_kind_raises(self, tmp_path):
         config = _config()
-        save_checkpoint(
-            tmp_path / "checkpoint.pt", {}, kind="encoder_decoder_run", config=config.to_dict()
-        )
+        RunCheckpoint(
+            tmp_path / CHECKPOINT_FILE, kind="encoder_decoder_run", config=config.to_dict()
+        ).save()
         with pytest.raises(CheckpointError, match="'encoder_decoder_run' checkpoint"):
             _run(config, tmp_path)
 
     def test_a_checkpoint_the_trainer_cannot_load_raises(self, tmp_path):
         config = _config()
-        save_checkpoint(
-            tmp_path / "checkpoint.pt",
-            {"trainer": {}},
+        RunCheckpoint(
+            tmp_path / CHECKPOINT_FILE,
             kind=CHECKPOINT_KIND,
             config=config.to_dict(),
-        )
-        with pytest.raises(CheckpointError, match="does not fit this trainer"):
+            trainer=torch.nn.Linear(1, 1),
+            run={"curve": [], "logger": None, "train_seconds": 0.0},
+        ).save()
+        with pytest.raises(CheckpointError, match="does not fit this run"):
             _run(config, tmp_path)
 
     @pytest.mark.parametrize(

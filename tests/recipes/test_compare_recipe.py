@@ -103,7 +103,7 @@ class TestEndToEnd:
 
     def test_rerun_reuses_finished_runs(self, finished):
         tmp, _ = finished
-        checkpoints = sorted((tmp / "runs").rglob("checkpoint.pt"))
+        checkpoints = sorted((tmp / "runs").rglob("checkpoint.torchrl"))
         assert len(checkpoints) == 3
         before = [path.stat().st_mtime_ns for path in checkpoints]
         _run_recipe(tmp)

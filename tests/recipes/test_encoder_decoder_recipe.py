@@ -90,7 +90,7 @@ class TestEndToEnd:
         metrics = json.loads((run_dir / "metrics.json").read_text())
         assert set(METRICS) <= set(metrics)
         assert f"outputs in {run_dir}" in result.stdout
-        assert (run_dir / "checkpoint.pt").is_file()
+        assert (run_dir / "checkpoint.torchrl").is_file()
         assert (run_dir / "latents_vs_factors.png").is_file()
         assert (run_dir / "reward_sweeps.png").is_file() == (family == "navigation2d")
         config = json.loads((run_dir / "config.json").read_text())
@@ -117,7 +117,7 @@ class TestEndToEnd:
         result = runs["bogus_model_field"]
         assert result.returncode != 0
         assert "unknown encoder-decoder config fields ['bogus']" in result.stderr
-        assert not (runs["root"] / "bogus" / "checkpoint.pt").exists()
+        assert not (runs["root"] / "bogus" / "checkpoint.torchrl").exists()
 
 
 class TestRunConfig:

@@ -134,7 +134,7 @@ def test_a_run_writes_its_outputs_and_rerunning_it_trains_no_further(tmp_path):
     )
     assert "per_task" not in printed["interpolation"]
     assert f"outputs in {run_dir}" in result.stdout
-    for name in ("checkpoint.pt", "learning_curve.csv", "learning_curve.png"):
+    for name in ("checkpoint.torchrl", "learning_curve.csv", "learning_curve.png"):
         assert (run_dir / name).is_file(), name
     config = json.loads((run_dir / "config.json").read_text())
     assert config["loop"]["iterations"] == 2

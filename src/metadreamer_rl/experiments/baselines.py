@@ -119,7 +119,7 @@ class BaselineRunConfig(RunSettings):
 def run_baseline(
     config: BaselineRunConfig, run_dir: str | Path, *, progress: bool = True
 ) -> dict[str, Any]:
-    """Meta-trains and evaluates one baseline run; resumes from ``run_dir/checkpoint.pt``.
+    """Meta-trains and evaluates one baseline run; resumes from its checkpoint in ``run_dir``.
 
     Writes what `run_meta_training` writes; returns the metrics dict.
     """

@@ -18,7 +18,7 @@ from tensordict import TensorDict
 
 from metadreamer_rl import keys
 from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTrainer
-from metadreamer_rl.checkpoint import load_checkpoint, save_checkpoint
+from metadreamer_rl.checkpoint import CHECKPOINT_FILE, RunCheckpoint
 from metadreamer_rl.config import Config
 from metadreamer_rl.data import TaskReplay, collect_transitions
 from metadreamer_rl.evaluation.metrics import evaluate_encoder_decoder, posterior_mean
@@ -196,9 +196,9 @@ class EncoderDecoderRunConfig(Config):
 def run_encoder_decoder(
     config: EncoderDecoderRunConfig, run_dir: str | Path, *, progress: bool = True
 ) -> dict[str, Any]:
-    """Trains and evaluates one encoder-decoder; resumes from ``run_dir/checkpoint.pt``.
+    """Trains and evaluates one encoder-decoder; resumes from its checkpoint in ``run_dir``.
 
-    Writes into ``run_dir``: ``config.json``, ``checkpoint.pt``, ``logs/`` (training curves),
+    Writes into ``run_dir``: ``config.json``, ``checkpoint.torchrl``, ``logs/`` (training curves),
     ``metrics.json`` (the five metrics) and the figures ``latents_vs_factors.png`` and, for
     Navigation-2D, ``reward_sweeps.png``; for Highway-Merging-v0, ``rear_profiles.json`` and
     ``rear_acceleration_profiles.png`` (see `rear_acceleration_profiles`). Returns the metrics.
@@ -227,41 +227,36 @@ def run_encoder_decoder(
     replay.extend(data)
 
     trainer = EncoderDecoderTrainer(env_class, model_config, device=device, seed=config.seed)
-    checkpoint_path = run_dir / "checkpoint.pt"
-    logger_state = None
-    if checkpoint_path.exists():
-        state = load_checkpoint(checkpoint_path, kind=CHECKPOINT_KIND, config=config_dict)
-        trainer.load_state_dict(state["trainer"])
-        torch.set_rng_state(state["torch_rng"])
-        logger_state = state.get("logger")
+    progress_state: dict[str, Any] = {"logger": None}  # a JSON component, restored in place
+    checkpoint = RunCheckpoint(
+        run_dir / CHECKPOINT_FILE,
+        kind=CHECKPOINT_KIND,
+        config=config_dict,
+        trainer=trainer,
+        run=progress_state,
+    )
+    if checkpoint.exists():
+        checkpoint.restore()
         if progress:
             print(f"resuming {config.run_name()} from step {trainer.step}")
     # Written only once any checkpoint is known to match, so that a refused run leaves the
     # directory describing the run it holds.
     (run_dir / "config.json").write_text(json.dumps(config_dict, indent=2))
-    logger = make_logger(config.logger, run_dir, config.run_name(), logger_state)
+    logger = make_logger(config.logger, run_dir, config.run_name(), progress_state["logger"])
 
-    def checkpoint() -> None:
-        save_checkpoint(
-            checkpoint_path,
-            {
-                "trainer": trainer.state_dict(),
-                "torch_rng": torch.get_rng_state(),
-                "logger": logger.state_dict() if logger is not None else None,
-            },
-            kind=CHECKPOINT_KIND,
-            config=config_dict,
-        )
+    def save_checkpoint() -> None:
+        progress_state["logger"] = logger.state_dict() if logger is not None else None
+        checkpoint.save()
 
     def on_step(step: int, metrics: TensorDict) -> None:
         if step % config.log_every == 0:
             log_scalars(logger, "train", metrics, step)
         if step % config.checkpoint_every == 0:
-            checkpoint()
+            save_checkpoint()
 
     start = time.perf_counter()
     trainer.train(replay, config.num_steps, progress=progress, callback=on_step)
-    checkpoint()
+    save_checkpoint()
     train_seconds = time.perf_counter() - start
 
     evaluation = {"policy": config.exploration, "seed": config.seed, **config.evaluation}
@@ -295,11 +290,12 @@ def load_encoder_decoder(
         raise FileNotFoundError(f"{run_dir} holds no encoder-decoder run (no config.json)")
     config_dict = json.loads(saved.read_text())
     config = EncoderDecoderRunConfig.from_dict(config_dict)
-    state = load_checkpoint(run_dir / "checkpoint.pt", kind=CHECKPOINT_KIND, config=config_dict)
     trainer = EncoderDecoderTrainer(
         get_env_class(config.family), config.model_config(), device=device, seed=config.seed
     )
-    trainer.load_state_dict(state["trainer"])
+    RunCheckpoint(
+        run_dir / CHECKPOINT_FILE, kind=CHECKPOINT_KIND, config=config_dict, trainer=trainer
+    ).restore({"trainer"})
     return trainer
 
 

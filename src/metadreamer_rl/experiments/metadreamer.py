@@ -41,7 +41,7 @@ from metadreamer_rl.algorithms import (
     MetaDreamerConfig,
     MetaDreamerTrainer,
 )
-from metadreamer_rl.checkpoint import load_checkpoint
+from metadreamer_rl.checkpoint import CHECKPOINT_FILE, RunCheckpoint
 from metadreamer_rl.experiments import encoder_decoder
 from metadreamer_rl.experiments.runner import (
     CURVE_FIELDS,
@@ -297,27 +297,29 @@ class MetaDreamerRunConfig(RunSettings):
 
 def load_trainer(config: MetaDreamerRunConfig, run_dir: str | Path) -> MetaDreamerTrainer:
     """The trainer of a run at its last checkpoint (e.g. to roll out its policy)."""
-    state = load_checkpoint(
-        Path(run_dir) / "checkpoint.pt", kind=CHECKPOINT_KIND, config=config.to_dict()
-    )
     trainer = config.make_trainer()
-    trainer.load_state_dict(state["trainer"])
+    RunCheckpoint(
+        Path(run_dir) / CHECKPOINT_FILE,
+        kind=CHECKPOINT_KIND,
+        config=config.to_dict(),
+        trainer=trainer,
+    ).restore({"trainer"})
     return trainer
 
 
 def run_metadreamer(
     config: MetaDreamerRunConfig, run_dir: str | Path, *, progress: bool = True
 ) -> dict[str, Any]:
-    """Meta-trains and evaluates one variant; resumes from ``run_dir/checkpoint.pt``.
+    """Meta-trains and evaluates one variant; resumes from its checkpoint in ``run_dir``.
 
-    Writes into ``run_dir``: ``config.json``, ``checkpoint.pt``, ``logs/`` (training scalars),
+    Writes into ``run_dir``: ``config.json``, ``checkpoint.torchrl``, ``logs/`` (scalars),
     ``learning_curve.csv`` / ``.png`` (interpolation returns against real transitions) and
     ``metrics.json`` (returns on the interpolation and extrapolation tasks); see
     `run_meta_training`. Returns the metrics dict. A run whose ``config.json`` matches and whose
     ``metrics.json`` exists is finished: its metrics are returned without loading anything.
 
     Raises:
-        CheckpointError: ``checkpoint.pt`` is corrupt or was written by another config.
+        CheckpointError: the checkpoint is corrupt or was written by another config.
     """
     family = get_env_class(config.family).family
     spec = RunSpec(

@@ -1,7 +1,7 @@
 """The run loop every meta-RL method shares: train (checkpointed), learning curve, test, plot.
 
 `run_meta_training` drives any trainer with the `MetaTrainer` interface (MetaDreamer, PEARL,
-MAML) through its iterations on one run directory: it resumes from ``checkpoint.pt`` (an
+MAML) through its iterations on one run directory: it resumes from its `RunCheckpoint` (an
 interruption loses at most ``checkpoint_every`` iterations), records a learning-curve point
 (post-adaptation return on the held-out interpolation tasks against real transitions) after
 pretraining and every ``eval_every`` iterations, and finally tests on the interpolation and
@@ -24,7 +24,7 @@ from torchrl.envs.utils import RandomPolicy
 from tqdm.auto import tqdm
 
 from metadreamer_rl.algorithms.trainer import MetaTrainer
-from metadreamer_rl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from metadreamer_rl.checkpoint import CHECKPOINT_FILE, RunCheckpoint
 from metadreamer_rl.config import Config
 from metadreamer_rl.evaluation.adaptation import AdaptationResult, evaluate_fixed_latents
 from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
@@ -122,29 +122,17 @@ def finished_metrics(
     ``config.json`` holds only the fields a run sets, so it cannot tell a run trained before a
     library default changed. A run is finished only if its ``metrics.json`` exists, its
     ``config.json`` equals ``config`` and its trainer's resolved configs equal ``resolved``:
-    those recorded in ``resolved_config.json``, or for runs older than that file, those in
-    its checkpoint. Otherwise the run is trained on, and its checkpoint refuses to load when
-    only a default differs, so stale results are never reused silently.
+    those recorded in ``resolved_config.json``. Otherwise the run is trained on, and its
+    checkpoint refuses to load when only a default differs, so stale results are never reused
+    silently.
     """
     run_dir = Path(run_dir)
     done, saved = run_dir / "metrics.json", run_dir / "config.json"
     if not (done.exists() and saved.exists() and json.loads(saved.read_text()) == config):
         return None
     recorded = run_dir / RESOLVED_CONFIG_FILE
-    if recorded.exists():
-        matches = json.loads(recorded.read_text()) == _as_json(resolved)
-    else:
-        matches = _checkpoint_configs(run_dir / "checkpoint.pt", resolved) == _as_json(resolved)
+    matches = recorded.exists() and json.loads(recorded.read_text()) == _as_json(resolved)
     return json.loads(done.read_text()) if matches else None
-
-
-def _checkpoint_configs(path: Path, resolved: dict[str, Any]) -> Any:
-    """The trainer configs named in ``resolved`` as a checkpoint holds them (None if unreadable)."""
-    try:
-        trainer = torch.load(path, map_location="cpu", weights_only=True)["trainer"]
-        return _as_json({name: trainer[name] for name in resolved})
-    except Exception:  # missing, corrupt or of another layout: not known to match
-        return None
 
 
 def random_policy_result(tasks: TaskSet, *, seed: int, device: torch.device) -> AdaptationResult:
@@ -254,15 +242,14 @@ def run_meta_training(
 ) -> dict[str, Any]:
     """Trains, evaluates and plots one run in ``run_dir``, resuming from its checkpoint.
 
-    Writes ``config.json``, ``checkpoint.pt``, ``logs/``, ``learning_curve.csv`` / ``.png`` and
-    ``metrics.json``; returns the metrics (``extra_metrics(trainer)`` merged in).
+    Writes ``config.json``, ``checkpoint.torchrl``, ``logs/``, ``learning_curve.csv`` / ``.png``
+    and ``metrics.json``; returns the metrics (``extra_metrics(trainer)`` merged in).
 
     Raises:
-        CheckpointError: ``checkpoint.pt`` is corrupt or was written by another config.
+        CheckpointError: the checkpoint is corrupt or was written by another config.
     """
     run_dir = Path(run_dir)
     config_path, metrics_path = run_dir / "config.json", run_dir / "metrics.json"
-    checkpoint_path = run_dir / "checkpoint.pt"
     finished = finished_metrics(run_dir, spec.config, spec.resolved)
     if finished is not None:
         if progress:
@@ -271,43 +258,27 @@ def run_meta_training(
 
     run_dir.mkdir(parents=True, exist_ok=True)
     trainer = make_trainer()
-    curve: list[dict[str, Any]] = []
-    logger_state, train_seconds = None, 0.0
-    if checkpoint_path.exists():
-        state = load_checkpoint(checkpoint_path, kind=spec.kind, config=spec.config)
-        try:
-            trainer.load_state_dict(state["trainer"])
-            curve, logger_state = list(state["curve"]), state["logger"]
-            train_seconds = float(state["train_seconds"])
-            torch.set_rng_state(state["torch_rng"])
-        except (KeyError, ValueError, RuntimeError) as error:
-            raise CheckpointError(
-                f"{checkpoint_path} does not fit this trainer ({type(error).__name__}: {error}); "
-                "delete it to start the run from scratch"
-            ) from error
+    # The run's own progress, a JSON component restored in place.
+    run: dict[str, Any] = {"curve": [], "logger": None, "train_seconds": 0.0}
+    checkpoint = RunCheckpoint(
+        run_dir / CHECKPOINT_FILE, kind=spec.kind, config=spec.config, trainer=trainer, run=run
+    )
+    if checkpoint.exists():
+        checkpoint.restore()
         if progress:
             print(f"resuming {spec.name} from iteration {trainer.iteration}")
+    curve = run["curve"]
     # Written only once any checkpoint is known to match, so that a refused run leaves the
     # directory describing the run it holds. A metrics.json left by an earlier config would be
     # taken as this run's once config.json matches, so it goes.
     config_path.write_text(json.dumps(spec.config, indent=2))
     metrics_path.unlink(missing_ok=True)
     (run_dir / RESOLVED_CONFIG_FILE).unlink(missing_ok=True)
-    logger = make_logger(spec.logger, run_dir, spec.name, logger_state)
+    logger = make_logger(spec.logger, run_dir, spec.name, run["logger"])
 
-    def checkpoint() -> None:
-        save_checkpoint(
-            checkpoint_path,
-            {
-                "trainer": trainer.state_dict(),
-                "curve": curve,
-                "logger": logger.state_dict() if logger is not None else None,
-                "torch_rng": torch.get_rng_state(),
-                "train_seconds": train_seconds,
-            },
-            kind=spec.kind,
-            config=spec.config,
-        )
+    def save_checkpoint() -> None:
+        run["logger"] = logger.state_dict() if logger is not None else None
+        checkpoint.save()
 
     def add_curve_row() -> None:
         row = _curve_row(trainer, spec.splits.interpolation, spec.seed)
@@ -321,9 +292,9 @@ def run_meta_training(
     else:  # a fresh run: pretraining, then the curve's first point
         start = time.perf_counter()
         trainer.pretrain(progress=progress)
-        train_seconds += time.perf_counter() - start
+        run["train_seconds"] += time.perf_counter() - start
         add_curve_row()
-        checkpoint()
+        save_checkpoint()
 
     bar = tqdm(
         total=spec.iterations, initial=trainer.iteration, desc=spec.name, disable=not progress
@@ -332,14 +303,14 @@ def run_meta_training(
     while trainer.iteration < spec.iterations:
         start = time.perf_counter()
         train_metrics = trainer.train_iteration()
-        train_seconds += time.perf_counter() - start
+        run["train_seconds"] += time.perf_counter() - start
         log_scalars(logger, "train", train_metrics, trainer.iteration)
         done = trainer.iteration == spec.iterations
         if done or trainer.iteration % spec.eval_every == 0:
             add_curve_row()
             bar.set_postfix(interpolation_return=f"{curve[-1]['interpolation_return']:.1f}")
         if done or trainer.iteration % spec.checkpoint_every == 0:
-            checkpoint()
+            save_checkpoint()
         bar.update(1)
     bar.close()
 
@@ -348,7 +319,7 @@ def run_meta_training(
         "iterations": trainer.iteration,
         "real_frames": trainer.real_frames,
         "updates": trainer.updates,
-        "train_seconds": train_seconds,
+        "train_seconds": run["train_seconds"],
         **(extra_metrics(trainer) if extra_metrics is not None else {}),
         "interpolation": held_out_metrics(trainer, spec.splits.interpolation, spec.seed),
         "extrapolation": held_out_metrics(trainer, spec.splits.extrapolation, spec.seed),
