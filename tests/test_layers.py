@@ -72,8 +72,14 @@ def import_graph(modules: dict[str, tuple[str, bool]]) -> dict[str, set[str]]:
 
 
 def layer_of(module: str) -> str:
-    """The top-level part of the package a module belongs to ("" for the package itself)."""
+    """The top-level part of the package a module belongs to ("" for the package itself).
+
+    A family's ``analysis`` module (`MetaEnv.analysis`: its own figures) lives in its folder
+    but belongs to the experiments, which alone import it.
+    """
     parts = module.split(".")
+    if len(parts) == 4 and parts[1] == "families" and parts[3] == "analysis":
+        return "experiments"
     return parts[1] if len(parts) > 1 else ""
 
 
@@ -163,6 +169,19 @@ def test_an_upward_import_is_caught_however_it_is_written(import_line):
         "metadreamer_rl.algorithms",
     }
     assert upward_imports(graph)
+
+
+def test_a_family_analysis_module_sits_in_the_experiments_layer():
+    modules = _fake(
+        metadreamer_rl__families__walker2d__analysis="from metadreamer_rl.algorithms import x",
+        metadreamer_rl__families__walker2d__env="import metadreamer_rl.families.walker2d.analysis",
+        metadreamer_rl__algorithms="x = 1",
+    )
+    modules["metadreamer_rl.families.walker2d"] = ("", True)
+    graph = import_graph(modules)
+    assert upward_imports(graph) == [
+        "metadreamer_rl.families.walker2d.env -> metadreamer_rl.families.walker2d.analysis"
+    ]
 
 
 def test_a_cycle_within_a_layer_is_caught():

@@ -3,7 +3,8 @@
 #   python recipes/metadreamer/train.py loop.iterations=10 loop.alpha_pi=0.5 logger=wandb
 # Rerunning the same command resumes from the run directory's checkpoint (or, once finished,
 # prints its metrics). null means "the library's default for this family"
-# (metadreamer_rl.experiments.metadreamer: LOOP_DEFAULTS, MODEL_DEFAULTS).
+# (metadreamer_rl.experiments.metadreamer.MODEL_DEFAULTS, then the family's own
+# run_defaults, kept in its folder's defaults.py).
 
 family: navigation2d        # navigation2d | cartpole | highway_merge_v0 | highway_merge_v1 | walker2d | pick_place
 variant: R8                 # R8 | R16 | R8IR8 | R8I8 | R16I8 | R8I8s | R8x | R16x | R8IR8x | R8I8x | oracle | blind (see VARIANTS)

@@ -21,9 +21,7 @@ __all__ = [
     "plot_latents_vs_factors",
     "plot_learning_curves",
     "plot_navigation_layout",
-    "plot_navigation_reward_sweeps",
     "plot_rear_acceleration_profiles",
-    "plot_reward_over_velocity",
     "save_figure",
 ]
 
@@ -126,99 +124,6 @@ def plot_latents_vs_factors(
             if k == 0:
                 ax.set_ylabel(f"z{d}" + ("" if is_active else " (inactive)"))
     fig.suptitle(title or "latent value per dimension against each factor")
-    fig.tight_layout()
-    return fig
-
-
-@torch.no_grad()
-def plot_navigation_reward_sweeps(
-    reward_model: torch.nn.Module,
-    base_latent: torch.Tensor,
-    *,
-    values: torch.Tensor,
-    grid_size: int = 41,
-    half_width: float = 4.0,
-) -> plt.Figure:
-    """Reward heatmaps of generated Navigation-2D tasks as one latent dimension sweeps.
-
-    Row d sets latent dimension d to each of ``values`` (left to right), the other dimensions
-    staying at ``base_latent``; each panel is the decoder's reward of standing at each position
-    (zero action), so its brightest spot is the imagined goal.
-    """
-    Z = base_latent.shape[-1]
-    axis = torch.linspace(-half_width, half_width, grid_size)
-    position = torch.cartesian_prod(axis, axis).flip(-1)  # rows: y, columns: x
-    action = torch.zeros_like(position)
-    fig, axes = plt.subplots(Z, len(values), figsize=(1.6 * len(values), 1.6 * Z), squeeze=False)
-    for d in range(Z):
-        for j, value in enumerate(values.tolist()):
-            latent = base_latent.clone()
-            latent[d] = value
-            reward = reward_model(position, action, position, latent.expand(len(position), Z))
-            ax = axes[d, j]
-            ax.imshow(
-                reward.reshape(grid_size, grid_size),
-                origin="lower",
-                cmap="magma",
-                extent=(-half_width, half_width, -half_width, half_width),
-            )
-            ax.set_xticks([])
-            ax.set_yticks([])
-            if j == 0:
-                ax.set_ylabel(f"z{d}")
-            if d == 0:
-                ax.set_title(f"{value:+.1f}", fontsize=8)
-    fig.suptitle("decoder reward as one latent dimension sweeps (low to high)")
-    fig.tight_layout()
-    return fig
-
-
-def plot_reward_over_velocity(
-    reward_model: torch.nn.Module,
-    base_state: torch.Tensor,
-    base_latent: torch.Tensor,
-    *,
-    action_dim: int,
-    velocity_index: int,
-    velocities: torch.Tensor,
-    values: torch.Tensor,
-) -> plt.Figure:
-    """Heatmaps of the decoder's reward over one velocity as each latent dimension sweeps.
-
-    Panel d: rows are latent dimension d set to each of ``values`` (the others at
-    ``base_latent``), columns the state's ``velocity_index`` set to each of ``velocities``
-    (``base_state`` otherwise, zero action, next state = state). A task with a goal velocity
-    shows as a bright column that moves with the latent.
-    """
-    Z = base_latent.shape[-1]
-    state = base_state.expand(len(velocities), -1).clone()
-    state[:, velocity_index] = velocities
-    fig, axes = plt.subplots(1, Z, figsize=(2.6 * Z, 2.4), squeeze=False)
-    for d in range(Z):
-        image = []
-        for value in values.tolist():
-            latent = base_latent.clone()
-            latent[d] = value
-            action = torch.zeros(len(state), action_dim)
-            with torch.no_grad():
-                reward = reward_model(state, action, state, latent.expand(len(state), Z))
-            image.append(reward.reshape(-1))
-        ax = axes[0, d]
-        ax.imshow(
-            torch.stack(image),
-            origin="lower",
-            aspect="auto",
-            cmap="magma",
-            extent=(
-                float(velocities[0]),
-                float(velocities[-1]),
-                float(values[0]),
-                float(values[-1]),
-            ),
-        )
-        ax.set_xlabel("forward velocity [m/s]")
-        ax.set_ylabel(f"z{d}")
-    fig.suptitle("decoder reward over velocity as one latent dimension sweeps")
     fig.tight_layout()
     return fig
 

@@ -18,9 +18,9 @@ from metadreamer_rl.experiments import VARIANTS, EncoderDecoderRunConfig, run_en
 from metadreamer_rl.experiments import encoder_decoder as experiment
 from metadreamer_rl.experiments.encoder_decoder import (
     CHECKPOINT_KIND,
-    FAMILY_DEFAULTS,
     MODEL_DEFAULTS,
 )
+from metadreamer_rl.families import CartPoleEnv
 from metadreamer_rl.reports import METRICS
 
 TINY_MODEL = {
@@ -248,14 +248,14 @@ class TestConfig:
         nav = EncoderDecoderRunConfig.for_family(
             "navigation2d", num_steps=None, model={"beta": None}
         )
-        assert nav.exploration == FAMILY_DEFAULTS["navigation2d"]["exploration"]
+        assert nav.exploration == "random"
         assert nav.num_steps == EncoderDecoderRunConfig.num_steps
         assert nav.model_config().beta == MODEL_DEFAULTS["beta"]
         assert nav.model_config().alpha_inter == MODEL_DEFAULTS["alpha_inter"]
         cartpole = EncoderDecoderRunConfig.for_family("cartpole", exploration=None)
         assert cartpole.exploration == "random"
         # the family's model defaults sit between the library's and the caller's
-        family_model = FAMILY_DEFAULTS["cartpole"]["model"]
+        family_model = CartPoleEnv.run_defaults["encoder_decoder"]["model"]
         assert cartpole.model_config().alpha_transition == family_model["alpha_transition"]
         override = EncoderDecoderRunConfig.for_family("cartpole", model={"alpha_transition": 5.0})
         assert override.model_config().alpha_transition == 5.0

@@ -16,19 +16,16 @@ from metadreamer_rl.algorithms import MetaDreamerTrainer
 from metadreamer_rl.checkpoint import CHECKPOINT_FILE, CheckpointError, RunCheckpoint
 from metadreamer_rl.experiments import MetaDreamerRunConfig, run_metadreamer
 from metadreamer_rl.experiments import metadreamer as experiment
-from metadreamer_rl.experiments.encoder_decoder import FAMILY_DEFAULTS
 from metadreamer_rl.experiments.metadreamer import (
     CHECKPOINT_KIND,
     CURVE_FIELDS,
-    FAMILY_MODEL_DEFAULTS,
     HELD_OUT_TASKS,
-    LOOP_DEFAULTS,
     MODEL_DEFAULTS,
     VARIANTS,
     held_out_splits,
     random_policy_result,
 )
-from metadreamer_rl.families import get_family
+from metadreamer_rl.families import CartPoleEnv, Navigation2DEnv, get_family
 
 TINY_LOOP = {
     "iterations": 2,
@@ -453,13 +450,14 @@ class TestConfig:
     def test_for_family_defaults(self):
         nav = MetaDreamerRunConfig.for_family("navigation2d")
         assert nav.variant == "R8"
-        assert nav.loop == LOOP_DEFAULTS["navigation2d"]
-        assert nav.model == {**MODEL_DEFAULTS, **FAMILY_MODEL_DEFAULTS["navigation2d"]}
+        navigation = Navigation2DEnv.run_defaults["metadreamer"]
+        assert nav.loop == navigation["loop"]
+        assert nav.model == {**MODEL_DEFAULTS, **navigation["model"]}
         assert nav.model_config().tasks_per_batch == 16
         assert nav.model_config().min_context_length == 4
         assert nav.loop_config().iterations == MetaDreamerRunConfig().loop_config().iterations
         cartpole = MetaDreamerRunConfig.for_family("cartpole")
-        family_model = FAMILY_DEFAULTS["cartpole"]["model"]
+        family_model = CartPoleEnv.run_defaults["encoder_decoder"]["model"]
         assert cartpole.model_config().alpha_transition == family_model["alpha_transition"]
         assert cartpole.run_name() == "cartpole__R8__0"
 

@@ -1,6 +1,6 @@
 """A family defined outside the package: its env class and one `register_family` call are all
 the library needs. The env contract, name lookups, an encoder-decoder run with its five metrics
-then work on it as on the built-in families."""
+then work on it as on the built-in families, with its own run defaults and figure hook."""
 
 from __future__ import annotations
 
@@ -26,6 +26,7 @@ DRIFT1D = TaskFamily(
     constants={"horizon": 20},
 )
 STEP = 0.2
+DRIFT1D_RUN_DEFAULTS = {"encoder_decoder": {"model": {"physics": False}}}  # no physics prior
 
 
 class Drift1DEnv(MetaEnv):
@@ -35,6 +36,9 @@ class Drift1DEnv(MetaEnv):
     state_dim = 1
     action_dim = 1
     horizon = 20
+    # Its tuned defaults and its own figures, declared beside it (here: in this test module).
+    run_defaults = DRIFT1D_RUN_DEFAULTS
+    analysis = __name__
 
     def _make_observation_spec(self) -> TensorSpec:
         return Bounded(-3.0, 3.0, shape=(*self.batch_size, 1), device=self.device)
@@ -64,6 +68,12 @@ class Drift1DEnv(MetaEnv):
         design = torch.cat([-2 * x, torch.ones_like(r)], dim=-1)
         solution = torch.linalg.lstsq(design, r.square() - x.square()).solution
         return solution[..., :1, 0].float()
+
+
+def encoder_decoder_figures(trainer, context, run_dir, seed) -> None:
+    """The family's figure hook: here, the posterior means of its context windows as JSON."""
+    z = trainer.infer(context)[0]
+    (run_dir / "drift_latents.json").write_text(json.dumps({"seed": seed, "z": z.tolist()}))
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -115,8 +125,8 @@ def test_speculation_recovers_the_goal():
 
 
 def test_an_encoder_decoder_run_and_its_metrics(tmp_path):
-    config = EncoderDecoderRunConfig(
-        family="test_drift1d",
+    config = EncoderDecoderRunConfig.for_family(
+        "test_drift1d",
         num_train_tasks=6,
         rollouts_per_task=2,
         num_steps=30,
@@ -126,7 +136,6 @@ def test_an_encoder_decoder_run_and_its_metrics(tmp_path):
             "context_length": 8,
             "encoder_hidden_dim": 16,
             "decoder_hidden_dim": 16,
-            "physics": False,  # the family declares no physics prior
         },
         evaluation={"num_train_batches": 10, "num_test_batches": 5, "max_imagined_latents": 8},
     )
@@ -136,3 +145,7 @@ def test_an_encoder_decoder_run_and_its_metrics(tmp_path):
         assert metrics[name] is None or math.isfinite(metrics[name]), name
     assert 0.0 <= metrics["disentanglement_score"] <= 1.0
     assert metrics["sfi_error/goal"] >= 0.0
+    assert config.model_config().physics is False  # from the family's run_defaults
+    figure = json.loads((tmp_path / "drift_latents.json").read_text())  # from its hook
+    assert figure["seed"] == 0
+    assert torch.tensor(figure["z"]).shape[-1] == 2

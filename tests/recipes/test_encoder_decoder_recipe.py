@@ -13,7 +13,6 @@ from hydra.errors import ConfigCompositionException
 from recipe_helpers import compose_recipe, load_recipe
 
 from metadreamer_rl.experiments import EncoderDecoderRunConfig
-from metadreamer_rl.experiments.encoder_decoder import FAMILY_DEFAULTS
 from metadreamer_rl.reports import METRICS
 
 REPO = Path(__file__).resolve().parents[2]
@@ -100,7 +99,7 @@ class TestEndToEnd:
         assert config["model"]["context_length"] == 8
         assert config["model"]["encoder_hidden_dim"] == 16
         assert config["evaluation"]["num_train_batches"] == 10
-        assert config["exploration"] == FAMILY_DEFAULTS[family]["exploration"]
+        assert config["exploration"] == "random"
 
     def test_rerunning_the_same_command_resumes(self, runs):
         _check(runs["navigation2d"])

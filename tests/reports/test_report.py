@@ -17,8 +17,8 @@ from metadreamer_rl.experiments import (
     EncoderDecoderRunConfig,
     MetaDreamerRunConfig,
 )
-from metadreamer_rl.experiments.encoder_decoder import PROFILES_FILE
 from metadreamer_rl.experiments.metadreamer import CURVE_FIELDS
+from metadreamer_rl.families.highway_merge.analysis import PROFILES_FILE
 from metadreamer_rl.reports import METRICS, cli, main, render_markdown, store
 from metadreamer_rl.reports import policy as policy_section
 from metadreamer_rl.reports import table1 as table1_section

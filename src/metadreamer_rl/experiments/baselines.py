@@ -14,6 +14,7 @@ from typing import Any, ClassVar
 
 from metadreamer_rl.algorithms.maml import MAMLConfig, MAMLTrainer
 from metadreamer_rl.algorithms.pearl import PEARLConfig, PEARLTrainer
+from metadreamer_rl.experiments.family_hooks import family_run_defaults
 from metadreamer_rl.experiments.metadreamer import VARIANTS, held_out_splits
 from metadreamer_rl.experiments.runner import (
     MetaTrainer,
@@ -32,28 +33,19 @@ METHODS: dict[str, tuple[type, type]] = {
 BASELINE_VARIANTS = ("R8", "R16")
 """Real training task sets (MetaDreamer's variants of the same names, real data only)."""
 
-# Per-method and per-family overrides of the algorithm configs' defaults, with the reason.
-_PEARL_LOOP = {
-    # oyster's point robot (the reference's closest task to Navigation-2D) takes 1000 updates
-    # per iteration; 12 iterations of them keep a run inside 15 minutes on one core.
-    "train_steps_per_iteration": 1000,
-    "iterations": 12,
-    # The discount MetaDreamer's SAC uses on these families (oyster's 0.99 is for its 20-step
-    # point robot).
-    "gamma": 0.95,
-}
-ALGO_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
+# Per-method overrides of the algorithm configs' defaults, with the reason; each family adds
+# its own (`MetaEnv.run_defaults`).
+ALGO_DEFAULTS: dict[str, dict[str, Any]] = {
     "pearl": {
-        # oyster's point-robot reward scale: with -distance rewards the default 5 let the KL
-        # wash z out (posterior scale ~0.7, no adaptation after 4000 updates).
-        "navigation2d": {**_PEARL_LOOP, "reward_scale": 100.0},
-        "cartpole": {**_PEARL_LOOP},
-        # Highway-Merging's rewards are tens per decision (+20 rear bonus, -50 crash), oyster's
-        # are about one: scale 1 keeps the entropy term from vanishing against them.
-        "highway_merge_v0": {**_PEARL_LOOP, "reward_scale": 1.0},
-        "highway_merge_v1": {**_PEARL_LOOP, "reward_scale": 1.0},
+        # oyster's point robot (the reference's closest task to Navigation-2D) takes 1000
+        # updates per iteration; 12 iterations of them keep a run inside 15 minutes on one core.
+        "train_steps_per_iteration": 1000,
+        "iterations": 12,
+        # The discount MetaDreamer's SAC uses on these families (oyster's 0.99 is for its
+        # 20-step point robot).
+        "gamma": 0.95,
     },
-    "maml": {"navigation2d": {}, "cartpole": {}},
+    "maml": {},
 }
 
 
@@ -89,8 +81,8 @@ class BaselineRunConfig(RunSettings):
     def for_family(
         cls, method: str, family: str, *, algo: dict[str, Any] | None = None, **overrides: Any
     ) -> BaselineRunConfig:
-        """The library's defaults for ``method`` on ``family``, updated by the arguments."""
-        defaults = ALGO_DEFAULTS.get(method, {}).get(family, {})
+        """The method's defaults, then the family's (`MetaEnv.run_defaults`), then ``algo``."""
+        defaults = {**ALGO_DEFAULTS.get(method, {}), **family_run_defaults(family, method)}
         return cls.from_dict(
             {"method": method, "family": family, **overrides, "algo": {**defaults, **(algo or {})}}
         )

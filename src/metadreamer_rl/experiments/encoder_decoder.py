@@ -16,35 +16,21 @@ from typing import Any, ClassVar
 import torch
 from tensordict import TensorDict
 
-from metadreamer_rl import keys
 from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTrainer
 from metadreamer_rl.checkpoint import CHECKPOINT_FILE, RunCheckpoint
 from metadreamer_rl.config import Config
 from metadreamer_rl.data import TaskReplay, collect_transitions
-from metadreamer_rl.evaluation.metrics import evaluate_encoder_decoder, posterior_mean
-from metadreamer_rl.evaluation.rear_profiles import rear_acceleration_profiles
+from metadreamer_rl.evaluation.metrics import evaluate_encoder_decoder
+from metadreamer_rl.experiments.family_hooks import family_analysis, family_run_defaults
 from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
 from metadreamer_rl.experiments.runner import RESOLVED_CONFIG_FILE
 from metadreamer_rl.families import get_env_class
-from metadreamer_rl.families.walker2d.speculate import VELOCITY_INDEX
 from metadreamer_rl.imagination import active_dimensions
-from metadreamer_rl.plotting import (
-    plot_latents_vs_factors,
-    plot_navigation_reward_sweeps,
-    plot_rear_acceleration_profiles,
-    plot_reward_over_velocity,
-    save_figure,
-)
+from metadreamer_rl.plotting import plot_latents_vs_factors, save_figure
 
 __all__ = ["EncoderDecoderRunConfig", "load_encoder_decoder", "run_encoder_decoder"]
 
 CHECKPOINT_KIND = "encoder_decoder_run"
-PROFILES_FILE = "rear_profiles.json"
-"""Highway-Merging-v0 runs write their `rear_acceleration_profiles` here..."""
-PROFILES_PLOT = "rear_acceleration_profiles.png"
-"""...and plot them here."""
-REWARD_VELOCITY_PLOT = "reward_over_velocity.png"
-"""Walker-2D runs draw the decoder's reward over velocity per swept latent dimension here."""
 VARIANTS: dict[str, dict[str, Any]] = {
     # The paper's ablation table, as overrides of the model config.
     "metadreamer": {},
@@ -58,29 +44,6 @@ VARIANTS: dict[str, dict[str, Any]] = {
 }
 
 
-# Per-family defaults. Uniform random actions serve both families: on Navigation-2D their jittery
-# paths pin the goal down better than the straighter paths of "ou" exploration, along which the
-# goal and its mirror image give the same rewards.
-FAMILY_DEFAULTS: dict[str, dict[str, Any]] = {
-    "navigation2d": {"exploration": "random"},
-    # CartPole's task effects are small velocity changes, so its state error needs a large
-    # weight to be worth the KL of encoding them (1e4 brings gravity in, 30 encodes force only).
-    "cartpole": {"exploration": "random", "model": {"alpha_transition": 1e4, "alpha_inter": 1.0}},
-    # Highway-Merging: a crash stops the vehicles (see ContextVAELoss); fitting those jumps
-    # saturated every predicted acceleration at the bound. Its rewards (+20 bonus, -50 crash)
-    # are far larger than its normalised states: at alpha_R = 30 the reward error drowned the
-    # next-state error (seed 0, 3000 steps: transition error 2.1 against 0.25 at alpha_R = 1).
-    **{
-        name: {
-            "exploration": "random",
-            "model": {"fit_terminal_transitions": False, "alpha_reward": 1.0},
-        }
-        for name in ("highway_merge_v0", "highway_merge_v1")
-    },
-    # Walker-2D and Pick-Place: the paper's decoder is a plain network for these two.
-    "walker2d": {"exploration": "random", "model": {"physics": False}},
-    "pick_place": {"exploration": "random", "model": {"physics": False}},
-}
 MODEL_DEFAULTS: dict[str, Any] = {
     "beta": 4.0,
     "alpha_transition": 30.0,
@@ -168,9 +131,8 @@ class EncoderDecoderRunConfig(Config):
     def for_family(
         cls, family: str, *, model: dict[str, Any] | None = None, **overrides: Any
     ) -> EncoderDecoderRunConfig:
-        """The library's defaults for ``family``, updated by the non-None ``overrides``."""
-        get_env_class(family)
-        family_fields = dict(FAMILY_DEFAULTS.get(family, {}))
+        """Library defaults, then the family's (`MetaEnv.run_defaults`), then ``overrides``."""
+        family_fields = family_run_defaults(family, "encoder_decoder")
         family_model = family_fields.pop("model", {})
         fields_ = {**family_fields, **{k: v for k, v in overrides.items() if v is not None}}
         model_ = {
@@ -199,9 +161,10 @@ def run_encoder_decoder(
     """Trains and evaluates one encoder-decoder; resumes from its checkpoint in ``run_dir``.
 
     Writes into ``run_dir``: ``config.json``, ``checkpoint.torchrl``, ``logs/`` (training curves),
-    ``metrics.json`` (the five metrics) and the figures ``latents_vs_factors.png`` and, for
-    Navigation-2D, ``reward_sweeps.png``; for Highway-Merging-v0, ``rear_profiles.json`` and
-    ``rear_acceleration_profiles.png`` (see `rear_acceleration_profiles`). Returns the metrics.
+    ``metrics.json`` (the five metrics), the figure ``latents_vs_factors.png`` and those of the
+    family's ``encoder_decoder_figures`` hook (`MetaEnv.analysis`: Navigation-2D's reward
+    sweeps, Walker-2D's reward over velocity, Highway-Merging-v0's rear acceleration
+    profiles). Returns the metrics.
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -314,33 +277,6 @@ def _write_figures(
         title=f"{tasks.family.name}: latent context per window",
     )
     save_figure(fig, run_dir / "latents_vs_factors.png")
-    if tasks.family.name == "navigation2d":
-        base = posterior_mean(trainer.encoder, context).mean((0, 1)).cpu()
-        fig = plot_navigation_reward_sweeps(
-            trainer.decoder.reward.cpu(), base, values=torch.linspace(-2.0, 2.0, 7)
-        )
-        save_figure(fig, run_dir / "reward_sweeps.png")
-        trainer.decoder.reward.to(trainer.device)
-    if tasks.family.name == "walker2d":
-        base = posterior_mean(trainer.encoder, context).mean((0, 1)).cpu()
-        fig = plot_reward_over_velocity(
-            trainer.decoder.reward.cpu(),
-            context.get(keys.OBSERVATION).flatten(0, -2).mean(0).cpu(),
-            base,
-            action_dim=trainer.env_class.action_dim,
-            velocity_index=VELOCITY_INDEX,
-            velocities=torch.linspace(-4.0, 4.0, 81),
-            values=torch.linspace(-2.0, 2.0, 41),
-        )
-        save_figure(fig, run_dir / REWARD_VELOCITY_PLOT)
-        trainer.decoder.reward.to(trainer.device)
-    if tasks.family.name == "highway_merge_v0":
-        profiles = rear_acceleration_profiles(
-            trainer.encoder,
-            trainer.decoder,
-            context_length=trainer.config.context_length,
-            seed=seed,
-        )
-        (run_dir / PROFILES_FILE).write_text(json.dumps(profiles))
-        fig = plot_rear_acceleration_profiles({run_dir.name: profiles})
-        save_figure(fig, run_dir / PROFILES_PLOT)
+    analysis = family_analysis(tasks.family.name)
+    if analysis is not None and hasattr(analysis, "encoder_decoder_figures"):
+        analysis.encoder_decoder_figures(trainer, context, run_dir, seed)

@@ -43,6 +43,7 @@ from metadreamer_rl.algorithms import (
 )
 from metadreamer_rl.checkpoint import CHECKPOINT_FILE, RunCheckpoint
 from metadreamer_rl.experiments import encoder_decoder
+from metadreamer_rl.experiments.family_hooks import family_run_defaults
 from metadreamer_rl.experiments.runner import (
     CURVE_FIELDS,
     MetaTrainer,
@@ -56,9 +57,7 @@ from metadreamer_rl.tasks import TaskFamily, TaskSet, TaskSplits, make_splits
 
 __all__ = [
     "CURVE_FIELDS",
-    "FAMILY_MODEL_DEFAULTS",
     "HELD_OUT_TASKS",
-    "LOOP_DEFAULTS",
     "MODEL_DEFAULTS",
     "VARIANTS",
     "DataVariant",
@@ -164,26 +163,6 @@ VARIANTS: dict[str, DataVariant] = {
     "blind": DataVariant((4, 2), ("R",), oracle=True, blind=True),
 }
 
-# Per-family overrides of `MetaDreamerConfig` (being tuned).
-# Navigation-2D's encoder, trained on 8 goals' few episodes, memorises their trajectories
-# (measured in commit 862f771's message). It learns the tasks between the real ones from its
-# decoder's imagination (`alpha_imagined`), which needs a decoder whose rewards are right
-# between the real tasks: the physics-informed reward (the goal distance, the goal read from
-# z). The plain reward network's imagined rewards mislead it (the more so the larger
-# `alpha_imagined`). Pretraining is long enough for that encoder to settle; the policy reads z
-# from a slow label encoder so that the later updates do not pull its inputs away.
-LOOP_DEFAULTS: dict[str, dict[str, Any]] = {
-    "navigation2d": {
-        "label_encoder_tau": 0.2,
-        "encoder_pretrain_steps": 4000,
-        "encoder_steps_per_iteration": 50,
-    },
-    "cartpole": {},
-}
-FAMILY_MODEL_DEFAULTS: dict[str, dict[str, Any]] = {
-    "navigation2d": {"physics_reward": True, "alpha_imagined": 200.0}
-}
-"""Per-family encoder-decoder fields of MetaDreamer runs, on top of `model_defaults`'s."""
 # The encoder-decoder run's model defaults, plus two the policy needs: posteriors trained on
 # short prefixes, since meta-test infers z online from the first transition on, and batches of
 # 16 tasks, so that every task of R16 is in every batch as every task of R8 is.
@@ -195,9 +174,10 @@ MODEL_DEFAULTS: dict[str, Any] = {
 
 
 def model_defaults(family: str) -> dict[str, Any]:
-    """`MODEL_DEFAULTS`, then the encoder-decoder run's and `FAMILY_MODEL_DEFAULTS`'s ones."""
-    family_model = encoder_decoder.FAMILY_DEFAULTS.get(family, {}).get("model", {})
-    return {**MODEL_DEFAULTS, **family_model, **FAMILY_MODEL_DEFAULTS.get(family, {})}
+    """`MODEL_DEFAULTS`, then the family's encoder-decoder and MetaDreamer model defaults."""
+    family_model = family_run_defaults(family, "encoder_decoder").get("model", {})
+    own = family_run_defaults(family, "metadreamer").get("model", {})
+    return {**MODEL_DEFAULTS, **family_model, **own}
 
 
 def held_out_splits(family: TaskFamily, seed: int) -> TaskSplits:
@@ -259,7 +239,10 @@ class MetaDreamerRunConfig(RunSettings):
             {
                 "family": family,
                 **_not_none({"variant": variant, **overrides}),
-                "loop": {**LOOP_DEFAULTS.get(family, {}), **_not_none(loop)},
+                "loop": {
+                    **family_run_defaults(family, "metadreamer").get("loop", {}),
+                    **_not_none(loop),
+                },
                 "model": {**model_defaults(family), **_not_none(model)},
             }
         )

@@ -8,6 +8,7 @@ does the bookkeeping (specs, validation, partial resets, horizon, seeding) once 
 from __future__ import annotations
 
 import abc
+from collections.abc import Mapping
 from typing import Any, ClassVar, Protocol
 
 import torch
@@ -69,6 +70,15 @@ class MetaEnv(EnvBase, abc.ABC):
     # Width of the simulator state ``self._state`` where it is wider than the observation
     # (``_observe`` maps it to ``state_dim``); None: the same as ``state_dim``.
     simulator_state_dim: ClassVar[int | None] = None
+    # The family's tuned run defaults by run kind ("encoder_decoder", "metadreamer", "pearl",
+    # "maml"): fields of that run config, nested dicts ("model", "loop", "algo") included, kept
+    # with their reasons in the family's ``defaults.py``. A family without: the library's.
+    run_defaults: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
+    # The module of the family's own figures and analyses, e.g.
+    # "metadreamer_rl.families.walker2d.analysis"; the experiments import it (it sits in their
+    # layer, so it may use evaluation and plotting) and call the hooks it defines (see
+    # `metadreamer_rl.experiments.family_hooks`). None: the generic ones only.
+    analysis: ClassVar[str | None] = None
 
     def __init__(
         self,

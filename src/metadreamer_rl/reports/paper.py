@@ -4,7 +4,20 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-__all__ = ["ABLATIONS", "METRICS", "PAPER_ABLATION", "PAPER_TABLE1", "Reported"]
+__all__ = [
+    "ABLATIONS",
+    "ABLATION_FAMILY",
+    "METRICS",
+    "PAPER_ABLATION",
+    "PAPER_TABLE1",
+    "PROFILES_FAMILY",
+    "Reported",
+]
+
+ABLATION_FAMILY = "navigation2d"
+"""The family of the paper's ablation table (its appendix)."""
+PROFILES_FAMILY = "highway_merge_v0"
+"""The family of the paper's interpolated-tasks figure (the rear vehicle's acceleration)."""
 
 METRICS = (
     "disentanglement_score",

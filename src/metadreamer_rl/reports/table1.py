@@ -15,11 +15,18 @@ from typing import Any
 from metadreamer_rl.evaluation.rear_profiles import DEFAULT_P_VALUES
 from metadreamer_rl.evaluation.statistics import mean_std
 from metadreamer_rl.experiments import EncoderDecoderRunConfig, run_encoder_decoder
-from metadreamer_rl.experiments.encoder_decoder import PROFILES_FILE, PROFILES_PLOT
+from metadreamer_rl.families.highway_merge.analysis import PROFILES_FILE, PROFILES_PLOT
 from metadreamer_rl.plotting import plot_rear_acceleration_profiles, save_figure
 from metadreamer_rl.reports import store
 from metadreamer_rl.reports.cells import metric_cell
-from metadreamer_rl.reports.paper import ABLATIONS, METRICS, PAPER_ABLATION, PAPER_TABLE1
+from metadreamer_rl.reports.paper import (
+    ABLATION_FAMILY,
+    ABLATIONS,
+    METRICS,
+    PAPER_ABLATION,
+    PAPER_TABLE1,
+    PROFILES_FAMILY,
+)
 from metadreamer_rl.reports.runs import Job, finished, run_job, run_or_reuse
 
 __all__ = [
@@ -33,8 +40,8 @@ __all__ = [
 
 # Variants table1 also runs (seed 0, as "ablation" records) for a family's figure: the paper's
 # interpolated-tasks figure sets MetaDreamer beside beta = 1 and no physics on Highway-Merging-v0.
-FIGURE_VARIANTS: dict[str, tuple[str, ...]] = {"highway_merge_v0": ("beta1", "no_physics")}
-PROFILES_FIGURE = "highway_merge_v0__rear_acceleration_profiles.png"
+FIGURE_VARIANTS: dict[str, tuple[str, ...]] = {PROFILES_FAMILY: ("beta1", "no_physics")}
+PROFILES_FIGURE = f"{PROFILES_FAMILY}__rear_acceleration_profiles.png"
 PROFILE_PANELS = {
     "metadreamer": "MetaDreamer",
     "beta1": "beta = 1 (VAE)",
@@ -59,7 +66,7 @@ def run_table1(args: argparse.Namespace) -> tuple[list[dict], dict[str, dict]]:
     jobs, tables = [], []
     for family in args.families:
         variants = ["metadreamer"]
-        if args.ablations and family == "navigation2d":
+        if args.ablations and family == ABLATION_FAMILY:
             variants = list(ABLATIONS)
         elif args.ablations:
             variants += FIGURE_VARIANTS.get(family, ())
@@ -84,7 +91,7 @@ def run_table1(args: argparse.Namespace) -> tuple[list[dict], dict[str, dict]]:
         configs[config.run_name()] = config_dict
         if config.seed == 0:
             _copy_figures(Path(run_dir), config)
-    if "highway_merge_v0" in args.families and args.ablations:
+    if PROFILES_FAMILY in args.families and args.ablations:
         write_profiles_figure({Path(run_dir).name: Path(run_dir) for _, run_dir in jobs})
     return records, configs
 
@@ -93,7 +100,7 @@ def write_profiles_figure(run_dirs: dict[str, Path]) -> Path | None:
     """Highway-Merging-v0's rear-acceleration profiles of the seed-0 runs of `PROFILE_PANELS`."""
     profiles = {}
     for variant, title in PROFILE_PANELS.items():
-        run_dir = run_dirs.get(f"highway_merge_v0__{variant}__0")
+        run_dir = run_dirs.get(f"{PROFILES_FAMILY}__{variant}__0")
         if run_dir is not None and (run_dir / PROFILES_FILE).exists():
             profiles[title] = json.loads((run_dir / PROFILES_FILE).read_text())
     if not profiles:
@@ -203,19 +210,19 @@ def table1_lines(records: list[dict], commands: dict[str, str], configs: dict[st
                 cells.append(f"{part.split('/', 1)[1]} {metric_cell(part, mean, std)}")
             lines.append(f"- {family}: " + ", ".join(cells))
         lines.append("")
-    if any(r["table"] == "ablation" and r["family"] == "navigation2d" for r in records):
+    if any(r["table"] == "ablation" and r["family"] == ABLATION_FAMILY for r in records):
         lines += [
             "## Ablations on Navigation-2D (paper's appendix ablation table)",
             "",
-            *_command_lines(commands, ["navigation2d"]),
+            *_command_lines(commands, [ABLATION_FAMILY]),
             "",
             *_header("variant"),
         ]
         for variant in ABLATIONS:
             table = "table1" if variant == "metadreamer" else "ablation"
-            if not seeds[(table, "navigation2d", variant)]:
+            if not seeds[(table, ABLATION_FAMILY, variant)]:
                 continue
-            lines.append(measured_row(variant, table, "navigation2d", variant))
+            lines.append(measured_row(variant, table, ABLATION_FAMILY, variant))
             cells = _paper_cells(PAPER_ABLATION[variant])
             lines.append(f"| {variant} (paper, mean) | | " + " | ".join(cells) + " |")
         lines.append("")
@@ -229,7 +236,7 @@ def _profiles_lines(records: list[dict], commands: dict[str, str]) -> list[str]:
     lines = [
         "## Highway-Merging-v0: rear-vehicle acceleration of real and interpolated tasks",
         "",
-        *_command_lines(commands, ["highway_merge_v0"]),
+        *_command_lines(commands, [PROFILES_FAMILY]),
         "",
         "The paper's interpolated-tasks figure, for the seed-0 models of the command above. Along",
         "one scripted ego trajectory from one start state (black: the ego's acceleration), each",
@@ -252,7 +259,7 @@ def _profiles_lines(records: list[dict], commands: dict[str, str]) -> list[str]:
             r["metric"]: r["value"]
             for r in records
             if (r["table"], r["family"], r["variant"], r["seed"])
-            == (table, "highway_merge_v0", variant, 0)
+            == (table, PROFILES_FAMILY, variant, 0)
         }
         if values:
             cells = [metric_cell(m, values.get(m, math.nan)) for m in METRICS]

@@ -7,6 +7,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Categorical, OneHot, TensorSpec, Unbounded
 
 from metadreamer_rl.families.base import MetaEnv
+from metadreamer_rl.families.cartpole.defaults import RUN_DEFAULTS
 from metadreamer_rl.families.cartpole.physics import (
     THETA_THRESHOLD,
     X_THRESHOLD,
@@ -43,6 +44,7 @@ class CartPoleEnv(MetaEnv):
     state_dim = 4
     action_dim = 2  # one-hot width
     horizon = int(CARTPOLE.constants["horizon"])
+    run_defaults = RUN_DEFAULTS
 
     def __init__(self, tasks, *, categorical_action_encoding: bool = False, **kwargs) -> None:
         self.categorical_action_encoding = categorical_action_encoding

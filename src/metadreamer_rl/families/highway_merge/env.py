@@ -19,6 +19,7 @@ from torchrl.data import Categorical, OneHot, TensorSpec, Unbounded
 from metadreamer_rl.families.base import MetaEnv
 from metadreamer_rl.families.highway_merge import state as sim
 from metadreamer_rl.families.highway_merge.decoder import VehicleKinematicsTransition
+from metadreamer_rl.families.highway_merge.defaults import RUN_DEFAULTS
 from metadreamer_rl.families.highway_merge.dynamics import (
     RearModel,
     hidas_rear_acceleration,
@@ -65,6 +66,7 @@ class HighwayMergeEnv(MetaEnv):
     action_dim = NUM_ACTIONS
     simulator_state_dim = sim.STATE_DIM
     horizon = int(SCENARIO["horizon"])
+    run_defaults = RUN_DEFAULTS
     rear_model: ClassVar[RearModel]
 
     def __init__(self, tasks: Any, *, categorical_action_encoding: bool = False, **kwargs) -> None:
@@ -137,6 +139,7 @@ class HighwayMergeV0Env(HighwayMergeEnv):
 
     family: ClassVar[TaskFamily] = HIGHWAY_MERGE_V0
     rear_model = staticmethod(proportional_rear_acceleration)
+    analysis = "metadreamer_rl.families.highway_merge.analysis"
 
     def traffic_speed(self, factors: torch.Tensor) -> torch.Tensor:
         """Factor column 1."""

@@ -7,6 +7,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded, TensorSpec
 
 from metadreamer_rl.families.base import MetaEnv
+from metadreamer_rl.families.navigation2d.defaults import RUN_DEFAULTS
 from metadreamer_rl.families.navigation2d.physics import (
     HALF_WIDTH,
     GoalDistanceReward,
@@ -38,6 +39,8 @@ class Navigation2DEnv(MetaEnv):
     state_dim = 2
     action_dim = 2
     horizon = int(NAVIGATION2D.constants["horizon"])
+    run_defaults = RUN_DEFAULTS
+    analysis = "metadreamer_rl.families.navigation2d.analysis"
 
     def __init__(self, tasks, *, init_noise: float = 0.0, **kwargs) -> None:
         if not 0.0 <= init_noise <= HALF_WIDTH:

@@ -11,6 +11,7 @@ from torchrl.data import Bounded, TensorSpec, Unbounded
 
 from metadreamer_rl.families.base import MetaEnv
 from metadreamer_rl.families.pick_place import simulator as sim
+from metadreamer_rl.families.pick_place.defaults import RUN_DEFAULTS
 from metadreamer_rl.families.pick_place.speculate import speculate_goal_x
 from metadreamer_rl.families.pick_place.start import (
     DEFAULT_OBJECT_XY,
@@ -59,6 +60,7 @@ class PickPlaceEnv(MetaEnv):
     action_dim = 4
     simulator_state_dim = sim.STATE_DIM
     horizon = int(PICK_PLACE.constants["horizon"])
+    run_defaults = RUN_DEFAULTS
 
     def __init__(
         self, tasks: Any, *, object_xy: tuple[float, float] | None = DEFAULT_OBJECT_XY, **kwargs

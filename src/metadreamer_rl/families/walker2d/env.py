@@ -9,6 +9,7 @@ from torchrl.data import Bounded, TensorSpec, Unbounded
 
 from metadreamer_rl.families.base import MetaEnv
 from metadreamer_rl.families.walker2d import simulator as sim
+from metadreamer_rl.families.walker2d.defaults import RUN_DEFAULTS
 from metadreamer_rl.families.walker2d.reward import goal_velocity_reward, is_healthy
 from metadreamer_rl.families.walker2d.speculate import speculate_walker_factors
 from metadreamer_rl.families.walker2d.task import WALKER2D
@@ -44,6 +45,8 @@ class Walker2DEnv(MetaEnv):
     state_dim = 17
     action_dim = 6
     horizon = int(_C["horizon"])
+    run_defaults = RUN_DEFAULTS
+    analysis = "metadreamer_rl.families.walker2d.analysis"
     simulator_state_dim = sim.STATE_DIM
 
     def __init__(self, tasks, *, horizon: int | None = None, **kwargs) -> None:

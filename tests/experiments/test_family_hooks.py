@@ -1,0 +1,51 @@
+"""A family's declared run defaults and analysis module, as the experiments read them."""
+
+from __future__ import annotations
+
+import pytest
+
+from metadreamer_rl.experiments import EncoderDecoderRunConfig
+from metadreamer_rl.experiments.baselines import BaselineRunConfig
+from metadreamer_rl.experiments.family_hooks import (
+    RUN_KINDS,
+    family_analysis,
+    family_run_defaults,
+)
+from metadreamer_rl.experiments.metadreamer import MetaDreamerRunConfig
+from metadreamer_rl.families import ENV_CLASSES, Navigation2DEnv
+
+
+@pytest.mark.parametrize("family", sorted(ENV_CLASSES))
+def test_every_family_declares_only_known_run_kinds_whose_fields_build_configs(family):
+    assert set(ENV_CLASSES[family].run_defaults) <= set(RUN_KINDS)
+    EncoderDecoderRunConfig.for_family(family)  # each validates its fields
+    MetaDreamerRunConfig.for_family(family)
+    for method in ("pearl", "maml"):
+        BaselineRunConfig.for_family(method, family)
+
+
+@pytest.mark.parametrize("family", sorted(ENV_CLASSES))
+def test_a_declared_analysis_module_imports_and_has_a_figure_hook(family):
+    analysis = family_analysis(family)
+    if ENV_CLASSES[family].analysis is None:
+        assert analysis is None
+    else:
+        assert callable(analysis.encoder_decoder_figures)
+
+
+def test_the_family_s_defaults_come_back_as_a_copy():
+    defaults = family_run_defaults("navigation2d", "metadreamer")
+    assert defaults == Navigation2DEnv.run_defaults["metadreamer"]
+    defaults["loop"]["label_encoder_tau"] = -1.0
+    assert Navigation2DEnv.run_defaults["metadreamer"]["loop"]["label_encoder_tau"] == 0.2
+    assert family_run_defaults("cartpole", "pearl") == {}
+
+
+def test_an_unknown_kind_is_named(monkeypatch):
+    with pytest.raises(ValueError, match="unknown run kind 'sac'"):
+        family_run_defaults("navigation2d", "sac")
+    monkeypatch.setattr(Navigation2DEnv, "run_defaults", {"pearll": {}})
+    with pytest.raises(
+        ValueError, match=r"Navigation2DEnv.run_defaults has unknown run kinds \['pearll'\]"
+    ):
+        family_run_defaults("navigation2d", "pearl")
