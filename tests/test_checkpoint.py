@@ -16,6 +16,7 @@ from metadreamer_rl.checkpoint import (
     CheckpointError,
     RunCheckpoint,
     check_trainer_state,
+    saved_trainer_state,
 )
 
 KIND = "test_run"
@@ -216,6 +217,21 @@ class TestRefusals:
         RunCheckpoint(path, kind=KIND, config=CONFIG, trainer=_Counter()).save()
         with pytest.raises(CheckpointError, match=r"missing=\['run'\]"):
             _checkpoint(path).restore()
+
+
+class TestSavedTrainerState:
+    def test_reads_the_trainer_of_either_format_without_building_it(self, tmp_path):
+        (tmp_path / "new").mkdir()
+        _saved(tmp_path / "new" / CHECKPOINT_FILE, step=4)
+        assert saved_trainer_state(tmp_path / "new")["step"] == 4
+        (tmp_path / "old").mkdir()
+        torch.save({"kind": KIND, "trainer": {"step": 3}}, tmp_path / "old" / "checkpoint.pt")
+        assert saved_trainer_state(tmp_path / "old") == {"step": 3}
+
+    def test_nothing_readable_is_none(self, tmp_path):
+        assert saved_trainer_state(tmp_path) is None
+        (tmp_path / CHECKPOINT_FILE).write_bytes(b"garbage")
+        assert saved_trainer_state(tmp_path) is None
 
 
 @dataclass

@@ -17,6 +17,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+import torch
 from torchrl.checkpoint import Checkpoint, GlobalRNGState, StateDictCheckpointAdapter
 from torchrl.checkpoint import CheckpointError as TorchRLCheckpointError
 
@@ -26,6 +27,7 @@ __all__ = [
     "CheckpointError",
     "RunCheckpoint",
     "check_trainer_state",
+    "saved_trainer_state",
 ]
 
 
@@ -153,6 +155,22 @@ class RunCheckpoint:
                 f"{self.path} was written by a run with another config (fields {changed} "
                 "differ); use another run directory or delete the checkpoint"
             )
+
+
+def saved_trainer_state(run_dir: str | Path) -> dict[str, Any] | None:
+    """The trainer ``state_dict`` a run directory's checkpoint holds, this format or version 1.
+
+    For inspecting a finished run without building its trainer; None where no checkpoint can be
+    read.
+    """
+    run_dir = Path(run_dir)
+    try:
+        if (run_dir / CHECKPOINT_FILE).exists():
+            return Checkpoint.read_component(run_dir / CHECKPOINT_FILE, "trainer")
+        old = torch.load(run_dir / _VERSION_1_FILE, map_location="cpu", weights_only=True)
+        return old["trainer"]
+    except Exception:  # missing, corrupt or of another layout: nothing known
+        return None
 
 
 def check_trainer_state(

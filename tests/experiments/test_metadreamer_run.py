@@ -295,13 +295,13 @@ class TestResume:
         assert "is finished" in capsys.readouterr().out
         assert (run_dir / CHECKPOINT_FILE).read_bytes() == checkpoint
 
-    @pytest.mark.parametrize("recorded", [True, False], ids=["recorded", "re-evaluated"])
+    @pytest.mark.parametrize("recorded", [True, False], ids=["recorded", "from-checkpoint"])
     def test_a_finished_run_is_not_reused_once_a_library_default_changes(
         self, finished, tmp_path, monkeypatch, recorded
     ):
         # config.json holds only the fields a run sets; a new default must not let a run
-        # trained under the old one pass for finished. A run without resolved_config.json is
-        # re-evaluated from its checkpoint, whose trainer state refuses the new default.
+        # trained under the old one pass for finished. Runs written before
+        # resolved_config.json existed are checked against their checkpoint instead.
         config, finished_dir, finished_metrics = finished
         run_dir = tmp_path / config.run_name()
         shutil.copytree(finished_dir, run_dir)

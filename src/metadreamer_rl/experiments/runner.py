@@ -24,7 +24,7 @@ from torchrl.envs.utils import RandomPolicy
 from tqdm.auto import tqdm
 
 from metadreamer_rl.algorithms.trainer import MetaTrainer
-from metadreamer_rl.checkpoint import CHECKPOINT_FILE, RunCheckpoint
+from metadreamer_rl.checkpoint import CHECKPOINT_FILE, RunCheckpoint, saved_trainer_state
 from metadreamer_rl.config import Config
 from metadreamer_rl.evaluation.adaptation import AdaptationResult, evaluate_fixed_latents
 from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
@@ -122,16 +122,21 @@ def finished_metrics(
     ``config.json`` holds only the fields a run sets, so it cannot tell a run trained before a
     library default changed. A run is finished only if its ``metrics.json`` exists, its
     ``config.json`` equals ``config`` and its trainer's resolved configs equal ``resolved``:
-    those recorded in ``resolved_config.json``. Otherwise the run is trained on, and its
-    checkpoint refuses to load when only a default differs, so stale results are never reused
-    silently.
+    those recorded in ``resolved_config.json``, or for runs older than that file, those in
+    its checkpoint (of either format). Otherwise the run is trained on, and its checkpoint
+    refuses to load when only a default differs, so stale results are never reused silently.
     """
     run_dir = Path(run_dir)
     done, saved = run_dir / "metrics.json", run_dir / "config.json"
     if not (done.exists() and saved.exists() and json.loads(saved.read_text()) == config):
         return None
     recorded = run_dir / RESOLVED_CONFIG_FILE
-    matches = recorded.exists() and json.loads(recorded.read_text()) == _as_json(resolved)
+    if recorded.exists():
+        matches = json.loads(recorded.read_text()) == _as_json(resolved)
+    else:
+        trainer = saved_trainer_state(run_dir)
+        saved_configs = None if trainer is None else {k: trainer.get(k) for k in resolved}
+        matches = saved_configs is not None and _as_json(saved_configs) == _as_json(resolved)
     return json.loads(done.read_text()) if matches else None
 
 
