@@ -64,7 +64,8 @@ class TestCollectTransitions:
         assert td[keys.NEXT, keys.REWARD].shape == (N * rollouts, steps, 1)
         expected_ids = tasks.task_ids.repeat_interleave(rollouts)  # rows grouped by task
         assert torch.equal(td[keys.TASK_ID], expected_ids[:, None].expand(-1, steps))
-        assert torch.equal(td[keys.NEXT, keys.TASK_ID], td[keys.TASK_ID])
+        # the ground truth is state, carried on each transition's root and not in "next"
+        assert keys.TASK_ID not in td[keys.NEXT]
         expected_factors = tasks.factors.repeat_interleave(rollouts, dim=0)
         assert torch.equal(td[keys.FACTORS], expected_factors[:, None].expand(-1, steps, -1))
         assert torch.isfinite(td[keys.NEXT, keys.OBSERVATION]).all()

@@ -106,15 +106,13 @@ class TestSpecs:
     def test_spec_shapes(self, env_class, kwargs):
         env = _make_env(env_class, kwargs, 5)
         spec = env.observation_spec
-        assert set(spec.keys()) == {
-            keys.OBSERVATION,
-            keys.STEP_COUNT,
-            keys.FACTORS,
-            keys.TASK_ID,
-        }
+        # The ground truth is the env's state, not an observation: a pipeline that feeds a
+        # policy every observation key cannot see the task.
+        assert env.observation_keys == [keys.OBSERVATION, keys.STEP_COUNT]
+        assert sorted(env.state_keys) == [keys.FACTORS, keys.TASK_ID]
         assert spec[keys.OBSERVATION].shape == (5, env_class.state_dim)
-        assert spec[keys.FACTORS].shape == (5, env_class.family.num_factors)
-        assert spec[keys.TASK_ID].shape == (5,)
+        assert env.state_spec[keys.FACTORS].shape == (5, env_class.family.num_factors)
+        assert env.state_spec[keys.TASK_ID].shape == (5,)
         assert spec[keys.STEP_COUNT].shape == (5, 1)
         assert env.reward_spec.shape == (5, 1)
         assert set(env.done_spec.keys()) == {keys.DONE, keys.TERMINATED, keys.TRUNCATED}
@@ -150,7 +148,7 @@ class TestOutputs:
         tasks = make_splits(env_class.family, train_grid=[2, 2], seed=0).interpolation[:5]
         env = env_class(tasks, seed=0, **kwargs)
         td = env.reset()
-        for out in (td, env.rand_step(td)[keys.NEXT]):
+        for out in (td, step_mdp(env.rand_step(td))):  # reset writes it, step_mdp carries it
             assert torch.equal(out[keys.FACTORS], tasks.factors)
             assert torch.equal(out[keys.TASK_ID], tasks.task_ids)
             assert out[keys.FACTORS].shape == (5, 2)
@@ -159,7 +157,8 @@ class TestOutputs:
         assert torch.equal(td[keys.TASK_ID], torch.arange(4, 9))
         rollout = _rollout(env, 12, policy_seed=0)
         assert torch.equal(rollout[keys.FACTORS], tasks.factors[:, None].expand(-1, 12, -1))
-        assert torch.equal(rollout[keys.NEXT, keys.TASK_ID], tasks.task_ids[:, None].expand(-1, 12))
+        assert torch.equal(rollout[keys.TASK_ID], tasks.task_ids[:, None].expand(-1, 12))
+        assert keys.FACTORS not in rollout[keys.NEXT]
         assert torch.equal(env.factors, tasks.factors)
         assert torch.equal(env.task_ids, tasks.task_ids)
 
@@ -270,7 +269,7 @@ class TestSetTasks:
         td = env.reset()
         assert torch.equal(td[keys.FACTORS], splits.interpolation.factors)
         assert torch.equal(td[keys.TASK_ID], splits.interpolation.task_ids)
-        assert torch.equal(env.rand_step(td)[keys.NEXT, keys.FACTORS], splits.interpolation.factors)
+        assert torch.equal(step_mdp(env.rand_step(td))[keys.FACTORS], splits.interpolation.factors)
         # An extrapolation TaskSet carries its permission with it.
         env.set_tasks(splits.extrapolation[:4])
         assert env.allow_extrapolation

@@ -259,7 +259,7 @@ class TestEpisodes:
         check_env_specs(env, seed=0)
         assert env.observation_spec[keys.OBSERVATION].shape == (batch, 39)
         assert env.action_spec.shape == (batch, 4)
-        assert env.observation_spec[keys.FACTORS].shape == (batch, 1)
+        assert env.state_spec[keys.FACTORS].shape == (batch, 1)
         assert env.horizon == 500
 
     def test_truncated_at_step_500_never_terminated(self):

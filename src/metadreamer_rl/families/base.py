@@ -50,9 +50,10 @@ class PhysicsPrior(Protocol):
 class MetaEnv(EnvBase, abc.ABC):
     """A batch of tasks of one family, stepped together in one tensor.
 
-    Every output tensordict carries ``"observation"``, ``"step_count"``, ``"factors"`` (ground
-    truth ``[B, K]``) and ``"task_id"`` (``[B]``). The last two are for metrics and bookkeeping:
-    feed only ``"observation"`` to policies and encoders.
+    Observations are ``"observation"`` and ``"step_count"``. The ground truth, ``"factors"``
+    ``[B, K]`` and ``"task_id"`` ``[B]``, is the env's state (``state_spec``): reset writes it,
+    ``step_mdp`` carries it, so every transition has it at its root and never in ``"next"``. It
+    is for metrics and bookkeeping: feed only ``"observation"`` to policies and encoders.
 
     Args:
         tasks: a `TaskSet` (one row per task; its ``allow_extrapolation`` is honoured) or a
@@ -233,6 +234,15 @@ class MetaEnv(EnvBase, abc.ABC):
                 keys.STEP_COUNT: Bounded(
                     0, self.horizon, shape=(*B, 1), dtype=torch.int64, device=self.device
                 ),
+            },
+            shape=B,
+            device=self.device,
+        )
+        # The ground truth is the env's state, as TorchRL's Pendulum keeps its physical
+        # parameters: reset writes it, step_mdp carries it to every step, and it is no
+        # observation, so a pipeline that feeds a policy env.observation_keys never sees it.
+        self.state_spec = Composite(
+            {
                 keys.FACTORS: Unbounded(shape=(*B, K), device=self.device),
                 keys.TASK_ID: Unbounded(shape=B, dtype=torch.int64, device=self.device),
             },
@@ -265,8 +275,6 @@ class MetaEnv(EnvBase, abc.ABC):
                 # place, which would otherwise overwrite the env's state and tasks.
                 keys.OBSERVATION: self._observe(self._state).clone(),
                 keys.STEP_COUNT: self._step_count.clone(),
-                keys.FACTORS: self._factors.clone(),
-                keys.TASK_ID: self._task_ids.clone(),
                 **extra,
             },
             batch_size=self.batch_size,
@@ -285,7 +293,8 @@ class MetaEnv(EnvBase, abc.ABC):
             self._step_count.masked_fill_(mask, 0)
         done = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)
         return self._outputs(
-            **{keys.DONE: done, keys.TERMINATED: done.clone(), keys.TRUNCATED: done.clone()}
+            **{keys.DONE: done, keys.TERMINATED: done.clone(), keys.TRUNCATED: done.clone()},
+            **{keys.FACTORS: self._factors.clone(), keys.TASK_ID: self._task_ids.clone()},
         )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDict:

@@ -457,7 +457,8 @@ class OracleLatent(_LatentWriter):
         return self._write(tensordict_reset, self._latent(tensordict_reset))
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase):
-        return self._write(next_tensordict, self._latent(next_tensordict))
+        # The factors are the env's state (its state_spec): on the step's input, not its output.
+        return self._write(next_tensordict, self._latent(tensordict))
 
 
 class OnlinePosterior(_LatentWriter):
