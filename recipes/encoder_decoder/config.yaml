@@ -2,43 +2,19 @@
 #   python recipes/encoder_decoder/train.py family=cartpole variant=no_physics seed=1
 #   python recipes/encoder_decoder/train.py run.num_steps=500 model.beta=1 logger=wandb
 # Rerunning the same command resumes from the run directory's checkpoint.
-# null means "the library's default for this family" (metadreamer_rl.experiments.encoder_decoder).
+#
+# The schema is registered from the library's configs (metadreamer_rl.experiments.hydra_configs):
+#   family, variant (metadreamer | beta1 | no_physics | mlp_encoder | attention_encoder |
+#   no_intra | no_inter | no_cluster), seed, device, logger (csv | wandb | none), progress,
+#   torch_threads, run_dir;
+#   run.*   every field of EncoderDecoderRunConfig (num_steps, num_train_tasks, exploration, ...);
+#   model.* every field of EncoderDecoderConfig (beta, latent_dim, physics, ...).
+# A field left at null takes the library's default for the family (its run_defaults included);
+# this file holds only what the recipe changes.
 
-family: navigation2d        # navigation2d | cartpole | highway_merge_v0 | highway_merge_v1
-variant: metadreamer        # metadreamer | beta1 | no_physics | mlp_encoder | attention_encoder | no_intra | no_inter | no_cluster
-seed: 0
-device: cpu
-logger: csv                 # csv | wandb (offline) | none
-progress: true
-# Small networks: one thread is as fast, and two runs side by side on 2 cores do not thrash.
-torch_threads: 1
-run_dir: runs/encoder_decoder/${family}__${variant}__${seed}
-
-run:                        # fields of EncoderDecoderRunConfig
-  num_train_tasks: null
-  rollouts_per_task: null
-  exploration: null         # random | ou
-  num_steps: null
-  checkpoint_every: null
-  log_every: null
-  evaluation: null          # e.g. {num_train_batches: 100}
-
-model:                      # fields of EncoderDecoderConfig (the variant's overrides apply last)
-  latent_dim: null
-  encoder: null             # gru | mlp | attention
-  physics: null
-  physics_reward: null      # the family's reward form with its task parameters read from z
-  alpha_imagined: null      # weight of the encoder's imagined-context term (0: the paper's)
-  imagined_extrapolation: null  # how far past two real tasks its targets reach (0: between)
-  beta: null
-  alpha_transition: null
-  alpha_reward: null
-  alpha_intra: null
-  alpha_inter: null
-  sigma: null
-  lr: null
-  context_length: null
-  fit_terminal_transitions: null
+defaults:
+  - encoder_decoder_recipe
+  - _self_
 
 hydra:
   run:

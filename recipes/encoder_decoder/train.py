@@ -14,6 +14,9 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from metadreamer_rl.experiments import EncoderDecoderRunConfig, run_encoder_decoder
+from metadreamer_rl.experiments.hydra_configs import register_recipe_configs
+
+register_recipe_configs()  # the schema config.yaml's defaults list names
 
 
 def run_config(cfg: DictConfig) -> EncoderDecoderRunConfig:

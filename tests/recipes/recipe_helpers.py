@@ -9,6 +9,8 @@ from types import ModuleType
 from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig
 
+from metadreamer_rl.experiments.hydra_configs import register_recipe_configs
+
 
 def load_recipe(recipe: Path) -> ModuleType:
     """The recipe's ``train.py`` as a module (its ``run_config`` and ``main``)."""
@@ -20,5 +22,6 @@ def load_recipe(recipe: Path) -> ModuleType:
 
 def compose_recipe(recipe: Path, *overrides: str) -> DictConfig:
     """The recipe's ``config.yaml`` with hydra command-line ``overrides`` applied."""
+    register_recipe_configs()  # as the recipe's train.py does on import
     with initialize_config_dir(config_dir=str(recipe), version_base="1.3"):
         return compose(config_name="config", overrides=list(overrides))

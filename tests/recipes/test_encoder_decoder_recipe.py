@@ -6,12 +6,15 @@ import json
 import os
 import subprocess
 import sys
+from dataclasses import fields
 from pathlib import Path
 
 import pytest
 from hydra.errors import ConfigCompositionException
+from omegaconf import OmegaConf
 from recipe_helpers import compose_recipe, load_recipe
 
+from metadreamer_rl.algorithms import EncoderDecoderConfig
 from metadreamer_rl.experiments import EncoderDecoderRunConfig
 from metadreamer_rl.reports import METRICS
 
@@ -133,6 +136,17 @@ class TestRunConfig:
             "cartpole", variant="no_physics", seed=3, num_steps=7
         )
         assert config.model_config().physics is False
+
+    def test_the_schema_has_every_run_and_model_field_and_the_yaml_none(self):
+        cfg = compose_recipe(RECIPE)
+        top_level = {"family", "variant", "seed", "device", "logger", "model"}
+        assert set(cfg.run) == {f.name for f in fields(EncoderDecoderRunConfig)} - top_level
+        assert set(cfg.model) == {f.name for f in fields(EncoderDecoderConfig)}
+        assert set(OmegaConf.load(RECIPE / "config.yaml")) == {"defaults", "hydra"}
+
+    def test_a_value_of_the_wrong_type_is_refused_by_hydra(self):
+        with pytest.raises(ConfigCompositionException, match="num_steps"):
+            compose_recipe(RECIPE, "run.num_steps=many")
 
     def test_an_override_of_a_missing_key_is_refused_by_hydra(self):
         with pytest.raises(ConfigCompositionException, match="bogus"):

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 from hydra.errors import ConfigCompositionException
+from omegaconf import OmegaConf
 from recipe_helpers import compose_recipe, load_recipe
 
 from metadreamer_rl.algorithms import EncoderDecoderConfig, MetaDreamerConfig
@@ -86,15 +87,16 @@ class TestRunConfig:
         config = load_recipe(RECIPE).run_config(compose_recipe(RECIPE, "variant=oracle"))
         assert config.loop_config().oracle is True
 
-    def test_the_recipe_lists_every_loop_and_model_field(self):
+    def test_the_schema_has_every_loop_and_model_field_and_the_yaml_none(self):
+        # The schema is generated from the dataclasses (ConfigStore); config.yaml only names it.
         cfg = compose_recipe(RECIPE)
         variant_owned = {"sources", "oracle", "blind"}
-        loop_fields = {f.name for f in fields(MetaDreamerConfig)} - variant_owned
-        missing, stale = sorted(loop_fields - set(cfg.loop)), sorted(set(cfg.loop) - loop_fields)
-        assert not missing, f"add {missing} to loop: in recipes/metadreamer/config.yaml"
-        assert not stale, f"{stale} in loop: are no MetaDreamerConfig fields"
+        assert set(cfg.loop) == {f.name for f in fields(MetaDreamerConfig)} - variant_owned
         assert set(cfg.model) == {f.name for f in fields(EncoderDecoderConfig)}
         assert set(cfg.run) == {"eval_every", "checkpoint_every"}
+        assert all(value is None for value in (*cfg.loop.values(), *cfg.model.values()))
+        yaml = OmegaConf.load(RECIPE / "config.yaml")
+        assert set(yaml) == {"defaults", "hydra"}
 
     def test_an_override_of_a_missing_key_is_refused_by_hydra(self):
         with pytest.raises(ConfigCompositionException, match="bogus"):
