@@ -185,6 +185,24 @@ class TestLossTerms:
         # The caller's batch is not modified.
         assert keys.LATENT not in batch
 
+    def test_policy_regulariser_is_on_the_actors_pre_squash_loc_and_log_scale(self):
+        loss = _pearl_loss(False)
+        loss.policy_mean_reg, loss.policy_std_reg = 0.3, 0.7
+        context, batch = _context(4, 8), _context(4, 6)
+        torch.manual_seed(5)
+        terms = loss(context, batch)
+        # The same z, redrawn from the same seed; the actor's first module gives loc and scale.
+        torch.manual_seed(5)
+        loc, scale = task_posterior(loss.encoder, context)
+        latent = loc + scale * torch.randn_like(loc)
+        policy_input = batch.reshape(-1).select(keys.OBSERVATION)
+        policy_input.set(keys.LATENT_SAMPLE, latent.repeat_interleave(6, dim=0))
+        params = loss.sac_loss.actor_network[0](policy_input)
+        expected = 0.3 * params["loc"].square().mean() + 0.7 * params["scale"].log().square().mean()
+        torch.testing.assert_close(terms["loss_policy_reg"], expected)
+        actor = loss.sac_loss.actor_network
+        assert _grad_norms(actor, terms["loss_policy_reg"]) > 0
+
     def test_bad_arguments_are_named(self):
         loss = _pearl_loss(False)
         with pytest.raises(ValueError, match="same N tasks"):

@@ -157,10 +157,12 @@ class PEARLLoss(nn.Module):
             out["loss_qvalue"] = loss.num_qvalue_nets * loss_qvalue
             out["loss_value"], _ = loss.value_loss(detached)
             out["loss_actor"], _ = loss.actor_loss(detached)
-            # actor_loss wrote the policy's (pre-squash) loc and scale into `detached`.
-            log_std = detached.get("scale").log()
+            # The policy's pre-squash loc and scale, from the actor's public API rather than
+            # what actor_loss happens to leave in its input.
+            params = loss.actor_network.get_dist_params(detached.copy())
+            log_std = params.get("scale").log()
             out["loss_policy_reg"] = (
-                self.policy_mean_reg * detached.get("loc").square().mean()
+                self.policy_mean_reg * params.get("loc").square().mean()
                 + self.policy_std_reg * log_std.square().mean()
             )
         out["latent_loc_abs"] = loc.detach().abs().mean()
