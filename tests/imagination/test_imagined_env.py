@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 import torch
 from tensordict.nn import TensorDictModule
@@ -263,6 +265,33 @@ def test_partial_reset_resamples_only_reset_rows():
     assert (out[keys.STEP_COUNT][:, 0] == torch.tensor([0, 3, 0, 3])).all()
     for row in (0, 2):  # a fresh state of the row's own pool
         assert (after[row] == pools[row]).all(-1).any()
+
+
+def test_a_step_depends_only_on_its_input():
+    """Stateless: stepping one state twice, or a state of another episode, needs no env state."""
+    B = 3
+    env = _env(Navigation2DEnv, B=B, P=4, horizon=50)
+    start = env.reset()
+    later = start
+    for _ in range(4):
+        later = step_mdp(env.step(later.set(keys.ACTION, torch.ones(B, 2))))
+    action = torch.full((B, 2), -0.5)
+    first = env.step(start.clone().set(keys.ACTION, action))
+    env.step(later.clone().set(keys.ACTION, action))  # another state in between
+    again = env.step(start.clone().set(keys.ACTION, action))
+    torch.testing.assert_close(first[keys.NEXT], again[keys.NEXT])
+    with torch.no_grad():
+        expected, _ = env.decoder(start[keys.OBSERVATION], action, env.latents)
+    torch.testing.assert_close(first[keys.NEXT, keys.OBSERVATION], expected)
+    assert (first[keys.NEXT, keys.STEP_COUNT] == 1).all()
+
+
+@pytest.mark.parametrize("missing", [keys.OBSERVATION, keys.STEP_COUNT])
+def test_a_step_without_its_state_names_the_missing_key(missing):
+    env = _env(Navigation2DEnv, B=2)
+    td = env.reset().set(keys.ACTION, torch.ones(2, 2))
+    with pytest.raises(KeyError, match=re.escape(f"stateless: a step reads {missing!r}")):
+        env.step(td.exclude(missing))
 
 
 def test_start_draws_come_from_each_rows_pool_and_follow_the_seed():

@@ -77,6 +77,12 @@ class ImaginedMetaEnv(ModelBasedEnvBase):
     ``latent_key`` (constant during a rollout; `set_latents` changes it). Ground-truth
     ``"factors"`` and ``"task_id"`` are not shown: an imagined task has none.
 
+    Stateless, as TorchRL's world-model envs: the observation and step count a step starts from
+    are read from its input tensordict (reset writes them, `step_mdp` carries them), and the
+    decoder runs as the env's TensorDict ``world_model``. The env holds only what defines its
+    tasks: the latents (a policy that overwrites the latent it reads changes no task) and the
+    pools of start observations.
+
     An episode terminates by the family's rule ``env_class.is_terminal(s')`` and is truncated
     after ``horizon`` steps (keep it short: model error compounds). Predicted observations are
     clamped to a bounded observation spec (e.g. the Navigation-2D arena); index actions of a
@@ -140,8 +146,6 @@ class ImaginedMetaEnv(ModelBasedEnvBase):
         self._make_specs(latents.shape[-1])
         self._latents = latents.to(self.device)
         self._pool = self._checked_starts(start_observations)
-        self._observation = self._pool[:, 0].clone()
-        self._step_count = torch.zeros(B, 1, dtype=torch.int64, device=self.device)
         self._generator = torch.Generator(device=self.device)
         self.set_seed(seed)
 
@@ -169,7 +173,8 @@ class ImaginedMetaEnv(ModelBasedEnvBase):
     ) -> None:
         """Replaces the latents (and, if given, the start pools); same B and Z.
 
-        Call `reset` (or `rollout`, which resets) afterwards to start episodes of the new tasks.
+        They take effect at the next step; call `reset` (or `rollout`, which resets) to start
+        episodes of the new tasks.
         """
         latents = checked_latents(latents, "latents")
         if latents.shape != self._latents.shape:
@@ -239,12 +244,23 @@ class ImaginedMetaEnv(ModelBasedEnvBase):
         index = torch.randint(P, (B,), generator=self._generator, device=self.device)
         return self._pool[torch.arange(B, device=self.device), index]
 
-    def _outputs(self, **extra: torch.Tensor) -> TensorDict:
+    def _state(self, tensordict: TensorDictBase, key: NestedKey) -> torch.Tensor:
+        """An entry of the state a step starts from, named if missing."""
+        value = tensordict.get(key, None)
+        if value is None:
+            raise KeyError(
+                f"{type(self).__name__} is stateless: a step reads {key!r} "
+                f"from its input, which has {list(tensordict.keys(True, True))}; pass the "
+                f"previous step's output through step_mdp (rollout and collectors do)"
+            )
+        return value
+
+    def _outputs(self, observation, step_count, latent, **extra: torch.Tensor) -> TensorDict:
         return TensorDict(
             {
-                keys.OBSERVATION: self._observation.clone(),
-                keys.STEP_COUNT: self._step_count.clone(),
-                self.latent_key: self._latents.clone(),
+                keys.OBSERVATION: observation,
+                keys.STEP_COUNT: step_count,
+                self.latent_key: latent,
                 **extra,
             },
             batch_size=self.batch_size,
@@ -252,18 +268,14 @@ class ImaginedMetaEnv(ModelBasedEnvBase):
         )
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDict:
-        mask = None if tensordict is None else tensordict.get(keys.RESET, None)
-        fresh = self._draw_starts()
-        if mask is None:
-            self._observation = fresh
-            self._step_count = torch.zeros_like(self._step_count)
-        else:
-            mask = mask.reshape(self.batch_size[0], 1)
-            self._observation = torch.where(mask, fresh, self._observation)
-            self._step_count = self._step_count.masked_fill(mask, 0)
+        # Fresh states for every row: on a partial reset TorchRL keeps the rows not reset from
+        # the caller's tensordict (EnvBase.reset), so the env needs no state of its own.
         done = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)
         return self._outputs(
-            **{keys.DONE: done, keys.TERMINATED: done.clone(), keys.TRUNCATED: done.clone()}
+            self._draw_starts(),
+            torch.zeros(*self.batch_size, 1, dtype=torch.int64, device=self.device),
+            self._latents.clone(),
+            **{keys.DONE: done, keys.TERMINATED: done.clone(), keys.TRUNCATED: done.clone()},
         )
 
     def _decoder_action(self, tensordict: TensorDictBase) -> torch.Tensor:
@@ -275,9 +287,22 @@ class ImaginedMetaEnv(ModelBasedEnvBase):
         return action
 
     def _step(self, tensordict: TensorDictBase) -> TensorDict:
-        action = self._decoder_action(tensordict)
+        observation = self._state(tensordict, keys.OBSERVATION)
+        step_count = self._state(tensordict, keys.STEP_COUNT)
+        latent = self._latents
+        model_input = TensorDict(
+            {
+                keys.OBSERVATION: observation,
+                keys.ACTION: self._decoder_action(tensordict),
+                self.latent_key: latent,
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
         with torch.no_grad():
-            next_observation, reward = self.decoder(self._observation, action, self._latents)
+            prediction = self.world_model(model_input)
+        next_observation = prediction.get(keys.PREDICTED_NEXT_OBSERVATION)
+        reward = prediction.get(keys.PREDICTED_REWARD)
         B, S = self.batch_size[0], self._obs_spec.shape[-1]
         if next_observation.shape != (B, S) or reward.shape != (B, 1):
             raise ValueError(
@@ -288,15 +313,17 @@ class ImaginedMetaEnv(ModelBasedEnvBase):
         if isinstance(self._obs_spec, Bounded):
             space = self._obs_spec.space
             next_observation = next_observation.clamp(space.low, space.high)
-        self._observation = next_observation
-        self._step_count = self._step_count + 1
+        step_count = step_count + 1
         terminated = self.env_class.is_terminal(next_observation)
-        truncated = self._step_count >= self.horizon
+        truncated = step_count >= self.horizon
         return self._outputs(
+            next_observation,
+            step_count,
+            latent.clone(),
             **{
                 keys.REWARD: reward.to(self.reward_spec.dtype),
                 keys.DONE: terminated | truncated,
                 keys.TERMINATED: terminated,
                 keys.TRUNCATED: truncated,
-            }
+            },
         )
