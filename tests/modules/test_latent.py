@@ -132,6 +132,23 @@ def test_a_new_episode_starts_as_the_protocol_says(protocol):
         assert torch.allclose(z[:, T:], first[:, None].expand(3, T, Z), atol=1e-5)
 
 
+def test_a_row_past_its_episodes_end_adds_nothing_to_its_context():
+    """In a rollout stopped only once every row is done, done rows keep stepping, unseen."""
+    encoder = _encoder(env_class=CartPoleEnv)
+    tracker = LatentTracker(encoder, 4, context_steps=CartPoleEnv.horizon)
+    transform = OnlinePosterior.following(tracker)
+    assert transform.tracker is tracker
+    tasks = torch.tensor([[9.8, 10.0], [4.9, 12.0], [19.6, 5.0], [0.98, 15.0]])
+    env = TransformedEnv(CartPoleEnv(tasks, seed=0), transform)
+    push_right = make_exploration_policy(env.action_spec, "random")  # random pushes: falls
+    rollout = env.rollout(CartPoleEnv.horizon, push_right, break_when_all_done=True)
+    ends = rollout[keys.NEXT, keys.DONE][..., 0].int().argmax(1) + 1  # each row's length
+    assert len(set(ends.tolist())) > 1  # rows end at different steps
+    for row in range(4):
+        expected = _by_hand(encoder, rollout, row, int(ends[row]))
+        torch.testing.assert_close(tracker.latent[row], expected, atol=1e-5, rtol=0)
+
+
 def test_collection_relabelling_and_meta_test_give_the_same_z():
     """One implementation: the same encoder and transitions give the same z three ways."""
     context_steps = 16

@@ -29,9 +29,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
-from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
+from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from metadreamer_rl import keys
@@ -41,7 +41,9 @@ from metadreamer_rl.modules.encoders import ContextEncoder
 from metadreamer_rl.modules.latent import (
     EXPLORATIONS,
     Exploration,
+    LatentContext,
     LatentTracker,
+    OnlinePosterior,
     PosteriorKind,
     Protocol,
 )
@@ -93,70 +95,38 @@ class AdaptationResult:
         return out
 
 
-# ---- a latent that no transition changes ---------------------------------------------------------
-class _FixedLatent:
-    """The `LatentTracker` interface for a fixed latent per row."""
-
-    def __init__(self, latents: torch.Tensor) -> None:
-        self.latent = latents
-
-    def start_task(self) -> None:
-        """Nothing to forget."""
-
-    def start_episode(self) -> None:
-        """Nothing to reveal."""
-
-    def observe(self, *transition: torch.Tensor, counting: torch.Tensor) -> None:
-        """Nothing to learn from a transition."""
-
-
 # ---- the shared episode loop ---------------------------------------------------------------------
 def _run_episodes(
     env: MetaEnv,
     actor: TensorDictModuleBase,
-    context: _FixedLatent | LatentTracker,
+    latents: LatentContext | OnlinePosterior,
     *,
     num_episodes: int,
-    latent_key: NestedKey,
     deterministic: bool,
     explorer: TensorDictModuleBase | None = None,
 ) -> torch.Tensor:
-    """Undiscounted returns ``[N, num_episodes]`` of ``actor`` acting on ``context.latent``.
+    """Undiscounted returns ``[N, num_episodes]`` of ``actor`` acting on the z ``latents`` writes.
 
-    All rows step together. The actor sees only the observation and the latent: the env's
-    ground-truth factors and task ids never reach it. An ``explorer`` (reading the observation)
-    acts in the first episode instead of the actor. An episode stops early once every row is
-    done, since its remaining steps would count for nothing.
+    Each episode is one TorchRL rollout of ``env`` under the latent transform, all rows stepped
+    together until every row is done (``break_when_all_done``: done rows are not reset, and
+    their later steps count for nothing). The actor reads only its in_keys (the observation and
+    the latent): the env's ground-truth factors and task ids never reach it. An ``explorer``
+    (reading the observation) acts in the first episode instead of the actor.
     """
     N = env.batch_size[0]
     returns = torch.zeros(N, num_episodes, device=env.device)
     exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    with_latents = TransformedEnv(env, latents)
     with torch.no_grad(), set_exploration_type(exploration):
-        context.start_task()
         for episode in range(num_episodes):
-            observation = env.reset().get(keys.OBSERVATION)
-            context.start_episode()
+            acting = explorer if episode == 0 and explorer is not None else actor
+            rollout = with_latents.rollout(env.horizon, acting, break_when_all_done=True)
+            reward = rollout.get((keys.NEXT, keys.REWARD)).squeeze(-1)
+            done = rollout.get((keys.NEXT, keys.DONE)).squeeze(-1)
             counting = torch.ones(N, dtype=torch.bool, device=env.device)
-            for _ in range(env.horizon):
-                policy_input = TensorDict(
-                    {keys.OBSERVATION: observation, latent_key: context.latent},
-                    batch_size=env.batch_size,
-                    device=env.device,
-                )
-                acting = explorer if episode == 0 and explorer is not None else actor
-                action = acting(policy_input).get(keys.ACTION)
-                stepped = env.step(
-                    TensorDict({keys.ACTION: action}, batch_size=env.batch_size, device=env.device)
-                )
-                next_observation = stepped.get((keys.NEXT, keys.OBSERVATION))
-                reward = stepped.get((keys.NEXT, keys.REWARD))
-                returns[:, episode] += torch.where(counting, reward.squeeze(-1), 0.0)
-                # The action as the env holds it (one-hot or index for CartPole, as its spec says).
-                context.observe(observation, action, reward, next_observation, counting=counting)
-                counting = counting & ~stepped.get((keys.NEXT, keys.DONE)).squeeze(-1)
-                if not bool(counting.any()):
-                    break  # every row is done: the rest of the episode would count for nothing
-                observation = next_observation
+            for t in range(rollout.shape[1]):  # in order: the same sums as a step-by-step loop
+                returns[:, episode] += torch.where(counting, reward[:, t], 0.0)
+                counting = counting & ~done[:, t]
     return returns
 
 
@@ -261,9 +231,8 @@ def meta_test(
         returns = _run_episodes(
             env,
             actor,
-            tracker,
+            OnlinePosterior.following(tracker, latent_key=latent_key),
             num_episodes=num_episodes,
-            latent_key=latent_key,
             deterministic=deterministic,
             explorer=explorer,
         )
@@ -298,9 +267,8 @@ def evaluate_fixed_latents(
     returns = _run_episodes(
         env,
         actor,
-        _FixedLatent(latents),
+        LatentContext(latents, latent_key=latent_key),
         num_episodes=num_episodes,
-        latent_key=latent_key,
         deterministic=deterministic,
     )
     return AdaptationResult(returns, env.task_ids.clone(), latents.clone())

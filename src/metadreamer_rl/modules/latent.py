@@ -465,7 +465,9 @@ class OnlinePosterior(_LatentWriter):
     """The online task posterior as an env transform: a `LatentTracker` over an encoder.
 
     At a (partial) reset the reset rows start an episode of the tracker's protocol; after every
-    step the transition ``(s, a, r, s')`` enters the contexts. The tracker is built at the first
+    step the transition ``(s, a, r, s')`` of each row not already done enters its context (a
+    row stepped past its episode's end, as in a rollout stopped only when all rows are done,
+    adds nothing). The tracker is built at the first
     reset, for the env's batch; `start_task` forgets all contexts (new tasks, or a new round of
     collection with the explore-then-exploit protocol). The encoder is not a submodule: its
     weights belong to whoever trains it.
@@ -491,6 +493,21 @@ class OnlinePosterior(_LatentWriter):
         self.protocol = protocol
         self.tracker: LatentTracker | None = None
         LatentTracker(encoder, 1, context_steps=context_steps, protocol=protocol)  # validates
+
+    @classmethod
+    def following(
+        cls, tracker: LatentTracker, *, latent_key: NestedKey = keys.LATENT_SAMPLE
+    ) -> OnlinePosterior:
+        """The transform driving a given tracker (for an env whose batch is its rows)."""
+        posterior = tracker.posterior
+        transform = cls(
+            posterior.encoder,
+            context_steps=posterior.context_steps,
+            protocol=tracker.protocol,
+            latent_key=latent_key,
+        )
+        transform.tracker = tracker
+        return transform
 
     @property
     def encoder(self) -> ContextEncoder:
@@ -519,10 +536,12 @@ class OnlinePosterior(_LatentWriter):
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase):
         if self.tracker is None:
             raise RuntimeError("OnlinePosterior: reset the env before stepping it")
+        done = tensordict.get(keys.DONE, None)
         self.tracker.observe(
             tensordict.get(keys.OBSERVATION),
             tensordict.get(keys.ACTION),
             next_tensordict.get(keys.REWARD),
             next_tensordict.get(keys.OBSERVATION),
+            counting=None if done is None else ~done.reshape(self.tracker.num_rows),
         )
         return self._write(next_tensordict, self.tracker.latent)
