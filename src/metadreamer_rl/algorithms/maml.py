@@ -33,7 +33,8 @@ from dataclasses import asdict, dataclass
 from typing import Any, ClassVar, NamedTuple
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torchrl.data import OneHot
 
 from metadreamer_rl import keys
@@ -218,6 +219,46 @@ class OuterObjective(NamedTuple):
     """Hessian-vector product of ``kl`` at the current theta (`meta_kl_hvp`)."""
 
 
+_SAMPLE = "policy_sample"
+"""Where `_TaskPolicies` writes the raw sample (the env gets it one-hot or clipped)."""
+
+
+class _TaskPolicies(TensorDictModuleBase):
+    """The meta-batch's policies as one TorchRL policy: task ``i``'s parameters act on its rows.
+
+    Rows ``i * K ... i * K + K - 1`` of the env hold task ``i``. Actions are drawn with the
+    trainer's generator; the env gets them one-hot (discrete) or clipped to its bounds (the
+    log-probability uses the unclipped sample, kept under `_SAMPLE`).
+    """
+
+    def __init__(
+        self, trainer: MAMLTrainer, params: Params, K: int, generator: torch.Generator
+    ) -> None:
+        super().__init__()
+        self.in_keys = [keys.OBSERVATION]
+        self.out_keys = [keys.ACTION, _SAMPLE]
+        self._trainer = (trainer,)  # a tuple: the trainer's modules are not this module's
+        self.params = params
+        self.K = K
+        self.generator = generator
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        trainer = self._trainer[0]
+        observation = tensordict.get(keys.OBSERVATION)
+        rows = observation.shape[0]
+        outputs = batched_forward(
+            trainer.policy, self.params, observation.reshape(rows // self.K, self.K, -1)
+        )
+        sample = trainer.policy.sample(outputs, self.generator)  # [M, K, ...]
+        sample = sample.reshape(rows, *sample.shape[2:])
+        if trainer.discrete:
+            action = torch.nn.functional.one_hot(sample, trainer.env_class.action_dim)
+        else:
+            action = sample.clamp(trainer._action_low, trainer._action_high)
+        tensordict.set(_SAMPLE, sample)
+        return tensordict.set(keys.ACTION, action)
+
+
 class MAMLTrainer:
     """MAML-RL meta-training on a given set of training tasks, resumable through `state_dict`.
 
@@ -348,37 +389,22 @@ class MAMLTrainer:
         M, K = len(index), self.config.trajectories_per_task
         seed = int(torch.randint(2**31, (), generator=generator, device=generator.device))
         env = self._make_env(tasks, index, repeats=K, seed=seed)
-        params = {k: v.detach() for k, v in params.items()}
-        td = env.reset()
-        observations, actions, rewards, masks = [], [], [], []
-        counting = torch.ones(M * K, dtype=torch.bool, device=self.device)
-        for _ in range(env.horizon):
-            observation = td.get(keys.OBSERVATION)
-            outputs = batched_forward(self.policy, params, observation.reshape(M, K, -1))
-            action = self.policy.sample(outputs, generator)
-            if self.discrete:
-                env_action = torch.nn.functional.one_hot(action.reshape(M * K), env.action_dim)
-            else:
-                # The env rejects out-of-bound actions; the log-prob uses the unclipped sample.
-                low, high = self._action_low, self._action_high
-                env_action = action.reshape(M * K, -1).clamp(low, high)
-            stepped = env.step(
-                TensorDict({keys.ACTION: env_action}, batch_size=env.batch_size, device=self.device)
-            )
-            observations.append(observation)
-            actions.append(action.reshape(M * K, *action.shape[2:]))
-            rewards.append(stepped.get((keys.NEXT, keys.REWARD)).squeeze(-1))
-            masks.append(counting)
-            counting = counting & ~stepped.get((keys.NEXT, keys.DONE)).squeeze(-1)
-            if not bool(counting.any()):
-                break
-            td = stepped.get(keys.NEXT)
+        acting = _TaskPolicies(self, {k: v.detach() for k, v in params.items()}, K, generator)
+        # All rows step together until every row is done; a done row is not reset, and its
+        # later steps are masked out.
+        episodes = env.rollout(env.horizon, acting, break_when_all_done=True)
+        done = episodes.get((keys.NEXT, keys.DONE)).squeeze(-1)
+        ended_before = done.long().cumsum(1) - done.long()
 
-        def stack(values: list[torch.Tensor]) -> torch.Tensor:
-            out = torch.stack(values, 1)  # [M*K, T, ...]
-            return out.reshape(M, K, *out.shape[1:])
+        def split(value: torch.Tensor) -> torch.Tensor:  # [M*K, T, ...] -> [M, K, T, ...]
+            return value.reshape(M, K, *value.shape[1:])
 
-        return Trajectories(stack(observations), stack(actions), stack(rewards), stack(masks))
+        return Trajectories(
+            split(episodes.get(keys.OBSERVATION)),
+            split(episodes.get(_SAMPLE)),
+            split(episodes.get((keys.NEXT, keys.REWARD)).squeeze(-1)),
+            split(ended_before == 0),
+        )
 
     def _expanded(self, num_tasks: int) -> Params:
         return {k: v.expand(num_tasks, *v.shape) for k, v in self.params().items()}
