@@ -106,7 +106,8 @@ class TestCollectTransitions:
         assert td.shape == (2, 4)
 
     @pytest.mark.parametrize(
-        ("field", "value"), [("rollouts_per_task", 0), ("steps", 0), ("steps", -1), ("steps", 2.5)]
+        ("field", "value"),
+        [("rollouts_per_task", 0), ("steps", 0), ("steps", -1), ("steps", 2.5), ("workers", 0)],
     )
     def test_a_bad_count_is_named(self, field, value):
         # steps=0 once ran a whole horizon; -1 failed deep inside TorchRL's rollout.
@@ -116,6 +117,30 @@ class TestCollectTransitions:
     def test_no_tasks_is_named(self):
         with pytest.raises(ValueError, match="needs at least one task"):
             collect_transitions(_tasks(NAVIGATION2D, 2)[:0])
+
+
+class TestCollectInWorkers:
+    """``workers > 1``: TorchRL's MultiSyncCollector, one process per part of the tasks."""
+
+    def test_rows_grouped_by_task_reset_in_place_and_seeded(self):
+        tasks = _tasks(CARTPOLE, 3)
+        runs = [
+            collect_transitions(tasks, rollouts_per_task=2, steps=40, seed=seed, workers=2)
+            for seed in (5, 5, 6)
+        ]
+        for td in runs:
+            assert td.shape == (6, 40)
+            expected_ids = tasks.task_ids.repeat_interleave(2)
+            assert torch.equal(td[keys.TASK_ID], expected_ids[:, None].expand(-1, 40))
+            expected_factors = tasks.factors.repeat_interleave(2, dim=0)
+            assert torch.equal(td[keys.FACTORS], expected_factors[:, None].expand(-1, 40, -1))
+            done = td[keys.NEXT, keys.DONE].squeeze(-1)
+            rows, cols = done[:, :-1].nonzero(as_tuple=True)
+            assert len(rows) > 0  # random pushes end CartPole episodes early
+            assert (td[keys.STEP_COUNT][rows, cols + 1] == 0).all()
+        for key in (keys.ACTION, (keys.NEXT, keys.OBSERVATION), (keys.NEXT, keys.REWARD)):
+            assert torch.equal(runs[0][key], runs[1][key]), key  # the same seed, the same data
+        assert not torch.equal(runs[0][keys.ACTION], runs[2][keys.ACTION])  # another seed
 
 
 class TestExploration:

@@ -1,21 +1,56 @@
 """Collecting real transitions of a task set with an exploration policy.
 
 One batched env holds every (task, rollout) pair, so a whole task set is collected in one
-`rollout` call with no Python loop over tasks.
+`rollout` call with no Python loop over tasks. Where stepping the env is expensive (MuJoCo's
+Walker-2D and Pick-Place step one simulator per row), ``workers > 1`` splits the tasks over
+that many processes through TorchRL's `MultiSyncCollector`.
 """
 
 from __future__ import annotations
 
+from functools import partial
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.envs import InitTracker, TransformedEnv
+from torchrl.collectors import MultiSyncCollector
+from torchrl.envs import EnvBase, InitTracker, TransformedEnv
 
 from metadreamer_rl.data.exploration import ExplorationKind, make_exploration_policy
 from metadreamer_rl.families import get_env_class
 from metadreamer_rl.tasks import TaskSet
 
 __all__ = ["collect_transitions"]
+
+
+def _collection_env(
+    tasks: TaskSet, rollouts_per_task: int, seed: int, device: torch.device | str
+) -> TransformedEnv:
+    """The batched env of every (task, rollout) pair, rows grouped task by task."""
+    env_class = get_env_class(tasks.family.name)
+    base = env_class(
+        tasks.factors.repeat_interleave(rollouts_per_task, dim=0),
+        task_ids=tasks.task_ids.repeat_interleave(rollouts_per_task),
+        allow_extrapolation=tasks.allow_extrapolation,
+        device=device,
+        seed=seed,
+    )
+    return TransformedEnv(base, InitTracker())  # marks episode starts, for stateful policies
+
+
+def _seeded_collection_env(
+    tasks: TaskSet, rollouts_per_task: int, seed: int, device: torch.device | str
+) -> EnvBase:
+    """A worker's env; seeding torch there too, as `collect_transitions` does in-process."""
+    torch.manual_seed(seed)  # the exploration noise the worker draws
+    return _collection_env(tasks, rollouts_per_task, seed, device)
+
+
+def _check_positive(name: str, value: object, *, optional: bool = False) -> None:
+    if optional and value is None:
+        return
+    if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
 
 
 def collect_transitions(
@@ -26,6 +61,7 @@ def collect_transitions(
     policy: TensorDictModuleBase | ExplorationKind = "random",
     seed: int = 0,
     device: torch.device | str = "cpu",
+    workers: int = 1,
 ) -> TensorDictBase:
     """Steps ``rollouts_per_task`` copies of every task for ``steps`` steps.
 
@@ -39,25 +75,53 @@ def collect_transitions(
             policy (see `make_exploration_policy`).
         seed: seeds the env and torch's global generator (which exploration noise draws from).
         device: where the env runs.
+        workers: processes to collect in (at most one per task). With ``workers = W > 1`` the
+            tasks are split into W contiguous parts, part ``i`` collected by its own process
+            (TorchRL's `MultiSyncCollector`) with its env and torch seeded by ``seed + i``.
+            The data are a function of the seed and W, but not the one-process data: the
+            collector's trial call of the policy shifts each worker's noise by one step.
 
     Returns:
         Transitions ``[N * rollouts_per_task, steps]``, rows grouped task by task.
     """
-    for name, value in (("rollouts_per_task", rollouts_per_task), ("steps", steps)):
-        positive = isinstance(value, int) and not isinstance(value, bool) and value >= 1
-        if value is not None and not positive:
-            raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    env_class = get_env_class(tasks.family.name)
-    base = env_class(
-        tasks.factors.repeat_interleave(rollouts_per_task, dim=0),
-        task_ids=tasks.task_ids.repeat_interleave(rollouts_per_task),
-        allow_extrapolation=tasks.allow_extrapolation,
-        device=device,
-        seed=seed,
-    )
-    env = TransformedEnv(base, InitTracker())  # marks episode starts, for stateful policies
+    _check_positive("rollouts_per_task", rollouts_per_task)
+    _check_positive("steps", steps, optional=True)
+    _check_positive("workers", workers)
+    if len(tasks) == 0:
+        raise ValueError("collect_transitions needs at least one task, got none")
+    if workers == 1:
+        env = _collection_env(tasks, rollouts_per_task, seed, device)
+        if isinstance(policy, str):
+            policy = make_exploration_policy(env.base_env.action_spec, policy)
+        torch.manual_seed(seed)
+        steps = env.base_env.horizon if steps is None else steps
+        return env.rollout(steps, policy=policy, break_when_any_done=False)
+    parts = [tasks[index] for index in torch.arange(len(tasks)).tensor_split(workers)]
+    parts = [part for part in parts if len(part) > 0]
+    rows = [len(part) * rollouts_per_task for part in parts]
+    steps = get_env_class(tasks.family.name).horizon if steps is None else steps
+    policies: dict[str, object] = {"policy": policy}
     if isinstance(policy, str):
-        policy = make_exploration_policy(base.action_spec, policy)
-    torch.manual_seed(seed)
-    steps = base.horizon if steps is None else steps
-    return env.rollout(steps, policy=policy, break_when_any_done=False)
+        # An exploration policy draws one action per row, so each worker builds one of its
+        # own batch size, from a one-row env's action spec expanded to its rows.
+        spec = _collection_env(tasks[:1], 1, seed, device).base_env.action_spec[0]
+        policies = {
+            "policy_factory": [
+                partial(make_exploration_policy, spec.expand(n, *spec.shape), policy) for n in rows
+            ]
+        }
+    collector = MultiSyncCollector(
+        [
+            partial(_seeded_collection_env, part, rollouts_per_task, seed + i, device)
+            for i, part in enumerate(parts)
+        ],
+        **policies,
+        frames_per_batch=[n * steps for n in rows],
+        total_frames=sum(rows) * steps,
+        cat_results=0,  # the workers' rows, one after the other: [N * R, steps]
+    )
+    try:
+        batch = next(iter(collector))
+    finally:
+        collector.shutdown()
+    return batch.exclude("collector")
