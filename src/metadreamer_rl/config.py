@@ -15,7 +15,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, fields
 from typing import Any, ClassVar, TypeVar
 
-__all__ = ["Config", "from_checked_dict"]
+__all__ = ["Config", "check_positive_int", "from_checked_dict"]
 
 T = TypeVar("T")
 C = TypeVar("C", bound="Config")
@@ -94,6 +94,12 @@ class Config:
     def to_dict(self) -> dict[str, Any]:
         """The config as JSON holds it (tuples as lists), as config.json and checkpoints do."""
         return json.loads(json.dumps(asdict(self)))  # type: ignore[call-overload]
+
+
+def check_positive_int(name: str, value: Any) -> None:
+    """Raises ValueError naming ``name`` unless ``value`` is an int >= 1 (a bool is not)."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
 
 
 def _int_need(value: Any) -> str | None:

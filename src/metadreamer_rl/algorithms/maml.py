@@ -237,13 +237,13 @@ class _TaskPolicies(TensorDictModuleBase):
         super().__init__()
         self.in_keys = [keys.OBSERVATION]
         self.out_keys = [keys.ACTION, _SAMPLE]
-        self._trainer = (trainer,)  # a tuple: the trainer's modules are not this module's
+        self.trainer = trainer  # not an nn.Module: its policy is not registered here
         self.params = params
         self.K = K
         self.generator = generator
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        trainer = self._trainer[0]
+        trainer = self.trainer
         observation = tensordict.get(keys.OBSERVATION)
         rows = observation.shape[0]
         outputs = batched_forward(

@@ -16,6 +16,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import MultiSyncCollector
 from torchrl.envs import EnvBase, InitTracker, TransformedEnv
 
+from metadreamer_rl.config import check_positive_int
 from metadreamer_rl.data.exploration import ExplorationKind, make_exploration_policy
 from metadreamer_rl.families import get_env_class
 from metadreamer_rl.tasks import TaskSet
@@ -44,13 +45,6 @@ def _seeded_collection_env(
     """A worker's env; seeding torch there too, as `collect_transitions` does in-process."""
     torch.manual_seed(seed)  # the exploration noise the worker draws
     return _collection_env(tasks, rollouts_per_task, seed, device)
-
-
-def _check_positive(name: str, value: object, *, optional: bool = False) -> None:
-    if optional and value is None:
-        return
-    if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
 
 
 def collect_transitions(
@@ -84,22 +78,22 @@ def collect_transitions(
     Returns:
         Transitions ``[N * rollouts_per_task, steps]``, rows grouped task by task.
     """
-    _check_positive("rollouts_per_task", rollouts_per_task)
-    _check_positive("steps", steps, optional=True)
-    _check_positive("workers", workers)
+    check_positive_int("rollouts_per_task", rollouts_per_task)
+    if steps is not None:
+        check_positive_int("steps", steps)
+    check_positive_int("workers", workers)
     if len(tasks) == 0:
         raise ValueError("collect_transitions needs at least one task, got none")
+    steps = get_env_class(tasks.family.name).horizon if steps is None else steps
     if workers == 1:
         env = _collection_env(tasks, rollouts_per_task, seed, device)
         if isinstance(policy, str):
             policy = make_exploration_policy(env.base_env.action_spec, policy)
         torch.manual_seed(seed)
-        steps = env.base_env.horizon if steps is None else steps
         return env.rollout(steps, policy=policy, break_when_any_done=False)
     parts = [tasks[index] for index in torch.arange(len(tasks)).tensor_split(workers)]
     parts = [part for part in parts if len(part) > 0]
     rows = [len(part) * rollouts_per_task for part in parts]
-    steps = get_env_class(tasks.family.name).horizon if steps is None else steps
     policies: dict[str, object] = {"policy": policy}
     if isinstance(policy, str):
         # An exploration policy draws one action per row, so each worker builds one of its

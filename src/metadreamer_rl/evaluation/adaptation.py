@@ -35,6 +35,7 @@ from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from metadreamer_rl import keys
+from metadreamer_rl.config import check_positive_int
 from metadreamer_rl.data.exploration import make_exploration_policy
 from metadreamer_rl.families.base import MetaEnv
 from metadreamer_rl.modules.encoders import ContextEncoder
@@ -136,11 +137,6 @@ def _check_env(env: Any) -> None:
         raise TypeError(f"env must be a MetaEnv (one task per row), got {type(env).__name__}")
 
 
-def _check_positive(value: Any, name: str) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-
-
 def _check_encoder(env: MetaEnv, encoder: Any) -> None:
     if not isinstance(encoder, ContextEncoder):
         raise TypeError(f"encoder must be a ContextEncoder, got {type(encoder).__name__}")
@@ -207,8 +203,8 @@ def meta_test(
         `AdaptationResult` with returns ``[N, num_episodes]`` and each task's last z.
     """
     _check_env(env)
-    _check_positive(num_episodes, "num_episodes")
-    _check_positive(context_steps, "context_steps")
+    check_positive_int("num_episodes", num_episodes)
+    check_positive_int("context_steps", context_steps)
     _check_encoder(env, encoder)
     if exploration not in EXPLORATIONS:
         raise ValueError(f"exploration must be one of {EXPLORATIONS}, got {exploration!r}")
@@ -262,7 +258,7 @@ def evaluate_fixed_latents(
         deterministic: act with the policy's mode (else sample actions).
     """
     _check_env(env)
-    _check_positive(num_episodes, "num_episodes")
+    check_positive_int("num_episodes", num_episodes)
     latents = _check_latents(env, latents)
     returns = _run_episodes(
         env,
