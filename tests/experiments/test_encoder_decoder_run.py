@@ -14,6 +14,7 @@ from torchrl.checkpoint import Checkpoint
 
 from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTrainer
 from metadreamer_rl.checkpoint import CHECKPOINT_FILE, CheckpointError, RunCheckpoint
+from metadreamer_rl.data import collect_transitions
 from metadreamer_rl.experiments import VARIANTS, EncoderDecoderRunConfig, run_encoder_decoder
 from metadreamer_rl.experiments import encoder_decoder as experiment
 from metadreamer_rl.experiments.encoder_decoder import (
@@ -156,6 +157,24 @@ class TestOutputs:
         assert not (tmp_path / "logs").exists()
 
 
+def test_collection_workers_collect_the_exploration_data_in_that_many_processes(
+    tmp_path, monkeypatch
+):
+    calls = []
+
+    def spy(tasks, **kwargs):
+        calls.append(kwargs["workers"])
+        return collect_transitions(tasks, **kwargs)
+
+    monkeypatch.setattr(experiment, "collect_transitions", spy)
+    config = _config("cartpole", num_steps=5, checkpoint_every=5, logger="none")
+    two = _config("cartpole", num_steps=5, checkpoint_every=5, logger="none", collection_workers=2)
+    run_encoder_decoder(config, tmp_path / "one", progress=False)
+    metrics = run_encoder_decoder(two, tmp_path / "two", progress=False)
+    assert calls == [1, 2]
+    assert set(METRICS) <= set(metrics)
+
+
 class TestResume:
     def test_interrupted_run_resumes_from_its_checkpoint_and_matches_an_uninterrupted_one(
         self, finished, tmp_path, monkeypatch, capsys
@@ -291,7 +310,14 @@ class TestConfig:
 
     @pytest.mark.parametrize(
         "name",
-        ["num_train_tasks", "rollouts_per_task", "num_steps", "checkpoint_every", "log_every"],
+        [
+            "num_train_tasks",
+            "rollouts_per_task",
+            "collection_workers",
+            "num_steps",
+            "checkpoint_every",
+            "log_every",
+        ],
     )
     @pytest.mark.parametrize("value", [0, -1])
     def test_non_positive_counts_are_refused(self, name, value):

@@ -74,6 +74,9 @@ class EncoderDecoderRunConfig(Config):
     """Exploration rollouts of a horizon each, per task."""
     exploration: str = "random"
     """Exploration policy: "random" or "ou" (temporally correlated, continuous actions)."""
+    collection_workers: int = 1
+    """Processes that collect the exploration data (`collect_transitions`' ``workers``): worth
+    it where stepping the env is expensive (Walker-2D, Pick-Place). The data depend on it."""
     num_steps: int = 3000
     """Encoder-decoder gradient steps."""
     checkpoint_every: int = 250
@@ -93,6 +96,7 @@ class EncoderDecoderRunConfig(Config):
     positive: ClassVar[tuple[str, ...]] = (
         "num_train_tasks",
         "rollouts_per_task",
+        "collection_workers",
         "num_steps",
         "checkpoint_every",
         "log_every",
@@ -181,6 +185,7 @@ def run_encoder_decoder(
         policy=config.exploration,
         seed=config.seed,
         device=device,
+        workers=config.collection_workers,
     )
     replay = TaskReplay(
         capacity_per_task=config.rollouts_per_task * env_class.horizon,
