@@ -6,14 +6,14 @@ draws balanced context batches from a `TaskReplay` and is resumable through `sta
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, ClassVar
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tqdm.auto import tqdm
 
+from metadreamer_rl.algorithms.loop import Every, train_until
 from metadreamer_rl.checkpoint import check_trainer_state
 from metadreamer_rl.config import Config
 from metadreamer_rl.data import TaskReplay
@@ -108,6 +108,16 @@ class EncoderDecoderConfig(Config):
         if m is None or 1 <= m <= self.context_length:
             return []
         return [f"min_context_length={m} (need None or 1..context_length)"]
+
+
+def _bar_postfix(step: int, metrics: TensorDictBase) -> dict[str, str] | None:
+    if step % 50:
+        return None
+    return {
+        "loss": f"{metrics['loss'].item():.3f}",
+        "reco": f"{metrics['reconstruction_error'].item():.3f}",
+        "kl": f"{metrics['kl'].item():.2f}",
+    }
 
 
 class EncoderDecoderTrainer:
@@ -220,27 +230,23 @@ class EncoderDecoderTrainer:
         *,
         progress: bool = True,
         callback: Callable[[int, TensorDict], None] | None = None,
-    ) -> TensorDict:
+        hooks: Sequence[Every] = (),
+    ) -> TensorDictBase:
         """Runs updates until ``self.step == num_steps`` (so a resumed trainer continues).
 
-        ``callback(step, metrics)`` runs after every update (logging, checkpointing).
-        Returns the last update's metrics.
+        ``callback(step, metrics)`` runs after every update; ``hooks`` on their schedules
+        (`train_until`: logging, checkpoints). Returns the last update's metrics.
         """
-        metrics = TensorDict({}, [])
-        bar = tqdm(total=num_steps, initial=self.step, disable=not progress, desc="encoder-decoder")
-        while self.step < num_steps:
-            metrics = self.update(self.sample_batch(replay))
-            bar.update(1)
-            if self.step % 50 == 0:
-                bar.set_postfix(
-                    loss=f"{metrics['loss'].item():.3f}",
-                    reco=f"{metrics['reconstruction_error'].item():.3f}",
-                    kl=f"{metrics['kl'].item():.2f}",
-                )
-            if callback is not None:
-                callback(self.step, metrics)
-        bar.close()
-        return metrics
+        every_step = [Every(1, callback, at_end=False)] if callback is not None else []
+        return train_until(
+            lambda: self.update(self.sample_batch(replay)),
+            lambda: self.step,
+            num_steps,
+            hooks=[*every_step, *hooks],
+            progress=progress,
+            desc="encoder-decoder",
+            postfix=_bar_postfix,
+        )
 
     @torch.no_grad()
     def infer(self, context: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:

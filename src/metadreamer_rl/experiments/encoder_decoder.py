@@ -14,9 +14,10 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDictBase
 
 from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTrainer
+from metadreamer_rl.algorithms.loop import Every
 from metadreamer_rl.checkpoint import CHECKPOINT_FILE, RunCheckpoint
 from metadreamer_rl.config import Config
 from metadreamer_rl.data import TaskReplay, collect_transitions
@@ -216,15 +217,20 @@ def run_encoder_decoder(
         progress_state["logger"] = logger.state_dict() if logger is not None else None
         checkpoint.save()
 
-    def on_step(step: int, metrics: TensorDict) -> None:
-        if step % config.log_every == 0:
-            log_scalars(logger, "train", metrics, step)
-        if step % config.checkpoint_every == 0:
-            save_checkpoint()
+    def log(step: int, metrics: TensorDictBase) -> None:
+        log_scalars(logger, "train", metrics, step)
 
     start = time.perf_counter()
-    trainer.train(replay, config.num_steps, progress=progress, callback=on_step)
-    save_checkpoint()
+    trainer.train(
+        replay,
+        config.num_steps,
+        progress=progress,
+        hooks=[
+            Every(config.log_every, log, at_end=False),
+            Every(config.checkpoint_every, lambda *_: save_checkpoint(), at_end=False),
+        ],
+    )
+    save_checkpoint()  # the end, also where the last interval is partial
     train_seconds = time.perf_counter() - start
 
     evaluation = {"policy": config.exploration, "seed": config.seed, **config.evaluation}

@@ -20,9 +20,10 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import torch
+from tensordict import TensorDictBase
 from torchrl.envs.utils import RandomPolicy
-from tqdm.auto import tqdm
 
+from metadreamer_rl.algorithms.loop import Every, train_until
 from metadreamer_rl.algorithms.trainer import MetaTrainer
 from metadreamer_rl.checkpoint import CHECKPOINT_FILE, RunCheckpoint, saved_trainer_state
 from metadreamer_rl.config import Config
@@ -301,23 +302,28 @@ def run_meta_training(
         add_curve_row()
         save_checkpoint()
 
-    bar = tqdm(
-        total=spec.iterations, initial=trainer.iteration, desc=spec.name, disable=not progress
-    )
-    bar.set_postfix(interpolation_return=f"{curve[-1]['interpolation_return']:.1f}")
-    while trainer.iteration < spec.iterations:
-        start = time.perf_counter()
+    def timed_iteration() -> TensorDictBase:
+        start = time.perf_counter()  # evaluation and checkpoints are not training time
         train_metrics = trainer.train_iteration()
         run["train_seconds"] += time.perf_counter() - start
-        log_scalars(logger, "train", train_metrics, trainer.iteration)
-        done = trainer.iteration == spec.iterations
-        if done or trainer.iteration % spec.eval_every == 0:
-            add_curve_row()
-            bar.set_postfix(interpolation_return=f"{curve[-1]['interpolation_return']:.1f}")
-        if done or trainer.iteration % spec.checkpoint_every == 0:
-            save_checkpoint()
-        bar.update(1)
-    bar.close()
+        return train_metrics
+
+    def log(iteration: int, train_metrics: TensorDictBase) -> None:
+        log_scalars(logger, "train", train_metrics, iteration)
+
+    train_until(
+        timed_iteration,
+        lambda: trainer.iteration,
+        spec.iterations,
+        hooks=[
+            Every(1, log),
+            Every(spec.eval_every, lambda *_: add_curve_row()),
+            Every(spec.checkpoint_every, lambda *_: save_checkpoint()),
+        ],
+        progress=progress,
+        desc=spec.name,
+        postfix=lambda *_: {"interpolation_return": f"{curve[-1]['interpolation_return']:.1f}"},
+    )
 
     metrics = {
         "name": spec.name,
