@@ -100,6 +100,27 @@ class TestDataEfficiency:
         reached = data_efficiency(CURVES, RANDOM, baselines=("PEARL-R8", "MAML-R8"))
         assert all(row["ratio_bound"] is None for row in reached["rows"])
 
+    def test_the_references_plateau_is_its_mean_curves_best_and_last_half_range(self):
+        result = data_efficiency(CURVES, RANDOM, baselines=("PEARL-R8", "MAML-R8"))
+        # PEARL's mean curve: -160 at 1k, -130 at 10k, -105 at 20k; the last half starts at 10k.
+        assert result["reference_plateau"] == {
+            "best": -105.0,
+            "best_at": 20_000.0,
+            "from_transitions": 10_000.0,
+            "low": -130.0,
+            "high": -105.0,
+        }
+        text = "\n".join(render_data_efficiency(result))
+        assert (
+            "PEARL-R8's own curve (mean over seeds): best -105.0 at 20,000 real transitions; "
+            "over the second half of its budget (from 10,000 real transitions) it stays within "
+            "-130.0 to -105.0." in text
+        )
+        absent = data_efficiency(CURVES, RANDOM, reference="PEARL-R16", baselines=("MAML-R8",))
+        assert absent["reference_plateau"] is None
+        stored = {k: v for k, v in result.items() if k != "reference_plateau"}
+        assert "own curve" not in "\n".join(render_data_efficiency(stored))
+
     def test_markdown_names_the_threshold_and_unreached_methods(self):
         result = data_efficiency(CURVES, RANDOM, baselines=("PEARL-R8", "MAML-R8"))
         text = "\n".join(render_data_efficiency(result))

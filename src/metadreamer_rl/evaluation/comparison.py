@@ -26,6 +26,7 @@ from metadreamer_rl.plotting import plot_learning_curves
 __all__ = [
     "data_efficiency",
     "first_crossing",
+    "plateau",
     "plot_comparison",
     "render_data_efficiency",
     "threshold_return",
@@ -65,6 +66,30 @@ def threshold_return(
     return random_return + fraction * (finals[best] - random_return), best
 
 
+def plateau(runs: Mapping[int, Curve]) -> dict[str, float] | None:
+    """How a method's mean curve ends: its best point, and its range over the last half.
+
+    ``best`` / ``best_at``: the highest mean post-adaptation return and its real transitions;
+    ``from_transitions``: where the second half of the budget begins (the first point at or
+    past half the final transitions); ``low`` / ``high``: the lowest and highest mean from there
+    on. A narrow range that holds ``best`` says the method stopped improving within its budget.
+    None without curves.
+    """
+    points = mean_curve(runs.values())
+    if not points:
+        return None
+    best = max(points, key=lambda point: point[1])
+    half = points[-1][0] / 2
+    tail = [point for point in points if point[0] >= half]
+    return {
+        "best": best[1],
+        "best_at": best[0],
+        "from_transitions": tail[0][0],
+        "low": min(point[1] for point in tail),
+        "high": max(point[1] for point in tail),
+    }
+
+
 def data_efficiency(
     curves: Mapping[str, Mapping[int, Curve]],
     random_return: float,
@@ -81,7 +106,8 @@ def data_efficiency(
     over the seeds that reached it; None if none did), ``ratio_to_reference``, ``ratio_bound``
     (where the reference never reached the threshold: the method's transitions over the
     reference's whole budget, an upper bound of the ratio; else None),
-    ``final_return`` / ``final_return_std`` and ``final_transitions``.
+    ``final_return`` / ``final_return_std`` and ``final_transitions``; and
+    ``reference_plateau``, `plateau` of the reference's curves (None if it has none).
     """
     threshold, best = threshold_return(
         curves, random_return, fraction=fraction, baselines=baselines
@@ -124,6 +150,7 @@ def data_efficiency(
         "fraction": fraction,
         "random_return": random_return,
         "reference": reference,
+        "reference_plateau": plateau(curves[reference]) if reference in curves else None,
         "rows": rows,
     }
 
@@ -158,6 +185,15 @@ def render_data_efficiency(result: Mapping[str, Any]) -> list[str]:
             f"| {row['method']} | {row['reached']} / {row['seeds']} | {transitions} | {ratio} "
             f"| {final} | {_number(row['final_transitions'])} | {seconds} |"
         )
+    shape = result.get("reference_plateau")  # results written before it have none
+    if shape is not None:
+        lines += [
+            "",
+            f"{reference}'s own curve (mean over seeds): best {shape['best']:.1f} at "
+            f"{_number(shape['best_at'])} real transitions; over the second half of its budget "
+            f"(from {_number(shape['from_transitions'])} real transitions) it stays within "
+            f"{shape['low']:.1f} to {shape['high']:.1f}.",
+        ]
     return lines
 
 

@@ -15,7 +15,9 @@ COMPARISON_FIGURE = "__comparison.png"
 _COMPARISON_TEXT = """\
 MetaDreamer variants, PEARL and MAML trained on the same real tasks (R8 = the 4 x 2 grid, R16 =
 4 x 4) with the same seeds, tested on the same held-out interpolation tasks. Each method runs
-its library-default budget (recorded in the run configs in docs/results.json). A run reaches
+its library-default budget unless the command's `--set` changes it (every run's config is in
+docs/results.json); below each table, the reference's own curve says whether it had stopped
+improving within its budget. A run reaches
 the threshold at its first learning-curve point (post-adaptation return on the interpolation
 tasks) at or above it; "real transitions to threshold" is the mean over the seeds that reached
 it, and the ratio is that over PEARL-R8's (< 1: fewer real transitions than PEARL); where no
