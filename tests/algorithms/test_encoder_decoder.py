@@ -11,6 +11,7 @@ import torch
 
 from metadreamer_rl import keys
 from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTrainer
+from metadreamer_rl.algorithms.loop import Every
 from metadreamer_rl.data import TaskReplay, collect_transitions
 from metadreamer_rl.families import CartPoleEnv, MetaEnv, Navigation2DEnv
 
@@ -54,7 +55,7 @@ def _run(trainer: EncoderDecoderTrainer, replay: TaskReplay, steps: int, seed: i
         replay,
         trainer.step + steps,
         progress=False,
-        callback=lambda step, m: history.append({"step": step, **m.to_dict()}),
+        hooks=[Every(1, lambda step, m: history.append({"step": step, **m.to_dict()}))],
     )
     return history
 

@@ -6,7 +6,7 @@ draws balanced context batches from a `TaskReplay` and is resumable through `sta
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, ClassVar
 
@@ -229,20 +229,18 @@ class EncoderDecoderTrainer:
         num_steps: int,
         *,
         progress: bool = True,
-        callback: Callable[[int, TensorDict], None] | None = None,
         hooks: Sequence[Every] = (),
     ) -> TensorDictBase:
         """Runs updates until ``self.step == num_steps`` (so a resumed trainer continues).
 
-        ``callback(step, metrics)`` runs after every update; ``hooks`` on their schedules
-        (`train_until`: logging, checkpoints). Returns the last update's metrics.
+        ``hooks`` run on their schedules (`train_until`: logging, checkpoints; ``Every(1, f)``
+        after every update). Returns the last update's metrics.
         """
-        every_step = [Every(1, callback, at_end=False)] if callback is not None else []
         return train_until(
             lambda: self.update(self.sample_batch(replay)),
             lambda: self.step,
             num_steps,
-            hooks=[*every_step, *hooks],
+            hooks=hooks,
             progress=progress,
             desc="encoder-decoder",
             postfix=_bar_postfix,
