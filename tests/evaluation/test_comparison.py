@@ -100,6 +100,26 @@ class TestDataEfficiency:
         reached = data_efficiency(CURVES, RANDOM, baselines=("PEARL-R8", "MAML-R8"))
         assert all(row["ratio_bound"] is None for row in reached["rows"])
 
+    def test_no_threshold_where_no_baseline_beats_random(self):
+        # Baselines that end below random (-165): a threshold between the two would lie below
+        # random, where any method "reaches" it by chance.
+        worse = {
+            "PEARL-R8": {0: _curve([(1_000, -160), (40_000, -180)])},
+            "MetaDreamer-R8I8": {0: _curve([(3_000, -150), (9_000, -166)])},
+        }
+        result = data_efficiency(worse, RANDOM, baselines=("PEARL-R8",))
+        assert result["threshold"] is None
+        assert result["baseline_final"] == -180.0
+        for row in result["rows"]:
+            assert (row["reached"], row["transitions"]) == (0, None)
+            assert (row["ratio_to_reference"], row["ratio_bound"]) == (None, None)
+        text = "\n".join(render_data_efficiency(result))
+        assert "No threshold: the best baseline, PEARL-R8, ends at -180.0, not above random" in text
+        assert "| MetaDreamer-R8I8 | 0 / 1 | not reached | - | -166.0 |" in text
+        fig = plot_comparison(worse, result["threshold"], title="test")
+        assert "threshold" not in fig.axes[0].get_legend_handles_labels()[1]
+        plt.close(fig)
+
     def test_the_references_plateau_is_its_mean_curves_best_and_last_half_range(self):
         result = data_efficiency(CURVES, RANDOM, baselines=("PEARL-R8", "MAML-R8"))
         # PEARL's mean curve: -160 at 1k, -130 at 10k, -105 at 20k; the last half starts at 10k.

@@ -22,6 +22,7 @@ from metadreamer_rl.families.highway_merge import (
 )
 from metadreamer_rl.families.highway_merge import state as sim
 from metadreamer_rl.families.highway_merge.dynamics import desired_gap, hidas_rear_acceleration
+from metadreamer_rl.families.highway_merge.information import RULES
 from metadreamer_rl.families.highway_merge.layout import normalise
 from metadreamer_rl.families.highway_merge.outcomes import (
     box_points,
@@ -509,9 +510,12 @@ class TestOutcomes:
         assert all(r["accepted"] == 0 for r in rows)  # v0 has no acceptance
 
     def test_outcome_tables_render_and_reject_other_families(self):
-        tables = outcome_tables(["highway_merge_v1"], starts=4)
-        lines = render_outcomes(tables, "cmd")
-        assert "| merge at once | 5, 1 |" in "\n".join(lines)
+        rules = RULES[:3]  # a few rules keep the value-of-information grid quick
+        tables = outcome_tables(["highway_merge_v1"], starts=4, information_starts=2, rules=rules)
+        text = "\n".join(render_outcomes(tables, "cmd"))
+        assert "| merge at once | 5, 1 |" in text
+        assert "| highway_merge_v1 | 16 x 2 | 3 |" in text
+        assert "| 5, 1 |" in text  # the first task of the value-of-information grid
         with pytest.raises(ValueError, match="navigation2d"):
             outcome_tables(["navigation2d"])
         with pytest.raises(ValueError, match="starts"):

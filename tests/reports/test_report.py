@@ -18,6 +18,7 @@ from metadreamer_rl.experiments import (
     MetaDreamerRunConfig,
 )
 from metadreamer_rl.experiments.metadreamer import CURVE_FIELDS
+from metadreamer_rl.families.highway_merge import outcomes
 from metadreamer_rl.families.highway_merge.analysis import PROFILES_FILE
 from metadreamer_rl.reports import METRICS, cli, main, render_markdown, store
 from metadreamer_rl.reports import policy as policy_section
@@ -781,3 +782,17 @@ def test_commands_recorded_under_the_former_module_name_read_under_the_current_o
     assert results["comparison"]["navigation2d"]["command"] == current
     assert results["records"] == []
     assert results["outcomes"] == {}
+
+
+def test_outcomes_command_writes_the_outcome_and_information_tables(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(outcomes, "RULES", outcomes.RULES[:3])  # quick: three rules
+    argv = ["outcomes", "--families", "highway_merge_v1", "--starts", "2"]
+    main([*argv, "--information-starts", "1"])
+    results = json.loads((tmp_path / "docs" / "results.json").read_text())
+    table = results["outcomes"]["highway_merge_v1"]
+    assert (table["starts"], table["information"]["starts"]) == (2, 1)
+    assert len(table["information"]["tasks"]) == 16
+    markdown = (tmp_path / "docs" / "results.md").read_text()
+    assert "### Value of knowing the task" in markdown
+    assert f"Command: `python -m metadreamer_rl.reports {' '.join(argv)}" in markdown

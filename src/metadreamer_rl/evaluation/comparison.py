@@ -108,13 +108,23 @@ def data_efficiency(
     reference's whole budget, an upper bound of the ratio; else None),
     ``final_return`` / ``final_return_std`` and ``final_transitions``; and
     ``reference_plateau``, `plateau` of the reference's curves (None if it has none).
+
+    Where no baseline ends above the random return, there is no threshold to reach (one at or
+    below random would be "reached" by chance): ``threshold`` is None, ``baseline_final`` the
+    best baseline's final return, and no method reaches it; the final returns still compare.
     """
     threshold, best = threshold_return(
         curves, random_return, fraction=fraction, baselines=baselines
     )
+    baseline_final = mean_std(_final_returns(curves[best]))[0]
+    if baseline_final <= random_return:
+        threshold = None
     rows = []
     for name, runs in curves.items():
-        crossings = [first_crossing(curve, threshold) for curve in runs.values()]
+        crossings = [
+            None if threshold is None else first_crossing(curve, threshold)
+            for curve in runs.values()
+        ]
         reached = [c for c in crossings if c is not None]
         transitions, spread = mean_std(reached)
         final, final_std = mean_std(_final_returns(runs))
@@ -147,6 +157,7 @@ def data_efficiency(
     return {
         "threshold": threshold,
         "threshold_from": best,
+        "baseline_final": baseline_final,
         "fraction": fraction,
         "random_return": random_return,
         "reference": reference,
@@ -162,9 +173,20 @@ def _number(value: float | None, spec: str = ",.0f") -> str:
 def render_data_efficiency(result: Mapping[str, Any]) -> list[str]:
     """The markdown table of a `data_efficiency` result."""
     reference = result["reference"]
+    if result["threshold"] is None:
+        headline = (
+            f"No threshold: the best baseline, {result['threshold_from']}, ends at "
+            f"{result['baseline_final']:.1f}, not above random {result['random_return']:.1f}, "
+            "so no return between the two defines one; only the final returns and the curves "
+            "compare."
+        )
+    else:
+        headline = (
+            f"Threshold: {result['threshold']:.1f} = random {result['random_return']:.1f} + "
+            f"{result['fraction']:g} x ({result['threshold_from']} final - random)."
+        )
     lines = [
-        f"Threshold: {result['threshold']:.1f} = random {result['random_return']:.1f} + "
-        f"{result['fraction']:g} x ({result['threshold_from']} final - random).",
+        headline,
         "",
         f"| method | seeds reaching / run | real transitions to threshold | ratio to {reference} "
         "| final return | real transitions at the end | train time [s] |",
@@ -198,16 +220,16 @@ def render_data_efficiency(result: Mapping[str, Any]) -> list[str]:
 
 
 def plot_comparison(
-    curves: Mapping[str, Mapping[int, Curve]], threshold: float, *, title: str
+    curves: Mapping[str, Mapping[int, Curve]], threshold: float | None, *, title: str
 ) -> plt.Figure:
-    """Mean ± std learning curves of every method on one log-x plot, threshold dashed.
+    """Mean ± std learning curves of every method on one log-x plot, threshold dashed (if any).
 
     A log axis has no 0: points at 0 real transitions (MAML before its first update) are left
     out.
     """
     fig = plot_learning_curves(
         {name: [p for p in mean_curve(runs.values()) if p[0] > 0] for name, runs in curves.items()},
-        hlines={"threshold": threshold},
+        hlines={} if threshold is None else {"threshold": threshold},
         ylabel="post-adaptation return, interpolation-test tasks",
         title=title,
     )

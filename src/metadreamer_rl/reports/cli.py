@@ -76,6 +76,12 @@ def parser() -> argparse.ArgumentParser:
     outcomes = sub.add_parser("outcomes", help="Highway-Merging: scripted merges per factor value")
     outcomes.add_argument("--families", nargs="+", default=["highway_merge_v0", "highway_merge_v1"])
     outcomes.add_argument("--starts", type=int, default=512, help="start states per table row")
+    outcomes.add_argument(
+        "--information-starts",
+        type=int,
+        default=64,
+        help="start states per task of the value-of-information grid",
+    )
     return parser
 
 
@@ -116,7 +122,9 @@ def main(argv: list[str] | None = None) -> None:
         ran = {store.replace_key(r) for r in records}
         families = sorted({r["family"] for r in records})
     elif args.command == "outcomes":
-        tables = outcome_tables(args.families, starts=args.starts)
+        tables = outcome_tables(
+            args.families, starts=args.starts, information_starts=args.information_starts
+        )
     else:
         comparison = run_comparison(
             args.families,

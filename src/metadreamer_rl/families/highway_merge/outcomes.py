@@ -24,7 +24,14 @@ from metadreamer_rl.families.highway_merge.env import (
     HighwayMergeV0Env,
     HighwayMergeV1Env,
 )
-from metadreamer_rl.families.highway_merge.layout import DT
+from metadreamer_rl.families.highway_merge.information import (
+    RULES,
+    MergeRule,
+    information_value,
+    rule_returns,
+    task_grid,
+)
+from metadreamer_rl.families.highway_merge.layout import ACTION_NAMES, DT
 from metadreamer_rl.families.highway_merge.task import SCENARIO
 
 __all__ = [
@@ -32,6 +39,7 @@ __all__ = [
     "SCRIPT",
     "SCRIPTS",
     "box_points",
+    "information_table",
     "merge_outcomes",
     "outcome_tables",
     "render_outcomes",
@@ -144,12 +152,55 @@ def merge_outcomes(
     return rows
 
 
+def information_table(
+    env_cls: type[HighwayMergeEnv],
+    *,
+    rules: Sequence[MergeRule] | None = None,
+    points: int = 4,
+    starts: int = 64,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """`information_value` of ``rules`` (default `RULES`) on a task grid, ready to render.
+
+    ``points`` values per factor (`task_grid`), ``starts`` drawn start states per task.
+    """
+    rules = RULES if rules is None else rules
+    tasks = task_grid(env_cls, points)
+    returns, crashes, bonuses = rule_returns(env_cls, tasks, rules, starts=starts, seed=seed)
+    value = information_value(returns)
+    blind = value["blind_rule"]
+    return {
+        "points": points,
+        "starts": starts,
+        "rules": len(rules),
+        **value,
+        "blind_rule": rules[blind]._asdict(),
+        "blind_crash_rate": crashes[blind].mean().item(),
+        "blind_bonuses": bonuses[blind].mean().item(),
+        "tasks": [
+            {
+                "factors": factors,
+                "best_return": returns[:, k].max().item(),
+                "blind_return": returns[blind, k].item(),
+            }
+            for k, factors in enumerate(tasks.tolist())
+        ],
+    }
+
+
 def outcome_tables(
-    families: Sequence[str], *, starts: int = 512, seed: int = 0
+    families: Sequence[str],
+    *,
+    starts: int = 512,
+    information_starts: int = 64,
+    rules: Sequence[MergeRule] | None = None,
+    seed: int = 0,
 ) -> dict[str, dict[str, Any]]:
     """`merge_outcomes` of every script of `SCRIPTS`, per Highway-Merging family name.
 
-    Returns, per family, ``factor_names``, ``starts`` and ``rows`` (each row names its script).
+    Returns, per family, ``factor_names``, ``starts``, ``rows`` (each row names its script)
+    and ``information`` (`information_table` of ``rules`` from ``information_starts`` starts
+    per task).
     """
     classes = {cls.family.name: cls for cls in (HighwayMergeV0Env, HighwayMergeV1Env)}
     unknown = sorted(set(families) - set(classes))
@@ -164,6 +215,9 @@ def outcome_tables(
                 for name, script in SCRIPTS.items()
                 for row in merge_outcomes(classes[family], starts=starts, seed=seed, script=script)
             ],
+            "information": information_table(
+                classes[family], rules=rules, starts=information_starts, seed=seed
+            ),
         }
         for family in families
     }
@@ -199,5 +253,63 @@ def render_outcomes(tables: dict[str, dict[str, Any]], command: str) -> list[str
                 f"{row['rear_braking']:.2f} | {row['gap_at_merge']:.1f} | "
                 f"{row['crash_rate']:.2f} | {row['return']:.1f} |"
             )
+        lines.append("")
+    informed = {f: t["information"] for f, t in tables.items() if "information" in t}
+    if informed:
+        lines += _render_information(informed, {f: t["factor_names"] for f, t in tables.items()})
+    return lines
+
+
+def _rule_text(rule: dict[str, Any]) -> str:
+    names = dict(enumerate(ACTION_NAMES))
+    pulse = rule["pulse_action"]
+    return (
+        f"{names[rule['wait_action']]} until the rear gap >= {rule['min_rear_gap']:g} m + "
+        f"{rule['headway']:g} s x closing speed, then {names[rule['after_action']]}"
+        + (f"; {names[pulse]} every second decision" if pulse >= 0 else "")
+    )
+
+
+def _render_information(
+    information: dict[str, dict[str, Any]], factor_names: dict[str, list[str]]
+) -> list[str]:
+    """Markdown lines of `information_table` per family: the summary, then each task's gain."""
+    lines = [
+        "### Value of knowing the task",
+        "",
+        "Closed-loop merging rules (`families/highway_merge/information.py`: wait idle, faster",
+        "or slower until the gap to the rear vehicle, plus a headway on its closing speed, is",
+        "open; then merge; pulsed or not) from the same drawn starts on a grid of tasks (both",
+        "ends of every factor range included). Blind: the one rule with the best mean return",
+        "over the tasks, what a task-blind policy of this class reaches. Informed: the mean over",
+        "tasks of each task's best rule, what the same class reaches when told the task. Their",
+        "difference is the value of information within the class: the most that inferring the",
+        "task can add to a policy's return there. Give-way bonuses: the decisions per episode",
+        "in which the reward's give-way term pays its bonus.",
+        "",
+        "| family | tasks x starts | rules | blind return | informed return | value of information "
+        "| largest gain on one task | blind rule's crash rate | its give-way bonuses per episode |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for family, info in information.items():
+        lines.append(
+            f"| {family} | {len(info['tasks'])} x {info['starts']} | {info['rules']} | "
+            f"{info['blind_return']:.1f} | {info['informed_return']:.1f} | {info['value']:.1f} | "
+            f"{info['largest_gain']:.1f} | {info['blind_crash_rate']:.2f} | "
+            f"{info['blind_bonuses']:.1f} |"
+        )
+    lines.append("")
+    for family, info in information.items():
+        lines += [
+            f"{family}'s blind rule: {_rule_text(info['blind_rule'])}.",
+            "",
+            f"| {', '.join(factor_names[family])} | best rule's return | blind rule's return "
+            "| gain |",
+            "|---|---:|---:|---:|",
+        ]
+        for task in info["tasks"]:
+            factors = ", ".join(f"{v:.3g}" for v in task["factors"])
+            best, blind = task["best_return"], task["blind_return"]
+            lines.append(f"| {factors} | {best:.1f} | {blind:.1f} | {best - blind:.1f} |")
         lines.append("")
     return lines
