@@ -353,15 +353,15 @@ def checked_action(tensordict: TensorDictBase, spec: TensorSpec, *, owner: str) 
             )
         return action
     action = action.to(spec.dtype)
+    low, high = spec.space.low, spec.space.high
+    # One fused test on the hot path (NaN and inf fail it too); the reason only on failure.
+    inside = (action >= low - _ACTION_BOUND_TOLERANCE) & (action <= high + _ACTION_BOUND_TOLERANCE)
+    if bool(inside.all()):
+        return action.clamp(low, high)
     if not bool(torch.isfinite(action).all()):
         raise ValueError(f"{owner}: action contains non-finite values")
-    low, high = spec.space.low, spec.space.high
-    if bool(
-        ((action < low - _ACTION_BOUND_TOLERANCE) | (action > high + _ACTION_BOUND_TOLERANCE)).any()
-    ):
-        raise ValueError(
-            f"{owner}: actions must lie in [{low.min().item()}, "
-            f"{high.max().item()}], got values in [{action.min().item():.4g}, "
-            f"{action.max().item():.4g}]"
-        )
-    return action.clamp(low, high)
+    raise ValueError(
+        f"{owner}: actions must lie in [{low.min().item()}, "
+        f"{high.max().item()}], got values in [{action.min().item():.4g}, "
+        f"{action.max().item():.4g}]"
+    )
