@@ -261,12 +261,11 @@ def render_outcomes(tables: dict[str, dict[str, Any]], command: str) -> list[str
 
 
 def _rule_text(rule: dict[str, Any]) -> str:
-    names = dict(enumerate(ACTION_NAMES))
     pulse = rule["pulse_action"]
     return (
-        f"{names[rule['wait_action']]} until the rear gap >= {rule['min_rear_gap']:g} m + "
-        f"{rule['headway']:g} s x closing speed, then {names[rule['after_action']]}"
-        + (f"; {names[pulse]} every second decision" if pulse >= 0 else "")
+        f"{ACTION_NAMES[rule['wait_action']]} until the rear gap >= {rule['min_rear_gap']:g} m "
+        f"+ {rule['headway']:g} s x closing speed, then {ACTION_NAMES[rule['after_action']]}"
+        + (f"; {ACTION_NAMES[pulse]} every second decision" if pulse >= 0 else "")
     )
 
 
