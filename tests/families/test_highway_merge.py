@@ -13,6 +13,8 @@ from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from metadreamer_rl import keys
+from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTrainer
+from metadreamer_rl.families import Navigation2DEnv
 from metadreamer_rl.families.highway_merge import (
     HIGHWAY_MERGE_V0,
     HIGHWAY_MERGE_V1,
@@ -24,6 +26,7 @@ from metadreamer_rl.families.highway_merge import state as sim
 from metadreamer_rl.families.highway_merge.dynamics import desired_gap, hidas_rear_acceleration
 from metadreamer_rl.families.highway_merge.information import RULES
 from metadreamer_rl.families.highway_merge.layout import normalise
+from metadreamer_rl.families.highway_merge.observation import neighbours
 from metadreamer_rl.families.highway_merge.outcomes import (
     box_points,
     merge_outcomes,
@@ -427,6 +430,52 @@ class TestDynamics:
         obs = td[keys.OBSERVATION].flatten(0, 1)  # states before each step: none terminal
         assert obs.abs().max() <= 1.0
         assert (obs.std(0) > 0.02).all()
+
+
+class TestSlotChangeWeights:
+    @staticmethod
+    def _slot_vehicles(state: torch.Tensor) -> torch.Tensor:
+        """The simulator's vehicle index in each neighbour slot ``[B, 4]``, -1 where empty."""
+        found = neighbours(state)
+        columns = []
+        for side in ("front", "rear"):
+            index, present = found[side]
+            columns.append(torch.where(present, index, -1))
+        return torch.cat(columns, dim=-1)
+
+    @pytest.mark.parametrize(("env_cls", "version"), VERSIONS)
+    def test_zero_exactly_where_the_simulator_relabels_a_slot(self, env_cls, version):
+        # Ground truth from the simulator's own neighbour search, not from the observation.
+        env = env_cls(env_cls.family.sample_uniform(64, seed=2), seed=2)
+        torch.manual_seed(2)
+        td = env.reset()
+        changed, kept = 0, 0
+        for _ in range(int(SCENARIO["horizon"])):
+            before = self._slot_vehicles(env._state)
+            td = env.rand_step(td)
+            after = self._slot_vehicles(env._state)
+            nxt = td[keys.NEXT]
+            live = ~nxt[keys.DONE][:, 0]  # a done row's state is its reset's
+            weights = env_cls.transition_error_weights(td[keys.OBSERVATION], nxt[keys.OBSERVATION])
+            assert weights.shape == (64, 20)
+            assert bool((weights[:, :4] == 1).all())  # the ego's slot always counts
+            same = before == after
+            slot_weight = weights[:, 4:].unflatten(-1, (4, 4))
+            assert bool((slot_weight == slot_weight[..., :1]).all())  # whole slots
+            torch.testing.assert_close(slot_weight[live, :, 0], same[live].float())
+            changed += int((~same[live]).sum())
+            kept += int(same[live].sum())
+            td = env.maybe_reset(step_mdp(td))
+        # Both cases occur under random actions.
+        assert changed > 20
+        assert kept > 1000
+
+    def test_the_trainer_fits_the_family_weights(self):
+        trainer = EncoderDecoderTrainer(HighwayMergeV0Env, EncoderDecoderConfig(latent_dim=3))
+        assert trainer.loss.transition_weights == HighwayMergeV0Env.transition_error_weights
+        nav = EncoderDecoderTrainer(Navigation2DEnv, EncoderDecoderConfig(latent_dim=3))
+        obs = torch.zeros(2, 2)
+        assert nav.loss.transition_weights(obs, obs) is None
 
 
 class TestSpeculation:

@@ -114,6 +114,24 @@ class TestVehicleDecoder:
         with pytest.raises(ValueError, match="position_update must be 'euler' or"):
             _model(position_update="rk4")
 
+    @pytest.mark.parametrize("isolate_ego", [False, True])
+    def test_isolated_ego_learns_from_its_own_slot_only(self, isolate_ego):
+        model = _model(isolate_ego=isolate_ego)
+        observation, action, latent = _inputs((32,))
+        next_obs = model(observation, action, latent)
+        ego_params = list(model.ego_net.parameters())
+        # An error on the other vehicles' slots reaches the ego's network only without
+        # isolation (their relative motion and the rear vehicle's input both use a_ego) ...
+        others = next_obs[..., 4:].square().sum()
+        grads = torch.autograd.grad(others, ego_params, retain_graph=True, allow_unused=True)
+        reached = any(g is not None and bool(g.abs().sum() > 0) for g in grads)
+        assert reached is not isolate_ego
+        # ... while the ego's own slot trains it either way, and the prediction is the same.
+        grads = torch.autograd.grad(next_obs[..., :4].square().sum(), ego_params)
+        assert all(bool(g.abs().sum() > 0) for g in grads)
+        twin = _model(isolate_ego=not isolate_ego)
+        torch.testing.assert_close(twin(observation, action, latent), next_obs)
+
     @pytest.mark.parametrize("partition", [True, False])
     def test_accelerations_bounded_for_huge_inputs(self, partition):
         model = _model(VehiclePatterns(partition=partition))
@@ -280,6 +298,7 @@ def test_make_decoder_builds_the_vehicle_decoder_for_highway_merge(physics):
         assert isinstance(transition, VehicleKinematicsTransition)
         assert transition.patterns == VehiclePatterns()
         assert transition.position_update == "constant_acceleration"  # see transition_model
+        assert transition.isolate_ego
         # The prediction is the kinematic step of the predicted accelerations.
         acceleration = transition.accelerations(observation, action, latent)
         _assert_physically_close(

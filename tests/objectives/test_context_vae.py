@@ -10,7 +10,7 @@ import torch
 from tensordict import TensorDict
 
 from metadreamer_rl import keys
-from metadreamer_rl.families import CartPoleEnv, MetaEnv, Navigation2DEnv
+from metadreamer_rl.families import CartPoleEnv, MetaEnv, Navigation2DEnv, Walker2DEnv
 from metadreamer_rl.modules import make_context_encoder, make_decoder
 from metadreamer_rl.modules.encoders import latent_prior_kl
 from metadreamer_rl.objectives import ContextVAELoss, cluster_losses
@@ -465,6 +465,44 @@ class TestContextVAELoss:
         assert (keys.NEXT, keys.TERMINATED) in loss.in_keys
         with pytest.raises(KeyError, match="terminated"):
             loss(self._create_mock_data(Navigation2DEnv))
+
+    def _mlp_decoder_loss(self, reward_trains_transition: bool) -> ContextVAELoss:
+        """A Walker-2D loss: its transition is a network (Navigation-2D's physics-informed one
+        has no parameters)."""
+        torch.manual_seed(1)
+        decoder = make_decoder(
+            Walker2DEnv, latent_dim=self.LATENT_DIM, hidden_dim=16, physics=False
+        )
+        return ContextVAELoss(
+            self._create_mock_encoder(Walker2DEnv),
+            decoder,
+            reward_trains_transition=reward_trains_transition,
+        )
+
+    @pytest.mark.parametrize("reward_trains_transition", [True, False])
+    def test_reward_error_reaches_the_transition_model_only_if_asked(
+        self, reward_trains_transition
+    ):
+        loss = self._mlp_decoder_loss(reward_trains_transition)
+        td = self._create_mock_data(Walker2DEnv)
+        reward_loss = self._seeded(loss, td)["loss_reward"]
+        transition = list(loss.decoder.transition.parameters())
+        grads = torch.autograd.grad(reward_loss, transition, allow_unused=True)
+        reached = any(g is not None and bool(g.abs().sum() > 0) for g in grads)
+        assert reached is reward_trains_transition
+        # The reward model and the encoder learn from the reward either way.
+        others = [*loss.decoder.reward.parameters(), *loss.encoder.parameters()]
+        grads = torch.autograd.grad(
+            self._seeded(loss, td)["loss_reward"], others, allow_unused=True
+        )
+        n_reward = len(list(loss.decoder.reward.parameters()))
+        assert any(g is not None and bool(g.abs().sum() > 0) for g in grads[:n_reward])
+        assert any(g is not None and bool(g.abs().sum() > 0) for g in grads[n_reward:])
+        # Only gradients differ: the errors are the same under both settings.
+        other = self._mlp_decoder_loss(not reward_trains_transition)
+        other.load_state_dict(loss.state_dict())
+        for name in ("transition_error", "reward_error"):
+            torch.testing.assert_close(self._seeded(other, td)[name], self._seeded(loss, td)[name])
 
     def test_loss_uses_the_latent_noise(self):
         """Different noise seeds give different reconstructions, same KL and cluster terms."""

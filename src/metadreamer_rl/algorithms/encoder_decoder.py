@@ -79,6 +79,9 @@ class EncoderDecoderConfig(Config):
     fit_terminal_transitions: bool = True
     """Whether the next-state error counts episode-ending transitions (see `ContextVAELoss`;
     Highway-Merging sets False: a crash's stop is no kinematics)."""
+    reward_trains_transition: bool = True
+    """Whether the reward error's gradient reaches the transition model through the predicted
+    next state the reward model reads (see `ContextVAELoss`; Highway-Merging sets False)."""
 
     config_name: ClassVar[str] = "encoder-decoder config"
     positive: ClassVar[tuple[str, ...]] = (
@@ -185,6 +188,8 @@ class EncoderDecoderTrainer:
             alpha_imagined=c.alpha_imagined,
             imagined_extrapolation=c.imagined_extrapolation,
             fit_terminal_transitions=c.fit_terminal_transitions,
+            reward_trains_transition=c.reward_trains_transition,
+            transition_weights=env_class.transition_error_weights,
         )
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=c.lr)
         self.generator = torch.Generator().manual_seed(seed)

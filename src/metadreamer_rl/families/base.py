@@ -162,6 +162,17 @@ class MetaEnv(EnvBase, abc.ABC):
         return None
 
     @classmethod
+    def transition_error_weights(
+        cls, observation: torch.Tensor, next_observation: torch.Tensor
+    ) -> torch.Tensor | None:
+        """Weights ``[..., S]`` of each next-state dimension in the decoder's error, or None.
+
+        For observations that are not all dynamics (the highway family's neighbour slots
+        change vehicle); None (the default) weighs every dimension 1.
+        """
+        return None
+
+    @classmethod
     def reward_model(cls, latent_dim: int, hidden_dim: int) -> nn.Module | None:
         """A physics-informed reward module ``(s, a, s', z) -> r``, or None (the default).
 

@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -98,6 +99,17 @@ class ContextVAELoss(LossModule):
             counts): on Highway-Merging a crash stops the vehicles within the decision, a jump
             that a decoder of bounded accelerations cannot and need not predict, since imagined
             episodes end by the family's terminal rule on positions.
+        reward_trains_transition: whether the reward error's gradient reaches the transition
+            model through the predicted next state that the reward model reads. False detaches
+            that input (the latent and the reward model still learn from the reward): where
+            rewards are large against the normalised states, their error would otherwise
+            shape the predicted states to suit the reward model rather than the dynamics, as
+            on Highway-Merging (see its `run_defaults`).
+        transition_weights: ``(observation, next_observation) -> weights [..., S]`` of each
+            dimension's squared next-state error, e.g. a family's
+            `MetaEnv.transition_error_weights`, which leaves out what is no dynamics (None,
+            or a callable returning None: every dimension weighs 1). ``transition_error`` is
+            the weighted error too.
 
     Returns (``forward``): ``loss_transition``, ``loss_reward``, ``loss_kl``, ``loss_intra``,
     ``loss_inter`` (weighted; their sum is Eq. 6), and detached diagnostics: the unweighted
@@ -144,6 +156,8 @@ class ContextVAELoss(LossModule):
         alpha_imagined: float = 0.0,
         imagined_extrapolation: float = 0.0,
         fit_terminal_transitions: bool = True,
+        reward_trains_transition: bool = True,
+        transition_weights: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
     ) -> None:
         super().__init__()
         if min_context is not None and (int(min_context) != min_context or min_context < 1):
@@ -174,6 +188,8 @@ class ContextVAELoss(LossModule):
         self.alpha_imagined = alpha_imagined
         self.imagined_extrapolation = imagined_extrapolation
         self.fit_terminal_transitions = bool(fit_terminal_transitions)
+        self.reward_trains_transition = bool(reward_trains_transition)
+        self.transition_weights = transition_weights
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -269,12 +285,22 @@ class ContextVAELoss(LossModule):
         latent = loc + scale * torch.randn_like(scale)
         L = observation.shape[-2]
         latent_per_step = latent.unsqueeze(-2).expand(*latent.shape[:-1], L, latent.shape[-1])
-        predicted_next, predicted_reward = self.decoder(observation, action, latent_per_step)
+        predicted_next = self.decoder.transition(observation, action, latent_per_step)
+        reward_input = predicted_next if self.reward_trains_transition else predicted_next.detach()
+        predicted_reward = self.decoder.reward(observation, action, reward_input, latent_per_step)
 
         # Errors per transition (the reported reconstruction error); the loss uses their sum over
         # the window, the Gaussian log-likelihood of the whole context, so that beta = 1 is the
         # plain VAE and beta > 1 a beta-VAE whatever the context length.
-        squared = (predicted_next - next_observation).square().sum(-1)  # [..., L]
+        squared = (predicted_next - next_observation).square()
+        weights = (
+            self.transition_weights(observation, next_observation)
+            if self.transition_weights is not None
+            else None
+        )
+        if weights is not None:
+            squared = squared * weights
+        squared = squared.sum(-1)  # [..., L]
         if self.fit_terminal_transitions:
             transition_error = squared.mean()
         else:

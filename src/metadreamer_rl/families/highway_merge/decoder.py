@@ -123,6 +123,11 @@ class VehicleKinematicsTransition(nn.Module):
             ``p' = p + v dt``; ``"constant_acceleration"``, ``p' = p + v dt + a dt^2 / 2``, exact
             when the acceleration holds over the period (with ``DT`` = 1 s the paper's law
             misses up to 1.5 m a step at 3 m/s^2).
+        isolate_ego: the ego's predicted acceleration enters the other vehicles' relative
+            kinematics and inputs without gradient, so that the ego's network learns from the
+            ego's own slot only, and each other network from its vehicle's. Without it, the
+            four relative slots, each moving with ``a_vehicle - a_ego``, pull the ego's
+            acceleration towards whatever hides their own errors.
 
     Example:
         >>> model = VehicleKinematicsTransition(latent_dim=3, hidden_dim=16)
@@ -140,6 +145,7 @@ class VehicleKinematicsTransition(nn.Module):
         hidden_dim: int = 64,
         patterns: VehiclePatterns | None = None,
         position_update: Literal["euler", "constant_acceleration"] = "euler",
+        isolate_ego: bool = False,
     ) -> None:
         super().__init__()
         for name, value in (("latent_dim", latent_dim), ("hidden_dim", hidden_dim)):
@@ -152,6 +158,7 @@ class VehicleKinematicsTransition(nn.Module):
             )
         self.latent_dim = latent_dim
         self.position_update = position_update
+        self.isolate_ego = bool(isolate_ego)
         self.patterns = patterns = patterns if patterns is not None else VehiclePatterns()
         # Per vehicle: (ax, ay) with pattern (b), else the change of its four fields.
         per_vehicle = 2 if patterns.acceleration_outputs else FIELDS_PER_SLOT
@@ -219,7 +226,8 @@ class VehicleKinematicsTransition(nn.Module):
         state = denormalise(observation).unflatten(-1, (NUM_VEHICLES, 2, 2))
         position, velocity = state[..., 0, :], state[..., 1, :]  # [..., 5, 2] each
         ego = accelerations[..., :1, :]
-        relative = torch.cat([ego, accelerations[..., 1:, :] - ego], dim=-2)
+        ego_reference = ego.detach() if self.isolate_ego else ego
+        relative = torch.cat([ego, accelerations[..., 1:, :] - ego_reference], dim=-2)
         displacement = velocity * DT
         if self.position_update == "constant_acceleration":
             displacement = displacement + relative * (DT**2 / 2)
@@ -241,7 +249,8 @@ class VehicleKinematicsTransition(nn.Module):
         # Relative slots share their ranges, so a difference of normalised values is the
         # physical gap (and speed difference) to the leader up to a fixed scale.
         gap = (others[..., self.leader, :] - others) * self.has_leader
-        shared = [ego_slot, ego] if self.patterns.acceleration_outputs else [ego_slot]
+        ego_input = ego.detach() if self.isolate_ego else ego
+        shared = [ego_slot, ego_input] if self.patterns.acceleration_outputs else [ego_slot]
         shared = torch.cat([*shared, action, latent], dim=-1).unsqueeze(-2)
         shared = shared.expand(*others.shape[:-1], shared.shape[-1])
         code = self.slot_code.expand(*others.shape[:-1], NUM_OTHERS)

@@ -5,7 +5,17 @@ RUN_DEFAULTS = {
     # predicted acceleration at the bound. The rewards (+20 bonus, -50 crash) are far larger
     # than the normalised states: at alpha_R = 30 the reward error drowned the next-state error
     # (seed 0, 3000 steps: transition error 2.1 against 0.25 at alpha_R = 1).
-    "encoder_decoder": {"model": {"fit_terminal_transitions": False, "alpha_reward": 1.0}},
+    # The reward model reads the predicted next state, and the reward error (tens squared)
+    # would otherwise shape the predicted vehicles to suit it: the decoder then missed even the
+    # ego's commanded acceleration (the rear_acc_error and ego_acc_error of Table 1's family
+    # metrics; measured before and after in the commit that set this).
+    "encoder_decoder": {
+        "model": {
+            "fit_terminal_transitions": False,
+            "alpha_reward": 1.0,
+            "reward_trains_transition": False,
+        }
+    },
     # Rewards are tens per decision, oyster's about one: scale 1 keeps the entropy term from
     # vanishing against them.
     "pearl": {"reward_scale": 1.0},

@@ -27,7 +27,11 @@ from metadreamer_rl.families.highway_merge.dynamics import (
     simulate,
 )
 from metadreamer_rl.families.highway_merge.layout import NUM_ACTIONS, OBSERVATION_DIM
-from metadreamer_rl.families.highway_merge.observation import observation_is_terminal, observe
+from metadreamer_rl.families.highway_merge.observation import (
+    observation_is_terminal,
+    observe,
+    slot_change_weights,
+)
 from metadreamer_rl.families.highway_merge.reward import total_reward
 from metadreamer_rl.families.highway_merge.scenario import initial_states
 from metadreamer_rl.families.highway_merge.speculate import (
@@ -114,6 +118,13 @@ class HighwayMergeEnv(MetaEnv):
         return observation_is_terminal(observation)
 
     @classmethod
+    def transition_error_weights(
+        cls, observation: torch.Tensor, next_observation: torch.Tensor
+    ) -> torch.Tensor:
+        """0 on a neighbour slot whose vehicle changed, else 1 (`slot_change_weights`)."""
+        return slot_change_weights(observation, next_observation)
+
+    @classmethod
     def transition_model(cls, latent_dim: int, hidden_dim: int) -> nn.Module:
         """Section 4.2's vehicle decoder (patterns a-d), for ``make_decoder(physics=True)``.
 
@@ -121,9 +132,17 @@ class HighwayMergeEnv(MetaEnv):
         decision a lane change moves the ego 2.2 m from lateral rest, which the Euler law
         cannot represent. Fitted to real v0 transitions with the true factors as latent (1500
         Adam steps), the next-state error fell from 0.128 (Euler) to 0.053.
+
+        The ego's acceleration reaches the other vehicles without gradient (``isolate_ego``):
+        trained through their relative slots as well, it learnt a bias for every action, which
+        v0's rear vehicle then multiplies by ``p`` (``ego_acc_error``, Table 1's family
+        metrics in docs/results.md).
         """
         return VehicleKinematicsTransition(
-            latent_dim, hidden_dim=hidden_dim, position_update="constant_acceleration"
+            latent_dim,
+            hidden_dim=hidden_dim,
+            position_update="constant_acceleration",
+            isolate_ego=True,
         )
 
 

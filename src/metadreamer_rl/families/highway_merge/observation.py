@@ -11,17 +11,30 @@ import torch
 
 from metadreamer_rl.families.highway_merge import state as sim
 from metadreamer_rl.families.highway_merge.layout import (
+    DT,
+    FIELDS_PER_SLOT,
     RELATIVE_RANGES,
+    VEHICLE_SLOTS,
     denormalise,
     normalise,
     slot_slice,
 )
 from metadreamer_rl.families.highway_merge.task import SCENARIO
 
-__all__ = ["neighbours", "observation_is_terminal", "observe"]
+__all__ = [
+    "SAME_VEHICLE_TOLERANCE",
+    "keeps_its_vehicle",
+    "neighbours",
+    "observation_is_terminal",
+    "observe",
+    "slot_change_weights",
+]
 
 _FAR = RELATIVE_RANGES[1][1]  # 150 m, the edge of the appendix's dy range
 _SLOTS_PER_SIDE = 2
+SAME_VEHICLE_TOLERANCE = 2.0
+"""m: how far a slot's ``dy`` may move from what its ``dvy`` says over a decision while it holds
+the same vehicle (consecutive main-lane vehicles start at least 35 m apart)."""
 
 
 def neighbours(state: torch.Tensor) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
@@ -73,3 +86,32 @@ def observation_is_terminal(observation: torch.Tensor) -> torch.Tensor:
             dy.abs() <= SCENARIO["vehicle_length"]
         )
     return passed | overlap
+
+
+def keeps_its_vehicle(slot: torch.Tensor, next_slot: torch.Tensor) -> torch.Tensor:
+    """Whether a relative slot holds the same vehicle at both ends of a decision: bool ``[...]``.
+
+    ``slot`` and ``next_slot`` are the slot's physical fields ``[..., 4]`` (``dx, dy, dvx,
+    dvy``). The same vehicle's ``dy`` moves by the trapezoid rule on ``dvy`` over ``DT``, up to
+    `SAME_VEHICLE_TOLERANCE`; another vehicle (or one appearing from or leaving to beyond the
+    range) jumps by tens of metres.
+    """
+    drift = next_slot[..., 1] - slot[..., 1] - DT * (slot[..., 3] + next_slot[..., 3]) / 2
+    return drift.abs() < SAME_VEHICLE_TOLERANCE
+
+
+def slot_change_weights(observation: torch.Tensor, next_observation: torch.Tensor) -> torch.Tensor:
+    """Next-state error weights ``[..., 20]``: 0 on a neighbour slot whose vehicle changed.
+
+    When a vehicle passes the ego, or the ego merges, a slot's next value belongs to another
+    vehicle: a relabelling, no dynamics, that no per-vehicle kinematics can or need predict
+    (the decoder's partition into vehicles, pattern (a), assumes a slot is one vehicle). The
+    ego's slot and every slot that keeps its vehicle weigh 1. Inputs are normalised.
+    """
+    raw, raw_next = denormalise(observation), denormalise(next_observation)
+    weights = torch.ones_like(observation)
+    for slot in VEHICLE_SLOTS[1:]:
+        columns = slot_slice(slot)
+        kept = keeps_its_vehicle(raw[..., columns], raw_next[..., columns])
+        weights[..., columns] = kept.to(weights).unsqueeze(-1).expand(*kept.shape, FIELDS_PER_SLOT)
+    return weights

@@ -22,7 +22,10 @@ from metadreamer_rl.families.highway_merge.layout import (
     denormalise,
     slot_slice,
 )
-from metadreamer_rl.families.highway_merge.observation import observation_is_terminal
+from metadreamer_rl.families.highway_merge.observation import (
+    keeps_its_vehicle,
+    observation_is_terminal,
+)
 from metadreamer_rl.families.highway_merge.task import (
     HIGHWAY_MERGE_V0,
     HIGHWAY_MERGE_V1,
@@ -32,7 +35,6 @@ from metadreamer_rl.families.highway_merge.task import (
 
 __all__ = ["rear_samples", "speculate_hidas_factors", "speculate_proportional_factors"]
 
-_SAME_VEHICLE_TOLERANCE = 2.0  # m; consecutive main-lane vehicles are >= 35 m apart at start
 _ALONGSIDE = SCENARIO["vehicle_length"]
 _REAR = slot_slice("rear1")
 
@@ -58,12 +60,11 @@ def rear_samples(
         acting = (nxt[..., 0] < obs[..., 0] - 1e-6) & (nxt[..., 0] > LANE_CHANGE_DONE)
     rear, rear_next = obs[..., _REAR], nxt[..., _REAR]
     far = -RELATIVE_RANGES[1][1] + 1e-3
-    drift = rear_next[..., 1] - rear[..., 1] - DT * (rear[..., 3] + rear_next[..., 3]) / 2
     valid = (
         acting
         & (rear[..., 1] > far)
         & (rear_next[..., 1] > far)
-        & (drift.abs() < _SAME_VEHICLE_TOLERANCE)
+        & keeps_its_vehicle(rear, rear_next)
         # A rear vehicle alongside the ego may pass it for part of the decision, and follow
         # the IDM meanwhile.
         & (rear[..., 1] < -_ALONGSIDE)
