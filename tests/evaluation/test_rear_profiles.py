@@ -1,4 +1,4 @@
-"""Highway-Merging-v0's rear-acceleration profiles: the simulator's p-law, masks, bad input."""
+"""Highway-Merging-v0's rear-acceleration profiles and error: the p-law, masks, bad input."""
 
 from __future__ import annotations
 
@@ -12,10 +12,13 @@ from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTraine
 from metadreamer_rl.evaluation.rear_profiles import (
     DEFAULT_ACTIONS,
     DEFAULT_P_VALUES,
+    rear_acceleration_error,
     rear_acceleration_profiles,
 )
 from metadreamer_rl.families import Navigation2DEnv
-from metadreamer_rl.families.highway_merge import HighwayMergeV0Env
+from metadreamer_rl.families.highway_merge import HIGHWAY_MERGE_V0, HighwayMergeV0Env
+from metadreamer_rl.families.highway_merge.decoder import VehicleKinematicsTransition
+from metadreamer_rl.modules import ContextDecoder
 from metadreamer_rl.plotting import plot_rear_acceleration_profiles
 
 SMALL = {"latent_dim": 3, "context_length": 8, "encoder_hidden_dim": 16, "decoder_hidden_dim": 16}
@@ -85,3 +88,62 @@ def test_plot_draws_one_panel_per_model(profiles):
     with pytest.raises(ValueError, match="no profiles"):
         plot_rear_acceleration_profiles({})
     assert torch.isfinite(torch.tensor(profiles["ego_acc"])).all()
+
+
+class _ConstantSpeeds(torch.nn.Module):
+    """A transition that predicts zero acceleration for every vehicle (speeds held)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.kinematics = VehicleKinematicsTransition(latent_dim=SMALL["latent_dim"])
+
+    def forward(self, observation, action, latent):
+        return self.kinematics.integrate(observation, torch.zeros(*observation.shape[:-1], 5, 2))
+
+
+def _error(trainer, decoder=None, **kwargs):
+    return rear_acceleration_error(
+        trainer.encoder,
+        decoder if decoder is not None else trainer.decoder,
+        context_length=trainer.config.context_length,
+        **{"num_tasks": 3, "rollouts_per_task": 2, "context_windows": 2, **kwargs},
+    )
+
+
+def test_rear_error_of_held_speeds_is_the_mean_rear_acceleration():
+    trainer = EncoderDecoderTrainer(HighwayMergeV0Env, EncoderDecoderConfig(**SMALL), seed=0)
+    held = ContextDecoder(_ConstantSpeeds(), trainer.decoder.reward)
+    result = _error(trainer, held)
+    assert result["rear_acc_samples"] > 0
+    assert result["rear_acc_mean_abs"] > 0.05  # random actions move the rear vehicle
+    # Predicting no acceleration errs by exactly what the vehicles accelerate.
+    assert result["rear_acc_error"] == pytest.approx(result["rear_acc_mean_abs"], abs=1e-4)
+    assert result["ego_acc_error"] > 0.5  # accelerate / decelerate are +-1.5 m/s^2
+    # An untrained decoder errs elsewhere; the same seed gives the same numbers.
+    untrained = _error(trainer)
+    assert untrained["rear_acc_error"] != pytest.approx(result["rear_acc_error"])
+    assert _error(trainer) == untrained
+
+
+def test_rear_error_scores_tasks_other_than_the_meta_training_draw(monkeypatch):
+    drawn = []
+    original = HIGHWAY_MERGE_V0.sample_uniform  # bound before the class is patched
+
+    def recording(family, num, **kwargs):
+        tasks = original(num, **kwargs)
+        drawn.append(tasks.factors)
+        return tasks
+
+    monkeypatch.setattr(type(HIGHWAY_MERGE_V0), "sample_uniform", recording)
+    _error(EncoderDecoderTrainer(HighwayMergeV0Env, EncoderDecoderConfig(**SMALL)), seed=0)
+    assert len(drawn) == 1
+    assert not torch.allclose(drawn[0], original(3, seed=0).factors)
+
+
+def test_rear_error_refuses_other_families_and_empty_sizes():
+    with pytest.raises(ValueError, match="highway_merge_v0"):
+        _error(EncoderDecoderTrainer(Navigation2DEnv, EncoderDecoderConfig()))
+    trainer = EncoderDecoderTrainer(HighwayMergeV0Env, EncoderDecoderConfig(**SMALL))
+    for sizes in ({"num_tasks": 0}, {"rollouts_per_task": 0}):
+        with pytest.raises(ValueError, match="must be positive"):
+            _error(trainer, **sizes)

@@ -16,6 +16,7 @@ from torchrl.envs.utils import check_env_specs
 
 from metadreamer_rl import keys, registry
 from metadreamer_rl.experiments import EncoderDecoderRunConfig, run_encoder_decoder
+from metadreamer_rl.experiments.encoder_decoder import load_encoder_decoder
 from metadreamer_rl.families import MetaEnv, get_env_class, make_meta_env, register_family
 from metadreamer_rl.reports import METRICS
 from metadreamer_rl.tasks import GenerativeFactor, TaskFamily, TaskSet, make_splits
@@ -74,6 +75,11 @@ def encoder_decoder_figures(trainer, context, run_dir, seed) -> None:
     """The family's figure hook: here, the posterior means of its context windows as JSON."""
     z = trainer.infer(context)[0]
     (run_dir / "drift_latents.json").write_text(json.dumps({"seed": seed, "z": z.tolist()}))
+
+
+def encoder_decoder_metrics(trainer, seed) -> dict[str, float]:
+    """The family's metrics hook: here, the decoder's weight count."""
+    return {"decoder_parameters": float(sum(p.numel() for p in trainer.decoder.parameters()))}
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -149,3 +155,5 @@ def test_an_encoder_decoder_run_and_its_metrics(tmp_path):
     figure = json.loads((tmp_path / "drift_latents.json").read_text())  # from its hook
     assert figure["seed"] == 0
     assert torch.tensor(figure["z"]).shape[-1] == 2
+    parameters = sum(p.numel() for p in load_encoder_decoder(tmp_path).decoder.parameters())
+    assert metrics["family/decoder_parameters"] == parameters  # from its metrics hook

@@ -127,6 +127,26 @@ class TestRenderMarkdown:
         beta1 = _row(markdown, "beta1 (paper, mean)")
         assert beta1[2:] == ["43.1%", "1.910", "0.053", "0.270", "1.680"]
 
+    def test_per_factor_and_family_metrics_are_listed_only_where_recorded(
+        self, tmp_path, monkeypatch
+    ):
+        monkeypatch.chdir(tmp_path)
+        extra = [
+            {**r, "metric": name, "value": value + r["seed"]}
+            for r in _records()
+            if r["family"] == "navigation2d" and r["metric"] == "sci_error"
+            for name, value in (("sfi_error/x_goal", 0.5), ("family/rear_acc_error", 1.0))
+        ]
+        lines = render_markdown(_records() + extra, {"table1": COMMAND}).splitlines()
+        assert "- navigation2d: x_goal 1.000 ± 0.707" in lines
+        assert "- cartpole: " in lines  # every family has an SFI line, empty without records
+        own = lines.index("The families' own metrics (their `encoder_decoder_metrics` hooks):")
+        assert lines[own + 2] == "- navigation2d: rear_acc_error 1.500 ± 0.707"
+        assert not any(line.startswith("- cartpole") for line in lines[own:])
+
+    def test_without_family_metrics_there_is_no_such_list(self, markdown):
+        assert "own metrics" not in markdown
+
     def test_ablation_table_lists_only_variants_with_runs_in_paper_order(self, markdown):
         ablation = markdown.split("## Ablations")[1]
         rows = [line.split("|")[1].strip() for line in ablation.splitlines() if "| 2 |" in line]

@@ -10,6 +10,10 @@ them, one panel per model.
 Every curve is an open-loop decoder rollout from the same real start state under the same
 actions (MDP-imagination), so real and interpolated latents are compared on equal terms; the
 simulator's own rear accelerations under those actions are returned as ``true``.
+
+`rear_acceleration_error` puts a number on the same question: how far the decoder's one-step
+rear acceleration lies from the simulator's on held-out tasks, each decoded with the latent
+inferred from its own context.
 """
 
 from __future__ import annotations
@@ -30,12 +34,18 @@ from metadreamer_rl.imagination import ImaginedMetaEnv
 from metadreamer_rl.modules import ContextDecoder, ContextEncoder
 from metadreamer_rl.tasks import TaskSet
 
-__all__ = ["DEFAULT_ACTIONS", "DEFAULT_P_VALUES", "rear_acceleration_profiles"]
+__all__ = [
+    "DEFAULT_ACTIONS",
+    "DEFAULT_P_VALUES",
+    "rear_acceleration_error",
+    "rear_acceleration_profiles",
+]
 
 DEFAULT_P_VALUES = (-1.0, -0.5, 0.0, 0.5, 1.0)
 # Brake, accelerate twice, coast, brake: both signs of ego acceleration while the ego stays on
 # the merging lane, before it reaches the merge end (about five decisions from the start).
 DEFAULT_ACTIONS = ("decelerate", "accelerate", "accelerate", "idle", "decelerate")
+_HELD_OUT_SEED_OFFSET = 1_000_003
 
 
 class _ScriptedPolicy:
@@ -65,6 +75,97 @@ def _rear_profile(rollout: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor, 
     # A done step's own transition is real; everything after it belongs to a restarted episode.
     alive = torch.cumsum(done.long(), dim=-1) - done.long() == 0
     return samples["rear_acc"].float(), samples["ego_acc"][0].float(), samples["valid"] & alive
+
+
+def _checked_v0_model(encoder: ContextEncoder) -> None:
+    widths = (encoder.observation_dim, encoder.action_dim)
+    if widths != (HighwayMergeV0Env.state_dim, NUM_ACTIONS):
+        raise ValueError(
+            f"rear acceleration profiles need a highway_merge_v0 model (observation and action "
+            f"widths {(HighwayMergeV0Env.state_dim, NUM_ACTIONS)}), got an encoder of {widths}"
+        )
+
+
+def _task_latents(
+    encoder: ContextEncoder,
+    tasks: TaskSet,
+    transitions: TensorDictBase,
+    *,
+    context_length: int,
+    context_windows: int,
+) -> torch.Tensor:
+    """Each task's latent ``[n, Z]``: the mean posterior over windows of its transitions."""
+    replay = TaskReplay(
+        capacity_per_task=transitions.numel() // len(tasks),
+        context_length=context_length,
+    )
+    replay.extend(transitions)
+    context = replay.sample_context(context_windows, tasks.task_ids.tolist())
+    loc, _ = window_posterior(encoder, context.to(device_of(encoder)))
+    return loc.mean(1).cpu()
+
+
+@torch.no_grad()
+def rear_acceleration_error(
+    encoder: ContextEncoder,
+    decoder: ContextDecoder,
+    *,
+    context_length: int,
+    num_tasks: int = 16,
+    rollouts_per_task: int = 8,
+    context_windows: int = 8,
+    seed: int = 0,
+) -> dict[str, float]:
+    """The decoder's one-step rear-acceleration error on held-out v0 tasks, in m/s^2.
+
+    ``num_tasks`` tasks are drawn uniformly from their own seed stream (not the meta-training
+    tasks' ``sample_uniform(n, seed)``); each is decoded with the latent inferred from
+    ``context_windows`` windows of its own ``rollouts_per_task`` random-action rollouts, and
+    every transition of those rollouts in which the simulator's rear vehicle follows the v0
+    law (`rear_samples`' ``valid``) is scored.
+
+    Returns:
+        ``rear_acc_error`` (mean absolute error), ``rear_acc_mean_abs`` (the simulator's mean
+        ``|a_rear|``, the scale of the error), ``ego_acc_error`` (the ego's, which the rear
+        vehicle's law multiplies by ``p``) and ``rear_acc_samples`` (how many were scored).
+    """
+    _checked_v0_model(encoder)
+    if num_tasks < 1 or rollouts_per_task < 1:
+        raise ValueError(
+            f"num_tasks ({num_tasks}) and rollouts_per_task ({rollouts_per_task}) must be positive"
+        )
+    # A fixed offset keeps these tasks off the meta-training draw of the same seed.
+    tasks = HIGHWAY_MERGE_V0.sample_uniform(num_tasks, seed=_HELD_OUT_SEED_OFFSET + seed)
+    transitions = collect_transitions(tasks, rollouts_per_task=rollouts_per_task, seed=seed)
+    latents = _task_latents(
+        encoder,
+        tasks,
+        transitions,
+        context_length=context_length,
+        context_windows=context_windows,
+    )
+    device = device_of(encoder)
+    observation = transitions.get(keys.OBSERVATION)
+    action = transitions.get(keys.ACTION).float()
+    predicted_next, _ = decoder(
+        observation.to(device), action.to(device), latents[transitions.get(keys.TASK_ID)].to(device)
+    )
+    predicted = transitions.clone()
+    predicted.set((keys.NEXT, keys.OBSERVATION), predicted_next.cpu())
+    true, imagined = rear_samples(transitions), rear_samples(predicted)
+    valid = true["valid"]
+    if not bool(valid.any()):
+        raise ValueError("no transition followed the rear model; collect more rollouts")
+
+    def error(name: str) -> float:
+        return float((imagined[name] - true[name])[valid].abs().mean())
+
+    return {
+        "rear_acc_error": error("rear_acc"),
+        "rear_acc_mean_abs": float(true["rear_acc"][valid].abs().mean()),
+        "ego_acc_error": error("ego_acc"),
+        "rear_acc_samples": int(valid.sum()),
+    }
 
 
 @torch.no_grad()
@@ -101,12 +202,7 @@ def rear_acceleration_profiles(
         behind the ego on the main lane, the ego has merged, or the episode has ended); the
         decoder's curves are shown where it does in every real task.
     """
-    widths = (encoder.observation_dim, encoder.action_dim)
-    if widths != (HighwayMergeV0Env.state_dim, NUM_ACTIONS):
-        raise ValueError(
-            f"rear acceleration profiles need a highway_merge_v0 model (observation and action "
-            f"widths {(HighwayMergeV0Env.state_dim, NUM_ACTIONS)}), got an encoder of {widths}"
-        )
+    _checked_v0_model(encoder)
     p = torch.as_tensor(p_values, dtype=torch.float32)
     if p.ndim != 1 or len(p) < 2 or not bool((p[1:] > p[:-1]).all()):
         raise ValueError(f"p_values must be at least two increasing values, got {list(p_values)}")
@@ -119,14 +215,13 @@ def rear_acceleration_profiles(
 
     # Each real task's latent: the mean posterior over windows of random-action context.
     device = device_of(encoder)
-    replay = TaskReplay(
-        capacity_per_task=context_rollouts * HighwayMergeV0Env.horizon,
+    real_latents = _task_latents(
+        encoder,
+        tasks,
+        collect_transitions(tasks, rollouts_per_task=context_rollouts, seed=seed),
         context_length=context_length,
-    )
-    replay.extend(collect_transitions(tasks, rollouts_per_task=context_rollouts, seed=seed))
-    context = replay.sample_context(context_windows, tasks.task_ids.tolist())
-    loc, _ = window_posterior(encoder, context.to(device))
-    real_latents = loc.mean(1).cpu()  # [n, Z]
+        context_windows=context_windows,
+    )  # [n, Z]
     between = (real_latents[1:] + real_latents[:-1]) / 2
 
     # One env per task with the same seed: the start draws do not depend on p, so every task

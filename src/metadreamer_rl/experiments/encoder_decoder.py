@@ -29,9 +29,16 @@ from metadreamer_rl.families import get_env_class
 from metadreamer_rl.imagination import active_dimensions
 from metadreamer_rl.plotting import plot_latents_vs_factors, save_figure
 
-__all__ = ["EncoderDecoderRunConfig", "load_encoder_decoder", "run_encoder_decoder"]
+__all__ = [
+    "FAMILY_METRIC_PREFIX",
+    "EncoderDecoderRunConfig",
+    "load_encoder_decoder",
+    "run_encoder_decoder",
+]
 
 CHECKPOINT_KIND = "encoder_decoder_run"
+FAMILY_METRIC_PREFIX = "family/"
+"""Prefix of the metrics a family's ``encoder_decoder_metrics`` hook adds to ``metrics.json``."""
 VARIANTS: dict[str, dict[str, Any]] = {
     # The paper's ablation table, as overrides of the model config.
     "metadreamer": {},
@@ -166,7 +173,8 @@ def run_encoder_decoder(
     """Trains and evaluates one encoder-decoder; resumes from its checkpoint in ``run_dir``.
 
     Writes into ``run_dir``: ``config.json``, ``checkpoint.torchrl``, ``logs/`` (training curves),
-    ``metrics.json`` (the five metrics), the figure ``latents_vs_factors.png`` and those of the
+    ``metrics.json`` (the five metrics, and under `FAMILY_METRIC_PREFIX` those of the family's
+    ``encoder_decoder_metrics`` hook), the figure ``latents_vs_factors.png`` and those of the
     family's ``encoder_decoder_figures`` hook (`MetaEnv.analysis`: Navigation-2D's reward
     sweeps, Walker-2D's reward over velocity, Highway-Merging-v0's rear acceleration
     profiles). Returns the metrics.
@@ -244,6 +252,10 @@ def run_encoder_decoder(
         fit_terminal_transitions=trainer.config.fit_terminal_transitions,
         **evaluation,
     )
+    analysis = family_analysis(config.family)
+    if analysis is not None and hasattr(analysis, "encoder_decoder_metrics"):
+        family_metrics = analysis.encoder_decoder_metrics(trainer, config.seed)
+        metrics |= {f"{FAMILY_METRIC_PREFIX}{name}": v for name, v in family_metrics.items()}
     metrics["train_seconds_this_session"] = train_seconds
     log_scalars(
         logger, "eval", {k: v for k, v in metrics.items() if isinstance(v, float)}, trainer.step

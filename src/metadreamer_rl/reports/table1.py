@@ -15,6 +15,7 @@ from typing import Any
 from metadreamer_rl.evaluation.rear_profiles import DEFAULT_P_VALUES
 from metadreamer_rl.evaluation.statistics import mean_std
 from metadreamer_rl.experiments import EncoderDecoderRunConfig, run_encoder_decoder
+from metadreamer_rl.experiments.encoder_decoder import FAMILY_METRIC_PREFIX
 from metadreamer_rl.families.highway_merge.analysis import PROFILES_FILE, PROFILES_PLOT
 from metadreamer_rl.plotting import plot_rear_acceleration_profiles, save_figure
 from metadreamer_rl.reports import store
@@ -160,6 +161,34 @@ def _paper_cells(row: dict) -> list[str]:
     return [metric_cell(m, *row[m]) if row.get(m) else "-" for m in METRICS]
 
 
+def _prefixed_lines(
+    records: list[dict], by_key: dict[tuple, list], families: Sequence[str], prefix: str
+) -> list[str]:
+    """``- family: name value, ...`` per family for its Table-1 metrics named ``prefix...``.
+
+    Every family gets a line for the SFI factors (``-`` where it has none); for other prefixes
+    only the families with such metrics do.
+    """
+    lines = []
+    for family in families:
+        names = sorted(
+            {
+                r["metric"]
+                for r in records
+                if r["metric"].startswith(prefix)
+                and r["family"] == family
+                and r["table"] == "table1"
+            }
+        )
+        cells = []
+        for name in names:
+            mean, std = mean_std(by_key[("table1", family, "metadreamer", name)])
+            cells.append(f"{name.removeprefix(prefix)} {metric_cell(name, mean, std)}")
+        if cells or prefix == "sfi_error/":
+            lines.append(f"- {family}: " + ", ".join(cells))
+    return lines
+
+
 def table1_lines(records: list[dict], commands: dict[str, str], configs: dict[str, dict]) -> list:
     """The Table 1, ablation and profiles sections (each only where it has records)."""
     by_key: dict[tuple, list] = defaultdict(list)
@@ -194,21 +223,11 @@ def table1_lines(records: list[dict], commands: dict[str, str], configs: dict[st
                 cells = _paper_cells(PAPER_TABLE1[family])
                 lines.append(f"| {family} (paper) | | " + " | ".join(cells) + " |")
         lines += ["", "SFI error per factor (absolute, in the factor's unit):", ""]
-        for family in families:
-            parts = sorted(
-                {
-                    r["metric"]
-                    for r in records
-                    if r["metric"].startswith("sfi_error/")
-                    and r["family"] == family
-                    and r["table"] == "table1"
-                }
-            )
-            cells = []
-            for part in parts:
-                mean, std = mean_std(by_key[("table1", family, "metadreamer", part)])
-                cells.append(f"{part.split('/', 1)[1]} {metric_cell(part, mean, std)}")
-            lines.append(f"- {family}: " + ", ".join(cells))
+        lines += _prefixed_lines(records, by_key, families, "sfi_error/")
+        own = _prefixed_lines(records, by_key, families, FAMILY_METRIC_PREFIX)
+        if own:
+            lines += ["", "The families' own metrics (their `encoder_decoder_metrics` hooks):", ""]
+            lines += own
         lines.append("")
     if any(r["table"] == "ablation" and r["family"] == ABLATION_FAMILY for r in records):
         lines += [
