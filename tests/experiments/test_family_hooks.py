@@ -49,3 +49,13 @@ def test_an_unknown_kind_is_named(monkeypatch):
         ValueError, match=r"Navigation2DEnv.run_defaults has unknown run kinds \['pearll'\]"
     ):
         family_run_defaults("navigation2d", "pearl")
+
+
+def test_top_level_metadreamer_defaults_apply_and_arguments_override_them(monkeypatch):
+    declared = {"metadreamer": {"checkpoint_every": 3, "loop": {"label_encoder_tau": 0.5}}}
+    monkeypatch.setattr(Navigation2DEnv, "run_defaults", declared)
+    config = MetaDreamerRunConfig.for_family("navigation2d")
+    assert config.checkpoint_every == 3  # was dropped: only "loop" was read
+    assert config.loop["label_encoder_tau"] == 0.5
+    assert MetaDreamerRunConfig.for_family("navigation2d", checkpoint_every=7).checkpoint_every == 7
+    assert MetaDreamerRunConfig.for_family("walker2d").checkpoint_every == 5  # its own default

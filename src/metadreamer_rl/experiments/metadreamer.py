@@ -233,16 +233,20 @@ class MetaDreamerRunConfig(RunSettings):
         model: dict[str, Any] | None = None,
         **overrides: Any,
     ) -> MetaDreamerRunConfig:
-        """The library's defaults for ``family``, updated by the non-None arguments."""
+        """Library defaults, then the family's (`MetaEnv.run_defaults`), then the arguments.
+
+        Arguments that are None keep the defaults.
+        """
         get_env_class(family)
+        family_fields = dict(family_run_defaults(family, "metadreamer"))
+        family_loop = family_fields.pop("loop", {})
+        family_fields.pop("model", None)  # in model_defaults
         return cls.from_dict(
             {
                 "family": family,
+                **family_fields,
                 **_not_none({"variant": variant, **overrides}),
-                "loop": {
-                    **family_run_defaults(family, "metadreamer").get("loop", {}),
-                    **_not_none(loop),
-                },
+                "loop": {**family_loop, **_not_none(loop)},
                 "model": {**model_defaults(family), **_not_none(model)},
             }
         )
