@@ -14,6 +14,11 @@ RUN_DEFAULTS = {
             "fit_terminal_transitions": False,
             "alpha_reward": 1.0,
             "reward_trains_transition": False,
+            # The rear vehicle's answer to the ego (v0's p) is a small part of the next-state
+            # error; at the library's alpha_T the KL term outweighed encoding it (the
+            # rear-acceleration error with alpha_T = 30, 300 and 3000 is in this setting's
+            # commit message).
+            "alpha_transition": 300.0,
         }
     },
     # Rewards are tens per decision, oyster's about one: scale 1 keeps the entropy term from
