@@ -11,6 +11,7 @@ import json
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from types import ModuleType
 from typing import Any, ClassVar
 
 import torch
@@ -262,7 +263,7 @@ def run_encoder_decoder(
     )
     (run_dir / RESOLVED_CONFIG_FILE).write_text(json.dumps(config.resolved_configs(), indent=2))
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    _write_figures(trainer, replay, tasks, run_dir, config.seed)
+    _write_figures(trainer, replay, tasks, run_dir, config.seed, analysis)
     return metrics
 
 
@@ -286,8 +287,14 @@ def load_encoder_decoder(
 
 
 def _write_figures(
-    trainer: EncoderDecoderTrainer, replay: TaskReplay, tasks, run_dir: Path, seed: int
+    trainer: EncoderDecoderTrainer,
+    replay: TaskReplay,
+    tasks,
+    run_dir: Path,
+    seed: int,
+    analysis: ModuleType | None,
 ) -> None:
+    """The latents-vs-factors figure, and those of the family's analysis module (if any)."""
     context = replay.sample_context(8, tasks.task_ids.tolist())
     loc, scale = trainer.infer(context)  # [N, M, Z]
     active = active_dimensions(loc.flatten(0, 1), scale.flatten(0, 1))
@@ -300,6 +307,5 @@ def _write_figures(
         title=f"{tasks.family.name}: latent context per window",
     )
     save_figure(fig, run_dir / "latents_vs_factors.png")
-    analysis = family_analysis(tasks.family.name)
     if analysis is not None and hasattr(analysis, "encoder_decoder_figures"):
         analysis.encoder_decoder_figures(trainer, context, run_dir, seed)

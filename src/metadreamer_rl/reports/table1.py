@@ -162,12 +162,16 @@ def _paper_cells(row: dict) -> list[str]:
 
 
 def _prefixed_lines(
-    records: list[dict], by_key: dict[tuple, list], families: Sequence[str], prefix: str
+    records: list[dict],
+    by_key: dict[tuple, list],
+    families: Sequence[str],
+    prefix: str,
+    *,
+    every_family: bool = False,
 ) -> list[str]:
     """``- family: name value, ...`` per family for its Table-1 metrics named ``prefix...``.
 
-    Every family gets a line for the SFI factors (``-`` where it has none); for other prefixes
-    only the families with such metrics do.
+    Only the families with such metrics get a line, unless ``every_family``.
     """
     lines = []
     for family in families:
@@ -184,7 +188,7 @@ def _prefixed_lines(
         for name in names:
             mean, std = mean_std(by_key[("table1", family, "metadreamer", name)])
             cells.append(f"{name.removeprefix(prefix)} {metric_cell(name, mean, std)}")
-        if cells or prefix == "sfi_error/":
+        if cells or every_family:
             lines.append(f"- {family}: " + ", ".join(cells))
     return lines
 
@@ -223,7 +227,7 @@ def table1_lines(records: list[dict], commands: dict[str, str], configs: dict[st
                 cells = _paper_cells(PAPER_TABLE1[family])
                 lines.append(f"| {family} (paper) | | " + " | ".join(cells) + " |")
         lines += ["", "SFI error per factor (absolute, in the factor's unit):", ""]
-        lines += _prefixed_lines(records, by_key, families, "sfi_error/")
+        lines += _prefixed_lines(records, by_key, families, "sfi_error/", every_family=True)
         own = _prefixed_lines(records, by_key, families, FAMILY_METRIC_PREFIX)
         if own:
             lines += ["", "The families' own metrics (their `encoder_decoder_metrics` hooks):", ""]

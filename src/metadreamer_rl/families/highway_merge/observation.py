@@ -14,7 +14,6 @@ from metadreamer_rl.families.highway_merge.layout import (
     DT,
     FIELDS_PER_SLOT,
     RELATIVE_RANGES,
-    VEHICLE_SLOTS,
     denormalise,
     normalise,
     slot_slice,
@@ -108,10 +107,11 @@ def slot_change_weights(observation: torch.Tensor, next_observation: torch.Tenso
     (the decoder's partition into vehicles, pattern (a), assumes a slot is one vehicle). The
     ego's slot and every slot that keeps its vehicle weigh 1. Inputs are normalised.
     """
-    raw, raw_next = denormalise(observation), denormalise(next_observation)
-    weights = torch.ones_like(observation)
-    for slot in VEHICLE_SLOTS[1:]:
-        columns = slot_slice(slot)
-        kept = keeps_its_vehicle(raw[..., columns], raw_next[..., columns])
-        weights[..., columns] = kept.to(weights).unsqueeze(-1).expand(*kept.shape, FIELDS_PER_SLOT)
-    return weights
+    # The neighbour slots as [..., 4 slots, 4 fields]; `keeps_its_vehicle` reads the last dim.
+    slots = denormalise(observation)[..., FIELDS_PER_SLOT:].unflatten(-1, (-1, FIELDS_PER_SLOT))
+    next_slots = denormalise(next_observation)[..., FIELDS_PER_SLOT:].unflatten(
+        -1, (-1, FIELDS_PER_SLOT)
+    )
+    kept = keeps_its_vehicle(slots, next_slots).to(observation)  # [..., 4]
+    ego = torch.ones_like(observation[..., :FIELDS_PER_SLOT])
+    return torch.cat([ego, kept.repeat_interleave(FIELDS_PER_SLOT, dim=-1)], dim=-1)
