@@ -45,6 +45,9 @@ BUDGET_GROUP, BUDGET_SECONDS = "baseline_budget", 15 * 60
 # pearl.algo.iterations=256`: 10x MetaDreamer's real transitions) whose update time it projects.
 PEARL_UPDATE_GROUP, PEARL_LONG_ITERATIONS = "pearl_update", 256
 
+# TaskReplay against one TorchRL buffer per task (benchmarks/test_replay_speed.py).
+REPLAY_GROUP = "replay_sampling"
+
 # One z-conditioned SAC update may take at most this multiple of the plain TorchRL update.
 SAC_UPDATE_TARGET_RATIO = 1.25
 
@@ -435,6 +438,35 @@ def pearl_update_section(run: Run, benchmarks: list[dict]) -> list[str]:
     ]
 
 
+def replay_sampling_section(run: Run, benchmarks: list[dict]) -> list[str]:
+    """`TaskReplay` draws against one TorchRL buffer per task sampled in a loop over tasks."""
+    lines = [
+        "The same Navigation-2D transitions held by `TaskReplay` (every task a row of one",
+        "TensorDict) and by the design it replaced, one `TensorDictReplayBuffer` per task sampled",
+        "task by task (context windows by TorchRL's `SliceSampler`). Times are median round times",
+        "of one draw: MetaDreamer's context windows and PEARL's per-task uniform batches.",
+        "",
+        "| draw | tasks | transitions per task | per-task TorchRL buffers | TaskReplay | speed-up "
+        "| rounds | spread |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    pairs: dict[tuple[str, int], dict[str, dict]] = {}
+    for bench in benchmarks:
+        info = bench["extra_info"]
+        pairs.setdefault((info["operation"], info["num_tasks"]), {})[info["subject"]] = bench
+    for (operation, num_tasks), pair in sorted(pairs.items()):
+        if set(pair) != {"per_task_torchrl", "task_replay"}:
+            raise ValueError(f"{run.path}: {REPLAY_GROUP} {operation} N={num_tasks} lacks a pair")
+        reference, subject = pair["per_task_torchrl"], pair["task_replay"]
+        lines.append(
+            f"| `{operation}` | {num_tasks} | {subject['extra_info']['batch']} "
+            f"| {_ms(_median_s(reference))} | {_ms(_median_s(subject))} "
+            f"| {_median_s(reference) / _median_s(subject):.1f}x | {subject['stats']['rounds']} "
+            f"| {_spread(subject)} |"
+        )
+    return lines
+
+
 def generic_section(run: Run, benchmarks: list[dict]) -> list[str]:
     """Fallback for a group without its own section: round times and rates."""
     lines = [
@@ -490,6 +522,12 @@ SECTIONS: dict[str, Section] = {
         pytest_command=".venv/bin/pytest benchmarks/test_baseline_budget.py --torch-threads 1 "
         "--benchmark-json docs/benchmarks/baseline_budget.json",
         write=pearl_update_section,
+    ),
+    REPLAY_GROUP: Section(
+        title="Per-task replay sampling",
+        pytest_command=".venv/bin/pytest benchmarks/test_replay_speed.py --torch-threads 1 "
+        "--benchmark-json docs/benchmarks/replay_sampling.json",
+        write=replay_sampling_section,
     ),
 }
 

@@ -319,6 +319,32 @@ class TestTaskReplay:
         with pytest.raises(KeyError, match="task_id"):
             replay.extend(td)
 
+    def test_one_extend_of_many_tasks_keeps_each_tasks_newest_in_order(self):
+        """Rows of one task in one batch keep row-major time order; overflow drops the oldest."""
+        replay = TaskReplay(capacity_per_task=5, context_length=2)
+        rows = torch.stack([_stream(7, 0, 4), _stream(3, 100, 4), _stream(7, 4, 4)])  # [3, 4]
+        replay.extend(rows)
+        assert replay.task_ids == [3, 7]
+        assert replay.transitions(7)[RUNNING].tolist() == [3, 4, 5, 6, 7]
+        assert replay.transitions(3)[RUNNING].tolist() == [100, 101, 102, 103]
+        replay.extend(_stream(7, 8, 12))  # more than the capacity in one go
+        assert replay.transitions(7)[RUNNING].tolist() == [15, 16, 17, 18, 19]
+
+    def test_growing_past_the_allocated_tasks_keeps_what_is_stored(self):
+        replay = TaskReplay(capacity_per_task=4, context_length=2)
+        for tid in range(9):  # each new task may reallocate the rows
+            replay.extend(_stream(100 - tid, 10 * tid, 3))
+        assert replay.task_ids == list(range(92, 101))
+        for tid in range(9):
+            expected = [10 * tid + i for i in range(3)]
+            assert replay.transitions(100 - tid)[RUNNING].tolist() == expected
+
+    def test_an_empty_extend_changes_nothing(self):
+        replay = TaskReplay(capacity_per_task=4, context_length=2)
+        replay.extend(_stream(0, 0, 0))
+        assert len(replay) == 0
+        assert replay.task_ids == []
+
     def test_sample_from_empty_replay_raises(self):
         replay = TaskReplay(capacity_per_task=10, context_length=2)
         with pytest.raises(ValueError, match="empty"):
@@ -337,8 +363,8 @@ def test_state_dict_round_trip_restores_every_task():
         n = replay.num_transitions(tid)
         assert restored.num_transitions(tid) == n
         torch.testing.assert_close(
-            restored._buffers[tid].storage[:n]["observation"],
-            replay._buffers[tid].storage[:n]["observation"],
+            restored.transitions(tid)["observation"],
+            replay.transitions(tid)["observation"],
         )
     torch.manual_seed(0)
     expected = replay.sample(64)
@@ -362,6 +388,27 @@ def test_a_restored_replay_samples_as_the_original_does(written):
     assert torch.equal(drawn["restored"], drawn["original"])
     assert torch.equal(restored.transitions(0)[RUNNING], replay.transitions(0)[RUNNING])
     assert restored.transitions(0)[RUNNING].tolist() == list(range(max(0, written - 10), written))
+
+
+def test_state_dict_survives_a_weights_only_load(tmp_path):
+    """Checkpoints load with ``weights_only=True``: the state is plain tensors."""
+    replay = TaskReplay(capacity_per_task=10, context_length=4)
+    replay.extend(torch.cat([_stream(0, 0, 14), _stream(5, 0, 6)]))
+    torch.save(replay.state_dict(), tmp_path / "replay.pt")
+    restored = TaskReplay(capacity_per_task=10, context_length=4)
+    restored.load_state_dict(torch.load(tmp_path / "replay.pt", weights_only=True))
+    for tid in (0, 5):
+        assert torch.equal(restored.transitions(tid)[RUNNING], replay.transitions(tid)[RUNNING])
+    empty = TaskReplay(capacity_per_task=10, context_length=4)
+    restored.load_state_dict(empty.state_dict())
+    assert len(restored) == 0
+
+
+def test_load_state_dict_names_an_older_format():
+    replay = TaskReplay(capacity_per_task=10, context_length=4)
+    old = {"capacity_per_task": 10, "context_length": 4, "buffers": {}}
+    with pytest.raises(KeyError, match="older TaskReplay"):
+        replay.load_state_dict(old)
 
 
 def test_load_state_dict_refuses_other_sizes():
@@ -398,3 +445,5 @@ class TestSamplePerTask:
         assert len(replay) == 20
         replay.extend(_stream(1, 50, 3))
         assert replay.transitions(1).get(RUNNING).tolist() == [50, 51, 52]
+        replay.clear([2, 1, 9])  # several at once
+        assert len(replay) == 0

@@ -346,8 +346,7 @@ class PEARLTrainer:
         c = self.config
         count = min(c.tasks_per_iteration, len(self.tasks))
         rows = torch.randperm(len(self.tasks), generator=self.generator)[:count]
-        for task_id in self.tasks[rows].task_ids.tolist():
-            self.encoder_replay.clear(task_id)
+        self.encoder_replay.clear(self.tasks[rows].task_ids.tolist())
         self._collect(rows, c.prior_episodes, posterior=False, to_encoder=True)
         self._collect(rows, c.posterior_episodes, posterior=True, to_encoder=True)
         self._collect(rows, c.extra_posterior_episodes, posterior=True, to_encoder=False)

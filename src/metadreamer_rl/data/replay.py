@@ -1,9 +1,11 @@
 """Per-task replay: transitions stored by task, sampled as context windows or uniformly.
 
-Each task gets its own TorchRL `TensorDictReplayBuffer` over a `LazyTensorStorage`. Context
-windows are contiguous slices of a task's transition stream drawn by TorchRL's `SliceSampler`;
-a window may span an episode boundary, which is harmless: every tuple in it is evidence about
-the same task.
+Every task owns one row of a single ``[tasks, capacity_per_task]`` TensorDict, a circular
+stream with its own write count, so that storing and sampling many tasks are a few indexing
+operations rather than a loop over tasks. (TorchRL's storages keep one cursor each: one
+buffer per task would bring that loop back.) Context windows are contiguous slices of a
+task's stream, oldest to newest; a window may span an episode boundary, which is harmless:
+every tuple in it is evidence about the same task.
 """
 
 from __future__ import annotations
@@ -12,8 +14,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch
-from tensordict import TensorDictBase
-from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
+from tensordict import TensorDict, TensorDictBase
 
 from metadreamer_rl import keys
 
@@ -26,7 +27,7 @@ class TaskReplay:
     Args:
         capacity_per_task: transitions kept per task (oldest dropped first).
         context_length: length L of the windows `sample_context` returns.
-        device: where sampled batches are put.
+        device: where sampled batches are put (the transitions are stored on the CPU).
 
     Example:
         >>> replay = TaskReplay(capacity_per_task=10_000, context_length=32)
@@ -50,29 +51,72 @@ class TaskReplay:
         self.capacity_per_task = capacity_per_task
         self.context_length = context_length
         self.device = torch.device(device)
-        self._buffers: dict[int, TensorDictReplayBuffer] = {}
+        self._clear_all()
+
+    def _clear_all(self) -> None:
+        self._slot_task = torch.empty(0, dtype=torch.long)  # the task id each row holds
+        self._written = torch.empty(0, dtype=torch.long)  # transitions ever written per row
+        self._data: TensorDictBase | None = None  # [rows allocated, capacity_per_task]
+
+    # -- bookkeeping ---------------------------------------------------------------------
 
     @property
     def task_ids(self) -> list[int]:
         """Ids of the tasks with data, sorted."""
-        return sorted(self._buffers)
+        return sorted(self._slot_task[self._written > 0].tolist())
+
+    def _sizes(self) -> torch.Tensor:
+        return self._written.clamp_max(self.capacity_per_task)
+
+    def _slots(self, task_ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each id's row (0 where unknown) and whether it has one."""
+        if len(self._slot_task) == 0:
+            return torch.zeros_like(task_ids), torch.zeros_like(task_ids, dtype=torch.bool)
+        sorted_ids, rows = torch.sort(self._slot_task)
+        where = torch.searchsorted(sorted_ids, task_ids).clamp_max(len(sorted_ids) - 1)
+        return rows[where], sorted_ids[where] == task_ids
 
     def num_transitions(self, task_id: int) -> int:
         """Transitions stored for ``task_id``."""
-        return len(self._buffers[task_id]) if task_id in self._buffers else 0
+        slot, known = self._slots(torch.tensor([task_id]))
+        return int(self._sizes()[slot[0]]) if known[0] else 0
 
     def __len__(self) -> int:
-        return sum(len(b) for b in self._buffers.values())
+        return int(self._sizes().sum())
 
-    def _buffer(self, task_id: int) -> TensorDictReplayBuffer:
-        if task_id not in self._buffers:
-            self._buffers[task_id] = TensorDictReplayBuffer(
-                storage=LazyTensorStorage(self.capacity_per_task),
-                sampler=SliceSampler(
-                    slice_len=self.context_length, traj_key=keys.TASK_ID, strict_length=True
-                ),
-            )
-        return self._buffers[task_id]
+    def _rows(
+        self, task_ids: Sequence[int] | None, *, at_least: int = 0, problem: str = ""
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Rows and sizes of ``task_ids`` (default: every task with data, sorted).
+
+        Raises ``ValueError`` naming the tasks with fewer than ``at_least`` transitions.
+        """
+        ids = torch.tensor(self.task_ids if task_ids is None else list(task_ids), dtype=torch.long)
+        slots, known = self._slots(ids)
+        sizes = torch.zeros_like(ids)
+        sizes[known] = self._sizes()[slots[known]]
+        short = ids[sizes < at_least].tolist()
+        if short:
+            raise ValueError(f"tasks {short} {problem}")
+        return slots, sizes
+
+    def _oldest(self, slots: torch.Tensor) -> torch.Tensor:
+        """Where each row's oldest transition sits in its circular stream."""
+        written = self._written[slots]
+        return torch.where(written > self.capacity_per_task, written % self.capacity_per_task, 0)
+
+    def _allocate(self, template: TensorDictBase, rows: int) -> None:
+        """Makes room for ``rows`` tasks, keeping what is stored."""
+        allocated = 0 if self._data is None else self._data.shape[0]
+        if rows <= allocated:
+            return
+        rows = max(rows, 2 * allocated)  # doubling: growth costs O(1) per task on average
+        grown = template[0].expand(rows, self.capacity_per_task).clone()
+        if self._data is not None:
+            grown[:allocated] = self._data
+        self._data = grown
+
+    # -- writing -------------------------------------------------------------------------
 
     def extend(self, transitions: TensorDictBase) -> None:
         """Adds transitions of any batch shape whose first dimension indexes env rows.
@@ -81,56 +125,82 @@ class TaskReplay:
         """
         if keys.TASK_ID not in transitions:
             raise KeyError(f"transitions need {keys.TASK_ID!r} to be sorted by task")
-        task_id = transitions.get(keys.TASK_ID)
-        flat = transitions.reshape(-1)
-        flat_ids = task_id.reshape(-1)
-        for tid in torch.unique(flat_ids).tolist():
-            self._buffer(tid).extend(flat[flat_ids == tid].cpu())
+        flat = transitions.reshape(-1).cpu()
+        if flat.shape[0] == 0:  # (TensorDict.numel() is at least 1)
+            return
+        ids = flat.get(keys.TASK_ID).reshape(-1).long()
+        new = torch.unique(ids[~self._slots(ids)[1]])
+        if len(new):
+            self._slot_task = torch.cat([self._slot_task, new])
+            self._written = torch.cat([self._written, torch.zeros_like(new)])
+            self._allocate(flat, len(self._slot_task))
+        slots = self._slots(ids)[0]
+        # Each transition's rank among this batch's transitions of its task, in time order.
+        order = torch.sort(slots, stable=True).indices
+        counts = torch.bincount(slots, minlength=len(self._slot_task))
+        first = torch.cumsum(counts, 0) - counts
+        rank = torch.empty_like(slots)
+        rank[order] = torch.arange(len(slots)) - first[slots[order]]
+        # Only the newest capacity_per_task of a task's batch survive; writing the rest would
+        # put two transitions on one position in an undefined order.
+        keep = rank >= counts[slots] - self.capacity_per_task
+        position = (self._written[slots] + rank) % self.capacity_per_task
+        self._data[slots[keep], position[keep]] = flat[keep]
+        self._written += counts
+
+    def clear(self, task_ids: int | Sequence[int]) -> None:
+        """Forgets every transition of these tasks (PEARL refreshes its encoder data this way).
+
+        Unknown ids are ignored.
+        """
+        slots, known = self._slots(torch.tensor(task_ids, dtype=torch.long).reshape(-1))
+        self._written[slots[known]] = 0
+
+    # -- reading -------------------------------------------------------------------------
+
+    def _gather(self, slots: torch.Tensor, positions: torch.Tensor) -> TensorDictBase:
+        return self._data[slots.expand_as(positions), positions].to(self.device)
 
     def sample_context(
         self, windows_per_task: int, task_ids: Sequence[int] | None = None
     ) -> TensorDictBase:
-        """``windows_per_task`` context windows of length L from each task: ``[N, M, L]``."""
-        task_ids = self.task_ids if task_ids is None else list(task_ids)
-        missing = [t for t in task_ids if self.num_transitions(t) < self.context_length]
-        if missing:
-            raise ValueError(
-                f"tasks {missing} hold fewer than context_length={self.context_length} "
-                f"transitions; collect more before sampling context"
-            )
+        """``windows_per_task`` context windows of length L from each task: ``[N, M, L]``.
+
+        A window starts uniformly among the positions that leave L transitions after it in
+        the task's stream (global torch generator).
+        """
         L = self.context_length
-        windows = [
-            self._buffers[t].sample(windows_per_task * L).reshape(windows_per_task, L)
-            for t in task_ids
-        ]
-        return torch.stack(windows).to(self.device)
+        slots, sizes = self._rows(
+            task_ids,
+            at_least=L,
+            problem=f"hold fewer than context_length={L} transitions; collect more before "
+            f"sampling context",
+        )
+        starts = torch.rand(len(slots), windows_per_task) * (sizes - L + 1)[:, None]
+        offsets = starts.long()[..., None] + torch.arange(L)
+        positions = (self._oldest(slots)[:, None, None] + offsets) % self.capacity_per_task
+        return self._gather(slots[:, None, None], positions)
 
     def transitions(self, task_id: int) -> TensorDictBase:
         """Every stored transition of ``task_id``, oldest first (a copy), ``[n]``."""
         n = self.num_transitions(task_id)
         if n == 0:
             raise KeyError(f"no transitions stored for task {task_id}")
-        buffer = self._buffers[task_id]
-        # Once full, the circular storage's oldest entry sits where the next write goes.
-        start = buffer.write_count % n if n == self.capacity_per_task else 0
-        order = (torch.arange(n) + start) % n
-        return buffer.storage[order].to(self.device)
+        slot = self._slots(torch.tensor([task_id]))[0]
+        positions = (self._oldest(slot) + torch.arange(n)) % self.capacity_per_task
+        return self._gather(slot, positions)
 
     def sample(self, batch_size: int, task_ids: Sequence[int] | None = None) -> TensorDictBase:
         """``batch_size`` transitions drawn uniformly over the chosen tasks' transitions."""
-        task_ids = self.task_ids if task_ids is None else list(task_ids)
-        sizes = torch.tensor([self.num_transitions(t) for t in task_ids], dtype=torch.float)
+        slots, sizes = self._rows(task_ids)
         if sizes.sum() == 0:
             raise ValueError("the replay is empty")
-        counts = torch.bincount(
-            torch.multinomial(sizes, batch_size, replacement=True), minlength=len(task_ids)
-        ).tolist()
-        parts = [
-            self._buffers[t].storage[torch.randint(self.num_transitions(t), (n,))]
-            for t, n in zip(task_ids, counts, strict=True)
-            if n > 0
-        ]
-        return torch.cat(parts).to(self.device)
+        # One draw over all stored transitions: a task is chosen in proportion to its size.
+        flat = torch.randint(int(sizes.sum()), (batch_size,))
+        ends = torch.cumsum(sizes, 0)
+        task = torch.searchsorted(ends, flat, right=True)
+        within = flat - (ends - sizes)[task]
+        return self._gather(slots[task], within)
 
     def sample_per_task(
         self,
@@ -144,28 +214,24 @@ class TaskReplay:
         Unlike `sample_context`'s windows, the draws are independent, which is what a
         permutation-invariant encoder's context (PEARL) and a per-task RL batch need.
         """
-        task_ids = list(task_ids)
-        empty = [t for t in task_ids if self.num_transitions(t) == 0]
-        if empty:
-            raise ValueError(f"tasks {empty} hold no transitions; collect before sampling")
-        parts = [
-            self._buffers[t].storage[
-                torch.randint(self.num_transitions(t), (batch_size,), generator=generator)
-            ]
-            for t in task_ids
-        ]
-        return torch.stack(parts).to(self.device)
+        slots, sizes = self._rows(
+            task_ids, at_least=1, problem="hold no transitions; collect before sampling"
+        )
+        draws = torch.rand(len(slots), batch_size, generator=generator)
+        return self._gather(slots[:, None], (draws * sizes[:, None]).long())
 
-    def clear(self, task_id: int) -> None:
-        """Forgets every transition of ``task_id`` (PEARL refreshes its encoder data this way)."""
-        self._buffers.pop(task_id, None)
+    # -- checkpoints ---------------------------------------------------------------------
 
     def state_dict(self) -> dict[str, Any]:
-        """Every task's stored transitions and buffer state (for checkpoints)."""
+        """Every task's stored transitions and write counts (for checkpoints)."""
+        rows = len(self._slot_task)
         return {
             "capacity_per_task": self.capacity_per_task,
             "context_length": self.context_length,
-            "buffers": {tid: buffer.state_dict() for tid, buffer in self._buffers.items()},
+            "task_ids": self._slot_task.clone(),
+            "written": self._written.clone(),
+            # Plain tensors, which a weights-only load reads back.
+            "data": None if self._data is None else self._data[:rows].to_dict(),
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -176,16 +242,15 @@ class TaskReplay:
                 f"replay state has (capacity_per_task, context_length) = {saved}, this replay "
                 f"{(self.capacity_per_task, self.context_length)}"
             )
-        self._buffers = {}
-        for tid, buffer_state in state["buffers"].items():
-            buffer = self._buffer(int(tid))
-            buffer.load_state_dict(buffer_state)
-            if len(buffer) == self.capacity_per_task:
-                # The storage's state leaves out where the last write ended, which
-                # `SliceSampler` treats as the end of a trajectory: windows of a full
-                # (circular) buffer would cross from the newest into the oldest data after a
-                # resume, and sampling would differ from the uninterrupted run's. Rewriting
-                # the newest transition in place marks it again (only when full: a write
-                # counts towards the storage's length, which a full one caps).
-                last = (buffer.write_count - 1) % self.capacity_per_task
-                buffer.storage.set(last, buffer.storage[last])
+        missing = sorted({"task_ids", "written", "data"} - set(state))
+        if missing:
+            raise KeyError(
+                f"replay state lacks {missing}: it was saved by an older TaskReplay (one TorchRL "
+                f"buffer per task), whose checkpoints this version cannot read"
+            )
+        self._clear_all()
+        self._slot_task = torch.as_tensor(state["task_ids"], dtype=torch.long).clone()
+        self._written = torch.as_tensor(state["written"], dtype=torch.long).clone()
+        if state["data"] is not None:
+            rows = (len(self._slot_task), self.capacity_per_task)
+            self._data = TensorDict(state["data"], batch_size=rows).clone()
