@@ -19,7 +19,7 @@ ENV_CLASSES = [
     pytest.param(Navigation2DEnv, id="navigation2d"),
     pytest.param(CartPoleEnv, id="cartpole"),
 ]
-CHECKPOINT_KEYS = ("config", "family", "networks", "optimizer", "step", "generator")
+CHECKPOINT_KEYS = ("config", "family", "networks", "optimizer", "iteration", "generator")
 
 
 def _small_config(**overrides) -> EncoderDecoderConfig:
@@ -53,7 +53,7 @@ def _run(trainer: EncoderDecoderTrainer, replay: TaskReplay, steps: int, seed: i
     history = []
     trainer.train(
         replay,
-        trainer.step + steps,
+        trainer.iteration + steps,
         progress=False,
         hooks=[Every(1, lambda step, m: history.append({"step": step, **m.to_dict()}))],
     )
@@ -71,7 +71,7 @@ class TestEncoderDecoderTrainer:
         assert len(set(batch[keys.TASK_ID][:, 0, 0].tolist())) == 3  # drawn without replacement
         before = [p.detach().clone() for p in trainer.loss.parameters()]
         metrics = trainer.update(batch)
-        assert trainer.step == 1
+        assert trainer.iteration == 1
         for key in ("loss", "beta", "loss_transition", "loss_reward", "loss_kl", "kl"):
             assert key in metrics, key
         for key, value in metrics.items():
@@ -82,7 +82,7 @@ class TestEncoderDecoderTrainer:
         after = list(trainer.loss.parameters())
         assert any(not torch.equal(b, a) for b, a in zip(before, after, strict=True))
         trainer.update(trainer.sample_batch(replay))
-        assert trainer.step == 2
+        assert trainer.iteration == 2
 
     def test_all_tasks_when_fewer_than_tasks_per_batch(self):
         trainer = _trainer(tasks_per_batch=16)
@@ -120,13 +120,13 @@ class TestEncoderDecoderTrainer:
         # `state_dict` shares the live tensors (as torch's do): snapshot it, as torch.save would.
         checkpoint = copy.deepcopy(trainer.state_dict())
         assert set(checkpoint) == set(CHECKPOINT_KEYS)
-        assert checkpoint["step"] == 5
+        assert checkpoint["iteration"] == 5
         assert checkpoint["family"] == env_class.family.name
         continued = _run(trainer, replay, 5, seed=20)
 
         resumed = _trainer(env_class, seed=3)
         resumed.load_state_dict(checkpoint)
-        assert resumed.step == 5
+        assert resumed.iteration == 5
         replayed = _run(resumed, replay, 5, seed=20)
         assert [h["step"] for h in replayed] == list(range(6, 11))
         for a, b in zip(continued, replayed, strict=True):
@@ -166,7 +166,7 @@ class TestEncoderDecoderTrainer:
         trainer = _trainer()
         with pytest.raises(ValueError, match=f"another config.*'{field}'"):
             trainer.load_state_dict(checkpoint)
-        assert trainer.step == 0
+        assert trainer.iteration == 0
 
     @pytest.mark.parametrize("missing", CHECKPOINT_KEYS)
     def test_checkpoint_missing_keys_raise(self, missing):
@@ -188,7 +188,7 @@ class TestEncoderDecoderTrainer:
         before = [p.detach().clone() for p in trainer.loss.parameters()]
         with pytest.raises(FloatingPointError, match="at step 0"):
             trainer.update(batch)
-        assert trainer.step == 0
+        assert trainer.iteration == 0
         after = list(trainer.loss.parameters())
         assert all(torch.equal(b, a) for b, a in zip(before, after, strict=True))
 

@@ -372,7 +372,7 @@ class TestOracle:
         assert expected.max() == 1
         assert bool((scale == 0).all())
         trainer.pretrain()
-        assert trainer.encoder_decoder.step == 0  # no encoder to train
+        assert trainer.encoder_decoder.iteration == 0  # no encoder to train
         trainer.train_iteration()
         assert trainer.evaluate(NAVIGATION2D.grid([2, 1])).returns.shape == (2, 2)
 

@@ -1,15 +1,17 @@
-"""The trainers' contract: `MetaTrainer`, and checkpoint keys declared once as ``STATE_KEYS``."""
+"""The trainers' contracts (`Trainer`, `MetaTrainer`) and checkpoint keys declared once."""
 
 from __future__ import annotations
 
 import pytest
 from tensordict import TensorDictBase
+from test_encoder_decoder import _replay as encoder_decoder_replay
 from test_encoder_decoder import _trainer as encoder_decoder_trainer
 from test_maml import tiny_trainer as maml_trainer
 from test_metadreamer import make_trainer as metadreamer_trainer
 from test_pearl import make_trainer as pearl_trainer
 
-from metadreamer_rl.algorithms import MetaTrainer
+from metadreamer_rl.algorithms import MetaTrainer, Trainer, train_until
+from metadreamer_rl.families import Navigation2DEnv
 
 
 @pytest.mark.parametrize(
@@ -36,3 +38,16 @@ def test_the_meta_rl_trainers_meet_the_contract(make):
     assert trainer.iteration == 1
     assert trainer.real_frames > 0
     assert trainer.updates > 0
+
+
+def test_the_encoder_decoder_trainer_is_a_trainer_run_by_the_one_loop():
+    trainer = encoder_decoder_trainer()
+    assert isinstance(trainer, Trainer)
+    assert not isinstance(trainer, MetaTrainer)  # no real-data counters or meta-test
+    with pytest.raises(RuntimeError, match="no replay"):
+        trainer.train_iteration()
+    trainer.replay = encoder_decoder_replay(Navigation2DEnv)
+    metrics = train_until(trainer.train_iteration, lambda: trainer.iteration, 3, progress=False)
+    assert trainer.iteration == 3
+    assert isinstance(metrics, TensorDictBase)
+    assert "loss" in metrics

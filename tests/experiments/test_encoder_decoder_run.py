@@ -77,7 +77,7 @@ class InterruptedTrainer(EncoderDecoderTrainer):
     """Raises KeyboardInterrupt instead of the 16th update (15 updates were done)."""
 
     def update(self, batch):
-        if self.step == 15:
+        if self.iteration == 15:
             raise KeyboardInterrupt
         return super().update(batch)
 
@@ -115,7 +115,7 @@ class TestOutputs:
     def test_load_encoder_decoder_returns_the_checkpointed_trainer(self, finished, tmp_path):
         config, run_dir, _ = finished
         trainer = experiment.load_encoder_decoder(run_dir)
-        assert trainer.step == config.num_steps
+        assert trainer.iteration == config.num_steps
         saved = _checkpoint(run_dir, config)["trainer"]
         for name, value in trainer.loss.state_dict().items():
             torch.testing.assert_close(value, saved["networks"][name])
@@ -137,7 +137,7 @@ class TestOutputs:
     def test_final_checkpoint_is_at_num_steps(self, finished):
         config, run_dir, _ = finished
         state = _checkpoint(run_dir, config)
-        assert state["trainer"]["step"] == config.num_steps
+        assert state["trainer"]["iteration"] == config.num_steps
         assert state["trainer"]["family"] == "navigation2d"
         assert state["trainer"]["config"] == asdict(config.model_config())
 
@@ -185,13 +185,13 @@ class TestResume:
             patch.setattr(experiment, "EncoderDecoderTrainer", InterruptedTrainer)
             with pytest.raises(KeyboardInterrupt):
                 run_encoder_decoder(config, run_dir, progress=False)
-        assert _checkpoint(run_dir, config)["trainer"]["step"] == 10
+        assert _checkpoint(run_dir, config)["trainer"]["iteration"] == 10
         assert not (run_dir / "metrics.json").exists()
 
         metrics = run_encoder_decoder(config, run_dir, progress=True)
         assert f"resuming {config.run_name()} from step 10" in capsys.readouterr().out
         resumed = _checkpoint(run_dir, config)["trainer"]
-        assert resumed["step"] == 20
+        assert resumed["iteration"] == 20
 
         expected = _checkpoint(finished_dir, config)["trainer"]
         assert resumed["networks"].keys() == expected["networks"].keys()
@@ -208,7 +208,7 @@ class TestResume:
         shutil.copytree(finished_dir, run_dir)
         metrics = run_encoder_decoder(config, run_dir, progress=True)
         assert f"from step {config.num_steps}" in capsys.readouterr().out
-        assert _checkpoint(run_dir, config)["trainer"]["step"] == config.num_steps
+        assert _checkpoint(run_dir, config)["trainer"]["iteration"] == config.num_steps
         assert _without_timing(metrics) == _without_timing(finished_metrics)
         assert _logged_steps(run_dir, config, "loss") == [5, 10, 15, 20]
 
@@ -233,7 +233,7 @@ class TestResume:
         changed = _config(**overrides)
         with pytest.raises(CheckpointError, match=rf"fields \['{field}'\] differ"):
             run_encoder_decoder(changed, run_dir, progress=False)
-        assert _checkpoint(run_dir, config)["trainer"]["step"] == config.num_steps
+        assert _checkpoint(run_dir, config)["trainer"]["iteration"] == config.num_steps
 
     def test_a_refused_config_change_leaves_the_run_directory_as_it_was(self, finished, tmp_path):
         # config.json must keep describing the checkpoint and metrics.json: the report reuses a

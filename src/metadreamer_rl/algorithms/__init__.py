@@ -1,6 +1,7 @@
 """Training loops, each resumable through ``state_dict`` / ``load_state_dict``."""
 
 from metadreamer_rl.algorithms.encoder_decoder import EncoderDecoderConfig, EncoderDecoderTrainer
+from metadreamer_rl.algorithms.loop import Every, train_until
 from metadreamer_rl.algorithms.maml import MAMLConfig, MAMLTrainer
 from metadreamer_rl.algorithms.metadreamer import (
     MetaDreamerConfig,
@@ -8,11 +9,12 @@ from metadreamer_rl.algorithms.metadreamer import (
     normalised_factors,
 )
 from metadreamer_rl.algorithms.pearl import PEARLConfig, PEARLTrainer
-from metadreamer_rl.algorithms.trainer import MetaTrainer
+from metadreamer_rl.algorithms.trainer import MetaTrainer, Trainer
 
 __all__ = [
     "EncoderDecoderConfig",
     "EncoderDecoderTrainer",
+    "Every",
     "MAMLConfig",
     "MAMLTrainer",
     "MetaDreamerConfig",
@@ -20,5 +22,7 @@ __all__ = [
     "MetaTrainer",
     "PEARLConfig",
     "PEARLTrainer",
+    "Trainer",
     "normalised_factors",
+    "train_until",
 ]

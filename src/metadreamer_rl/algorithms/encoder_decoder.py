@@ -131,6 +131,9 @@ class EncoderDecoderTrainer:
         config: hyperparameters.
         device: where the networks live.
         seed: seeds network initialisation and batch sampling.
+        replay: the real transitions `train_iteration` draws from (`train` sets it too).
+
+    A `Trainer`: one iteration is one gradient step on a batch drawn from ``replay``.
 
     Example:
         >>> trainer = EncoderDecoderTrainer(Navigation2DEnv, EncoderDecoderConfig())
@@ -143,7 +146,7 @@ class EncoderDecoderTrainer:
         "family",
         "networks",
         "optimizer",
-        "step",
+        "iteration",
         "generator",
     )
     """What `state_dict` holds."""
@@ -155,8 +158,10 @@ class EncoderDecoderTrainer:
         *,
         device: torch.device | str = "cpu",
         seed: int = 0,
+        replay: TaskReplay | None = None,
     ) -> None:
         self.env_class = env_class
+        self.replay = replay
         self.config = config or EncoderDecoderConfig()
         self.device = torch.device(device)
         torch.manual_seed(seed)
@@ -193,7 +198,7 @@ class EncoderDecoderTrainer:
         )
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=c.lr)
         self.generator = torch.Generator().manual_seed(seed)
-        self.step = 0
+        self.iteration = 0
 
     def sample_batch(self, replay: TaskReplay) -> TensorDictBase:
         """A balanced context batch ``[tasks_per_batch, windows_per_task, L]``."""
@@ -209,24 +214,32 @@ class EncoderDecoderTrainer:
     def update(self, batch: TensorDictBase) -> TensorDict:
         """One gradient step on a context batch; returns the detached loss terms."""
         c = self.config
-        self.loss.beta = (
-            c.beta * min(1.0, self.step / c.beta_warmup_steps) if c.beta_warmup_steps else c.beta
-        )
+        warmup = min(1.0, self.iteration / c.beta_warmup_steps) if c.beta_warmup_steps else 1.0
+        self.loss.beta = c.beta * warmup
         out = self.loss(batch.to(self.device))
         total = sum(value for key, value in out.items() if key.startswith("loss_"))
         if not torch.isfinite(total):
             raise FloatingPointError(
-                f"encoder-decoder loss became {total.item()} at step {self.step}: "
+                f"encoder-decoder loss became {total.item()} at step {self.iteration}: "
                 f"{ {k: float(v.detach()) for k, v in out.items() if k.startswith('loss_')} }"
             )
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         torch.nn.utils.clip_grad_norm_(self.loss.parameters(), c.grad_clip)
         self.optimizer.step()
-        self.step += 1
+        self.iteration += 1
         out.set("loss", total.detach())
         out.set("beta", torch.tensor(self.loss.beta))
         return out.detach()
+
+    def train_iteration(self) -> TensorDict:
+        """One gradient step on a batch drawn from `replay`; returns the detached loss terms."""
+        if self.replay is None:
+            raise RuntimeError(
+                "the encoder-decoder trainer has no replay to draw from: pass replay= to the "
+                "constructor or call train(replay, ...)"
+            )
+        return self.update(self.sample_batch(self.replay))
 
     def train(
         self,
@@ -236,14 +249,16 @@ class EncoderDecoderTrainer:
         progress: bool = True,
         hooks: Sequence[Every] = (),
     ) -> TensorDictBase:
-        """Runs updates until ``self.step == num_steps`` (so a resumed trainer continues).
+        """Runs updates on ``replay`` (now the trainer's) until ``iteration == num_steps``.
 
-        ``hooks`` run on their schedules (`train_until`: logging, checkpoints; ``Every(1, f)``
-        after every update). Returns the last update's metrics.
+        A resumed trainer continues where it stopped. ``hooks`` run on their schedules
+        (`train_until`: logging, checkpoints; ``Every(1, f)`` after every update). Returns the
+        last update's metrics.
         """
+        self.replay = replay
         return train_until(
-            lambda: self.update(self.sample_batch(replay)),
-            lambda: self.step,
+            self.train_iteration,
+            lambda: self.iteration,
             num_steps,
             hooks=hooks,
             progress=progress,
@@ -263,7 +278,7 @@ class EncoderDecoderTrainer:
             "family": self.env_class.family.name,
             "networks": self.loss.state_dict(),
             "optimizer": self.optimizer.state_dict(),
-            "step": self.step,
+            "iteration": self.iteration,
             "generator": self.generator.get_state(),
         }
 
@@ -278,5 +293,5 @@ class EncoderDecoderTrainer:
         )
         self.loss.load_state_dict(state["networks"])
         self.optimizer.load_state_dict(state["optimizer"])
-        self.step = int(state["step"])
+        self.iteration = int(state["iteration"])
         self.generator.set_state(state["generator"])

@@ -483,7 +483,7 @@ class MetaDreamerTrainer:
         frames = self.collect()
         ed_metrics = TensorDict({}, [])
         if not self.config.oracle and self.config.encoder_steps_per_iteration > 0:
-            target = self.encoder_decoder.step + self.config.encoder_steps_per_iteration
+            target = self.encoder_decoder.iteration + self.config.encoder_steps_per_iteration
             ed_metrics = self.encoder_decoder.train(self.replay, target, progress=False)
             self._update_label_encoder()
         self.prepare_policy_data()

@@ -1,4 +1,9 @@
-"""The meta-RL trainers' contract (MetaDreamer, PEARL, MAML): counters, iterations, meta-test."""
+"""The trainers' contract: `Trainer` for every one, `MetaTrainer` for the meta-RL methods.
+
+`Trainer` is iterations and checkpoints, which `train_until` drives (the encoder-decoder
+study's trainer is one); `MetaTrainer` adds real-data counters and meta-test (MetaDreamer,
+PEARL, MAML).
+"""
 
 from __future__ import annotations
 
@@ -10,21 +15,41 @@ from tensordict import TensorDictBase
 from metadreamer_rl.evaluation.adaptation import AdaptationResult
 from metadreamer_rl.tasks import TaskSet
 
-__all__ = ["MetaTrainer"]
+__all__ = ["MetaTrainer", "Trainer"]
 
 
 @runtime_checkable
-class MetaTrainer(Protocol):
-    """What a meta-RL method's trainer offers, and `experiments.run_meta_training` uses."""
+class Trainer(Protocol):
+    """What every trainer offers: one iteration at a time, counted, and a resumable state.
+
+    `train_until(trainer.train_iteration, lambda: trainer.iteration, total)` runs any of them.
+    """
 
     STATE_KEYS: ClassVar[tuple[str, ...]]
     """The keys `state_dict` holds, checked on load."""
 
     iteration: int
     """Iterations done."""
+    device: torch.device
+
+    def train_iteration(self) -> TensorDictBase:
+        """One iteration; returns scalars to log."""
+        ...
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume exactly."""
+        ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores `state_dict`; raises ValueError on a mismatch."""
+
+
+@runtime_checkable
+class MetaTrainer(Trainer, Protocol):
+    """What a meta-RL method's trainer adds, and `experiments.run_meta_training` uses."""
+
     real_frames: int
     """Real environment transitions consumed so far."""
-    device: torch.device
 
     @property
     def updates(self) -> int:
@@ -34,10 +59,6 @@ class MetaTrainer(Protocol):
     def pretrain(self, *, progress: bool = False) -> None:
         """Work before the first iteration (initial data, model pretraining); idempotent."""
 
-    def train_iteration(self) -> TensorDictBase:
-        """One iteration; returns scalars to log."""
-        ...
-
     def evaluate(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:
         """Meta-test: the last episode of each task is the post-adaptation one."""
         ...
@@ -45,10 +66,3 @@ class MetaTrainer(Protocol):
     def evaluate_prior(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:
         """The policy before adapting to the task."""
         ...
-
-    def state_dict(self) -> dict[str, Any]:
-        """Everything needed to resume exactly."""
-        ...
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restores `state_dict`; raises ValueError on a mismatch."""

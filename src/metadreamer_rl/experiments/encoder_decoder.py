@@ -216,7 +216,7 @@ def run_encoder_decoder(
     if checkpoint.exists():
         checkpoint.restore()
         if progress:
-            print(f"resuming {config.run_name()} from step {trainer.step}")
+            print(f"resuming {config.run_name()} from step {trainer.iteration}")
     # Written only once any checkpoint is known to match, so that a refused run leaves the
     # directory describing the run it holds.
     (run_dir / "config.json").write_text(json.dumps(config_dict, indent=2))
@@ -259,7 +259,10 @@ def run_encoder_decoder(
         metrics |= {f"{FAMILY_METRIC_PREFIX}{name}": v for name, v in family_metrics.items()}
     metrics["train_seconds_this_session"] = train_seconds
     log_scalars(
-        logger, "eval", {k: v for k, v in metrics.items() if isinstance(v, float)}, trainer.step
+        logger,
+        "eval",
+        {k: v for k, v in metrics.items() if isinstance(v, float)},
+        trainer.iteration,
     )
     (run_dir / RESOLVED_CONFIG_FILE).write_text(json.dumps(config.resolved_configs(), indent=2))
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
