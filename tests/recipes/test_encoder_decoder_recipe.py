@@ -166,3 +166,17 @@ class TestRunConfig:
         cfg = compose_recipe(RECIPE, override)
         with pytest.raises(ValueError, match=message):
             load_recipe(RECIPE).run_config(cfg)
+
+    def test_a_model_field_the_variant_sets_is_refused_unless_equal(self):
+        """The variant's value would win silently over the command line's."""
+        recipe = load_recipe(RECIPE)
+        cfg = compose_recipe(RECIPE, "variant=no_cluster", "model.alpha_intra=5")
+        with pytest.raises(ValueError, match=r"\['alpha_intra'\] are set by variant 'no_cluster'"):
+            recipe.run_config(cfg)
+        agreeing = compose_recipe(RECIPE, "variant=beta1", "model.beta=1")
+        assert recipe.run_config(agreeing).model_config().beta == 1.0
+        # Without the variant the library default for the field is not a clash.
+        assert (
+            recipe.run_config(compose_recipe(RECIPE, "variant=no_intra")).model_config().alpha_intra
+            == 0
+        )

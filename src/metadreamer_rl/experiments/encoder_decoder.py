@@ -144,16 +144,26 @@ class EncoderDecoderRunConfig(Config):
     def for_family(
         cls, family: str, *, model: dict[str, Any] | None = None, **overrides: Any
     ) -> EncoderDecoderRunConfig:
-        """Library defaults, then the family's (`MetaEnv.run_defaults`), then ``overrides``."""
+        """Library defaults, then the family's (`MetaEnv.run_defaults`), then ``overrides``.
+
+        Raises ValueError when ``model`` sets a field the variant sets to another value (the
+        variant's would win): choose another variant instead.
+        """
         family_fields = family_run_defaults(family, "encoder_decoder")
         family_model = family_fields.pop("model", {})
         fields_ = {**family_fields, **{k: v for k, v in overrides.items() if v is not None}}
-        model_ = {
-            **MODEL_DEFAULTS,
-            **family_model,
-            **{k: v for k, v in (model or {}).items() if v is not None},
-        }
-        return cls.from_dict({"family": family, **fields_, "model": model_})
+        own_model = {k: v for k, v in (model or {}).items() if v is not None}
+        config = cls.from_dict(
+            {"family": family, **fields_, "model": {**MODEL_DEFAULTS, **family_model, **own_model}}
+        )
+        variant = VARIANTS[config.variant]
+        clash = sorted(k for k, v in own_model.items() if k in variant and variant[k] != v)
+        if clash:
+            raise ValueError(
+                f"model fields {clash} are set by variant {config.variant!r} "
+                f"({ {k: variant[k] for k in clash} }); drop them or choose another variant"
+            )
+        return config
 
     def model_config(self) -> EncoderDecoderConfig:
         """The model config with the variant's overrides applied."""
