@@ -4,7 +4,7 @@ RUN_DEFAULTS = {
     # A crash stops the vehicles (see ContextVAELoss); fitting those jumps saturated every
     # predicted acceleration at the bound. The rewards (+20 bonus, -50 crash) are far larger
     # than the normalised states: at alpha_R = 30 the reward error drowned the next-state error
-    # (seed 0, 3000 steps: transition error 2.1 against 0.25 at alpha_R = 1).
+    # (a transition error several times that at alpha_R = 1).
     # The reward model reads the predicted next state, and the reward error (tens squared)
     # would otherwise shape the predicted vehicles to suit it: the decoder then missed even the
     # ego's commanded acceleration (the rear_acc_error and ego_acc_error of Table 1's family
