@@ -176,6 +176,44 @@ class TestExploration:
         with pytest.raises(ValueError, match="unknown exploration kind 'levy'"):
             make_exploration_policy(env.action_spec, "levy")
 
+    @pytest.mark.parametrize("categorical", [False, True], ids=["one_hot", "index"])
+    def test_weighted_random_draws_discrete_actions_with_the_given_probabilities(self, categorical):
+        env = CartPoleEnv(_tasks(CARTPOLE, 4), categorical_action_encoding=categorical, seed=0)
+        policy = make_exploration_policy(env.action_spec, "random", action_weights=(1.0, 3.0))
+        torch.manual_seed(0)
+        td = env.rollout(500, policy=policy, break_when_any_done=False)
+        action = td[keys.ACTION]
+        assert env.action_spec.is_in(action[:, 0])
+        index = action.long() if categorical else action.argmax(-1)
+        if not categorical:
+            assert torch.equal(action.sum(-1), torch.ones(4, 500))  # one-hot rows
+        assert (index == 1).float().mean().item() == pytest.approx(0.75, abs=0.03)
+
+    def test_zero_weight_actions_never_appear(self):
+        env = CartPoleEnv(_tasks(CARTPOLE, 2), seed=0)
+        policy = make_exploration_policy(env.action_spec, "random", action_weights=[0, 2])
+        td = env.rollout(50, policy=policy, break_when_any_done=False)
+        assert bool((td[keys.ACTION].argmax(-1) == 1).all())
+
+    @pytest.mark.parametrize(
+        ("weights", "message"),
+        [
+            ((1.0,), "must be 2 finite numbers"),
+            ((1.0, float("nan")), "must be 2 finite numbers"),
+            ((1.0, -1.0), "non-negative with a positive sum"),
+            ((0.0, 0.0), "non-negative with a positive sum"),
+        ],
+    )
+    def test_bad_action_weights_are_named(self, weights, message):
+        env = CartPoleEnv(_tasks(CARTPOLE, 2))
+        with pytest.raises(ValueError, match=message):
+            make_exploration_policy(env.action_spec, "random", action_weights=weights)
+
+    def test_action_weights_need_discrete_actions(self):
+        env = Navigation2DEnv(_tasks(NAVIGATION2D, 2))
+        with pytest.raises(ValueError, match="need discrete actions, got Bounded"):
+            make_exploration_policy(env.action_spec, "random", action_weights=(1.0, 1.0))
+
     def test_ou_policy_runs_in_an_env_with_init_tracker(self):
         env = TransformedEnv(Navigation2DEnv(_tasks(NAVIGATION2D, 3), seed=0), InitTracker())
         policy = make_exploration_policy(env.action_spec, "ou")

@@ -10,10 +10,11 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from tensordict import TensorDict
-from torchrl.envs.utils import check_env_specs, step_mdp
+from torchrl.envs.utils import RandomPolicy, check_env_specs, step_mdp
 
 from metadreamer_rl import keys
 from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTrainer
+from metadreamer_rl.data import collect_transitions
 from metadreamer_rl.families import Navigation2DEnv
 from metadreamer_rl.families.highway_merge import (
     HIGHWAY_MERGE_V0,
@@ -23,9 +24,10 @@ from metadreamer_rl.families.highway_merge import (
     HighwayMergeV1Env,
 )
 from metadreamer_rl.families.highway_merge import state as sim
+from metadreamer_rl.families.highway_merge.defaults import V0_EXPLORATION_ACTION_WEIGHTS
 from metadreamer_rl.families.highway_merge.dynamics import desired_gap, hidas_rear_acceleration
 from metadreamer_rl.families.highway_merge.information import RULES
-from metadreamer_rl.families.highway_merge.layout import normalise
+from metadreamer_rl.families.highway_merge.layout import ACTION_NAMES, normalise
 from metadreamer_rl.families.highway_merge.observation import neighbours
 from metadreamer_rl.families.highway_merge.outcomes import (
     box_points,
@@ -569,3 +571,26 @@ class TestOutcomes:
             outcome_tables(["navigation2d"])
         with pytest.raises(ValueError, match="starts"):
             merge_outcomes(HighwayMergeV1Env, starts=0)
+
+
+class TestV0Exploration:
+    """v0's "random" exploration keeps the ego in front of the rear vehicle, where p shows."""
+
+    def test_context_data_reveal_p_more_often_than_uniform_actions(self):
+        tasks = HIGHWAY_MERGE_V0.sample_uniform(4, seed=0)
+        rows = HighwayMergeV0Env(HIGHWAY_MERGE_V0.sample_uniform(16, seed=0))  # 4 x 4 rollouts
+        uniform = RandomPolicy(rows.action_spec)
+        family = collect_transitions(tasks, rollouts_per_task=4, seed=0)
+        plain = collect_transitions(tasks, rollouts_per_task=4, policy=uniform, seed=0)
+        shares = {
+            name: rear_samples(data)["valid"].float().mean().item()
+            for name, data in (("family", family), ("uniform", plain))
+        }
+        assert shares["family"] > 1.5 * shares["uniform"], shares
+        lane_left = family[keys.ACTION][..., ACTION_NAMES.index("lane_left")].float().mean()
+        assert lane_left.item() == pytest.approx(
+            V0_EXPLORATION_ACTION_WEIGHTS[1] / sum(V0_EXPLORATION_ACTION_WEIGHTS), abs=0.02
+        )
+
+    def test_v1_explores_uniformly(self):
+        assert HighwayMergeV1Env.exploration_action_weights is None

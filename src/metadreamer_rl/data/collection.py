@@ -66,7 +66,8 @@ def collect_transitions(
         rollouts_per_task: parallel rollouts of each task (rows of the batched env).
         steps: steps per rollout; defaults to the family's horizon.
         policy: any TorchRL policy reading ``"observation"``, or the name of an exploration
-            policy (see `make_exploration_policy`).
+            policy (see `make_exploration_policy`; with the family's
+            `MetaEnv.exploration_action_weights`).
         seed: seeds the env and torch's global generator (which exploration noise draws from).
         device: where the env runs.
         workers: processes to collect in (at most one per task). With ``workers = W > 1`` the
@@ -84,11 +85,13 @@ def collect_transitions(
     check_positive_int("workers", workers)
     if len(tasks) == 0:
         raise ValueError("collect_transitions needs at least one task, got none")
-    steps = get_env_class(tasks.family.name).horizon if steps is None else steps
+    env_class = get_env_class(tasks.family.name)
+    steps = env_class.horizon if steps is None else steps
+    explore = partial(make_exploration_policy, action_weights=env_class.exploration_action_weights)
     if workers == 1:
         env = _collection_env(tasks, rollouts_per_task, seed, device)
         if isinstance(policy, str):
-            policy = make_exploration_policy(env.base_env.action_spec, policy)
+            policy = explore(env.base_env.action_spec, policy)
         torch.manual_seed(seed)
         return env.rollout(steps, policy=policy, break_when_any_done=False)
     parts = [tasks[index] for index in torch.arange(len(tasks)).tensor_split(workers)]
@@ -100,9 +103,7 @@ def collect_transitions(
         # own batch size, from a one-row env's action spec expanded to its rows.
         spec = _collection_env(tasks[:1], 1, seed, device).base_env.action_spec[0]
         policies = {
-            "policy_factory": [
-                partial(make_exploration_policy, spec.expand(n, *spec.shape), policy) for n in rows
-            ]
+            "policy_factory": [partial(explore, spec.expand(n, *spec.shape), policy) for n in rows]
         }
     collector = MultiSyncCollector(
         [

@@ -1,7 +1,9 @@
 """Exploration policies for collecting context data before any task policy exists.
 
 ``"random"``: TorchRL's `RandomPolicy`, independent uniform actions each step (for
-Navigation-2D this wanders only about half a metre from the start). ``"ou"``: temporally
+Navigation-2D this wanders only about half a metre from the start), or, given
+``action_weights`` for discrete actions (a family's `MetaEnv.exploration_action_weights`),
+independent actions drawn with those probabilities. ``"ou"``: temporally
 correlated actions from TorchRL's Ornstein-Uhlenbeck process around a zero action (clipped to the
 action bounds), which sweeps the Navigation-2D arena within an episode and so shows the encoder
 more of each task's reward landscape. Continuous actions only.
@@ -9,11 +11,12 @@ more of each task's reward landscape. Continuous actions only.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Literal
 
 import torch
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
-from torchrl.data import Bounded, TensorSpec
+from torchrl.data import Bounded, Categorical, OneHot, TensorSpec
 from torchrl.envs.utils import RandomPolicy
 from torchrl.modules import OrnsteinUhlenbeckProcessModule
 
@@ -33,14 +36,59 @@ class _ZeroAction(torch.nn.Module):
         return observation.new_zeros(*observation.shape[:-1], *self.action_shape)
 
 
+class _WeightedDiscreteAction(torch.nn.Module):
+    """Independent discrete actions with fixed probabilities, one-hot or as indices."""
+
+    def __init__(self, action_spec: TensorSpec, weights: torch.Tensor) -> None:
+        super().__init__()
+        self.register_buffer("probabilities", weights / weights.sum())
+        self.one_hot = isinstance(action_spec, OneHot)
+        self.dtype = action_spec.dtype
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        batch = observation.shape[:-1]
+        n = len(self.probabilities)
+        flat = torch.multinomial(self.probabilities.expand(batch.numel(), n), 1, replacement=True)
+        index = flat.reshape(batch).to(observation.device)
+        if self.one_hot:
+            return torch.nn.functional.one_hot(index, n).to(self.dtype)
+        return index.to(self.dtype)
+
+
+def _checked_weights(action_spec: TensorSpec, action_weights) -> torch.Tensor:
+    if not isinstance(action_spec, (OneHot, Categorical)):
+        raise ValueError(f"action_weights need discrete actions, got {type(action_spec).__name__}")
+    n = action_spec.space.n
+    weights = torch.as_tensor(action_weights, dtype=torch.float32)
+    if weights.shape != (n,) or not bool(torch.isfinite(weights).all()):
+        raise ValueError(f"action_weights must be {n} finite numbers, got {action_weights!r}")
+    if bool((weights < 0).any()) or not float(weights.sum()) > 0:
+        raise ValueError(
+            f"action_weights must be non-negative with a positive sum, got {action_weights!r}"
+        )
+    return weights
+
+
 def make_exploration_policy(
-    action_spec: TensorSpec, kind: ExplorationKind = "random", *, ou_sigma: float = 1.0
+    action_spec: TensorSpec,
+    kind: ExplorationKind = "random",
+    *,
+    ou_sigma: float = 1.0,
+    action_weights: Sequence[float] | None = None,
 ) -> TensorDictModuleBase:
     """An exploration policy for ``action_spec`` (a batched env's spec).
 
-    The ``"ou"`` policy needs ``"is_init"`` in its input: run it in an env with TorchRL's
-    ``InitTracker`` transform (`collect_transitions` adds one).
+    ``action_weights`` (discrete actions, ``"random"`` only): relative probabilities of the
+    actions; None draws them uniformly. The ``"ou"`` policy needs ``"is_init"`` in its input:
+    run it in an env with TorchRL's ``InitTracker`` transform (`collect_transitions` adds one).
     """
+    if kind == "random" and action_weights is not None:
+        weights = _checked_weights(action_spec, action_weights)
+        return TensorDictModule(
+            _WeightedDiscreteAction(action_spec, weights),
+            in_keys=[keys.OBSERVATION],
+            out_keys=[keys.ACTION],
+        )
     if kind == "random":
         return RandomPolicy(action_spec)
     if kind != "ou":

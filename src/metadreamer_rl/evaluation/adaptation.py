@@ -210,7 +210,9 @@ def meta_test(
         raise ValueError(f"exploration must be one of {EXPLORATIONS}, got {exploration!r}")
     explorer = None
     if protocol == "explore_exploit" and exploration == "random":
-        explorer = make_exploration_policy(env.action_spec, "random")
+        explorer = make_exploration_policy(
+            env.action_spec, "random", action_weights=env.exploration_action_weights
+        )
     tracker = LatentTracker(
         encoder,
         env.batch_size[0],

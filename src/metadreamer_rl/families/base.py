@@ -80,6 +80,10 @@ class MetaEnv(EnvBase, abc.ABC):
     # layer, so it may use evaluation and plotting) and call the hooks it defines (see
     # `metadreamer_rl.experiments.family_hooks`). None: the generic ones only.
     analysis: ClassVar[str | None] = None
+    # Relative probabilities of the discrete actions under "random" exploration (the context
+    # data of the encoder-decoder study and of explore-exploit meta-test), e.g. to keep
+    # Highway-Merging's ego beside the rear vehicle; None: uniform (TorchRL's RandomPolicy).
+    exploration_action_weights: ClassVar[tuple[float, ...] | None] = None
 
     def __init__(
         self,
@@ -364,11 +368,13 @@ def checked_action(tensordict: TensorDictBase, spec: TensorSpec, *, owner: str) 
             )
         return action
     action = action.to(spec.dtype)
-    low, high = spec.space.low, spec.space.high
-    # One fused test on the hot path (NaN and inf fail it too); the reason only on failure.
-    inside = (action >= low - _ACTION_BOUND_TOLERANCE) & (action <= high + _ACTION_BOUND_TOLERANCE)
-    if bool(inside.all()):
-        return action.clamp(low, high)
+    space = spec.space  # (each read of a batched spec's bounds copies them)
+    low, high = space.low, space.high
+    clamped = action.clamp(low, high)
+    # Few ops on the hot path: how far clamping moved the action (NaN and inf fail the test
+    # too); the reason only on failure.
+    if bool((clamped - action).abs().amax() <= _ACTION_BOUND_TOLERANCE):
+        return clamped
     if not bool(torch.isfinite(action).all()):
         raise ValueError(f"{owner}: action contains non-finite values")
     raise ValueError(

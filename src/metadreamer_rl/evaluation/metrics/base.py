@@ -120,7 +120,9 @@ def imagine(
         env_class, decoder, latents, start_observations, horizon=steps, device=device, seed=seed
     )
     if isinstance(policy, str):
-        policy = make_exploration_policy(env.action_spec, policy)
+        policy = make_exploration_policy(
+            env.action_spec, policy, action_weights=env_class.exploration_action_weights
+        )
     with seeded(seed, env.device):
         # InitTracker marks episode starts for stateful policies (e.g. "ou" exploration).
         return TransformedEnv(env, InitTracker()).rollout(

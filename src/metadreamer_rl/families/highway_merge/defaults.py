@@ -25,3 +25,12 @@ RUN_DEFAULTS = {
     # vanishing against them.
     "pearl": {"reward_scale": 1.0},
 }
+
+# v0's "random" exploration (`MetaEnv.exploration_action_weights`, in `ACTION_NAMES` order:
+# idle, lane_left, lane_right, accelerate, decelerate). The rear vehicle shows p only while the
+# ego is still on the merging lane in front of it (a_rear = p * a_ego); uniform actions change
+# lane at every fifth decision and so merge within a few, which leaves p in under half the
+# transitions. Rare lane changes keep the ego there, and its speed changes (the p-revealing
+# actions) make up most of the rest. The encoder-decoder metrics with either are in the commit
+# message that set these.
+V0_EXPLORATION_ACTION_WEIGHTS = (0.3, 0.03, 0.07, 0.3, 0.3)

@@ -19,7 +19,10 @@ from torchrl.data import Categorical, OneHot, TensorSpec, Unbounded
 from metadreamer_rl.families.base import MetaEnv
 from metadreamer_rl.families.highway_merge import state as sim
 from metadreamer_rl.families.highway_merge.decoder import VehicleKinematicsTransition
-from metadreamer_rl.families.highway_merge.defaults import RUN_DEFAULTS
+from metadreamer_rl.families.highway_merge.defaults import (
+    RUN_DEFAULTS,
+    V0_EXPLORATION_ACTION_WEIGHTS,
+)
 from metadreamer_rl.families.highway_merge.dynamics import (
     RearModel,
     hidas_rear_acceleration,
@@ -159,6 +162,7 @@ class HighwayMergeV0Env(HighwayMergeEnv):
     family: ClassVar[TaskFamily] = HIGHWAY_MERGE_V0
     rear_model = staticmethod(proportional_rear_acceleration)
     analysis = "metadreamer_rl.families.highway_merge.analysis"
+    exploration_action_weights = V0_EXPLORATION_ACTION_WEIGHTS
 
     def traffic_speed(self, factors: torch.Tensor) -> torch.Tensor:
         """Factor column 1."""
