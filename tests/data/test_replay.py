@@ -377,6 +377,27 @@ class TestTaskReplay:
             expected = [10 * tid + i for i in range(3)]
             assert replay.transitions(100 - tid)[RUNNING].tolist() == expected
 
+    def test_a_missing_entry_is_refused_and_a_new_one_reads_zero_elsewhere(self):
+        replay = TaskReplay(capacity_per_task=4, context_length=2)
+        assert replay.entries == []
+        replay.extend(_stream(0, 0, 3))
+        assert set(replay.entries) == {
+            keys.TASK_ID,
+            RUNNING,
+            keys.OBSERVATION,
+            (keys.NEXT, keys.REWARD),
+        }
+        missing = _stream(1, 0, 2).exclude(keys.OBSERVATION)
+        with pytest.raises(ValueError, match=r"lack the stored entries \['observation'\]"):
+            replay.extend(missing)
+        assert replay.task_ids == [0]  # nothing was written
+        extra = _stream(0, 3, 1)
+        extra.set("bonus", torch.full((1,), 7.0))
+        replay.extend(extra)
+        replay.extend(_stream(5, 0, 1).update({"bonus": torch.full((1,), 3.0)}))  # grows rows
+        assert replay.transitions(0)["bonus"].tolist() == [0.0, 0.0, 0.0, 7.0]
+        assert replay.transitions(5)["bonus"].tolist() == [3.0]
+
     def test_an_empty_extend_changes_nothing(self):
         replay = TaskReplay(capacity_per_task=4, context_length=2)
         replay.extend(_stream(0, 0, 0))

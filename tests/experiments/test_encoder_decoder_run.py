@@ -256,9 +256,13 @@ class TestConfig:
         assert asdict(model) == expected
         assert config.run_name() == f"navigation2d__{variant}__2"
 
-    def test_variant_overrides_win_over_model_fields(self):
+    def test_a_model_field_the_variant_sets_otherwise_is_refused(self):
+        with pytest.raises(ValueError, match=r"\['beta'\] are set by variant 'beta1'"):
+            EncoderDecoderRunConfig.for_family(
+                "navigation2d", variant="beta1", model={"beta": 8.0, "lr": 1e-4}
+            )
         config = EncoderDecoderRunConfig.for_family(
-            "navigation2d", variant="beta1", model={"beta": 8.0, "lr": 1e-4}
+            "navigation2d", variant="beta1", model={"beta": 1.0, "lr": 1e-4}
         )
         assert config.model_config().beta == 1.0
         assert config.model_config().lr == 1e-4

@@ -328,7 +328,14 @@ class MetaDreamerTrainer:
         data.set((keys.NEXT, *keys.LATENT_SAMPLE), z.clone())
 
     def _store_real(self, data: TensorDictBase) -> None:
-        """Real transitions into B, counted."""
+        """Real transitions into B, counted.
+
+        B keeps the entries it started with (the random episodes'): the collector's
+        transitions also carry the policy's outputs (loc, scale, its latent input), which SAC
+        recomputes and the later random episodes of explore-exploit lack.
+        """
+        if self.replay.entries:
+            data = data.select(*self.replay.entries)
         self.replay.extend(data)
         self.real_frames += data.numel()
 

@@ -76,6 +76,11 @@ class TaskReplay:
         where = torch.searchsorted(sorted_ids, task_ids).clamp_max(len(sorted_ids) - 1)
         return rows[where], sorted_ids[where] == task_ids
 
+    @property
+    def entries(self) -> list:
+        """The keys (nested ones as tuples) every stored transition has; empty before data."""
+        return [] if self._data is None else list(self._data.keys(True, True))
+
     def num_transitions(self, task_id: int) -> int:
         """Transitions stored for ``task_id``."""
         slot, known = self._slots(torch.tensor([task_id]))
@@ -111,7 +116,7 @@ class TaskReplay:
         if rows <= allocated:
             return
         rows = max(rows, 2 * allocated)  # doubling: growth costs O(1) per task on average
-        grown = template[0].expand(rows, self.capacity_per_task).clone()
+        grown = template[0].expand(rows, self.capacity_per_task).clone().zero_()
         if self._data is not None:
             grown[:allocated] = self._data
         self._data = grown
@@ -121,13 +126,17 @@ class TaskReplay:
     def extend(self, transitions: TensorDictBase) -> None:
         """Adds transitions of any batch shape whose first dimension indexes env rows.
 
-        Rows with the same ``"task_id"`` go to the same task, in time order.
+        Rows with the same ``"task_id"`` go to the same task, in time order. They must carry
+        every entry stored so far; an entry new to the replay reads zero where earlier
+        transitions were written (e.g. MetaDreamer's ``"source"`` on its random episodes).
         """
         if keys.TASK_ID not in transitions:
             raise KeyError(f"transitions need {keys.TASK_ID!r} to be sorted by task")
         flat = transitions.reshape(-1).cpu()
         if flat.shape[0] == 0:  # (TensorDict.numel() is at least 1)
             return
+        if self._data is not None:
+            self._check_keys(flat)
         ids = flat.get(keys.TASK_ID).reshape(-1).long()
         new = torch.unique(ids[~self._slots(ids)[1]])
         if len(new):
@@ -147,6 +156,15 @@ class TaskReplay:
         position = (self._written[slots] + rank) % self.capacity_per_task
         self._data[slots[keep], position[keep]] = flat[keep]
         self._written += counts
+
+    def _check_keys(self, transitions: TensorDictBase) -> None:
+        """Refuses transitions that lack a stored entry: its old values would stay there."""
+        missing = set(self._data.keys(True, True)) - set(transitions.keys(True, True))
+        if missing:
+            raise ValueError(
+                f"transitions lack the stored entries {sorted(missing, key=str)}; every extend "
+                f"must carry what earlier ones did"
+            )
 
     def clear(self, task_ids: int | Sequence[int]) -> None:
         """Forgets every transition of these tasks (PEARL refreshes its encoder data this way).

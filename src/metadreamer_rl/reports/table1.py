@@ -16,6 +16,7 @@ from metadreamer_rl.evaluation.rear_profiles import DEFAULT_P_VALUES
 from metadreamer_rl.evaluation.statistics import mean_std
 from metadreamer_rl.experiments import EncoderDecoderRunConfig, run_encoder_decoder
 from metadreamer_rl.experiments.encoder_decoder import FAMILY_METRIC_PREFIX
+from metadreamer_rl.families import get_env_class
 from metadreamer_rl.families.highway_merge.analysis import PROFILES_FILE, PROFILES_PLOT
 from metadreamer_rl.plotting import plot_rear_acceleration_profiles, save_figure
 from metadreamer_rl.reports import store
@@ -125,11 +126,14 @@ def _setup_lines(configs: dict[str, dict]) -> list[str]:
         if not name.endswith("__metadreamer__0"):
             continue
         model = EncoderDecoderRunConfig.from_dict(c).model_config()
+        weights = get_env_class(c["family"]).exploration_action_weights
+        skew = f" (action weights {weights})" if weights and c["exploration"] == "random" else ""
         lines.append(
             f"- {c['family']}: {c['num_train_tasks']} uniform meta-training tasks, "
-            f"{c['rollouts_per_task']} '{c['exploration']}' exploration rollouts of a horizon "
-            f"each; {c['num_steps']} steps; Z = {model.latent_dim}, L = {model.context_length}, "
-            f"encoder {model.encoder}, physics {model.physics}, beta = {model.beta}, "
+            f"{c['rollouts_per_task']} '{c['exploration']}'{skew} exploration rollouts of a "
+            f"horizon each; {c['num_steps']} steps; Z = {model.latent_dim}, "
+            f"L = {model.context_length}, encoder {model.encoder}, physics {model.physics}, "
+            f"beta = {model.beta}, "
             f"alpha_T = {model.alpha_transition}, alpha_R = {model.alpha_reward}, "
             f"alpha_c1 = {model.alpha_intra}, alpha_c2 = {model.alpha_inter}, "
             f"sigma = {model.sigma}; evaluation overrides {c['evaluation'] or 'none'}"
