@@ -446,7 +446,7 @@ def replay_sampling_section(run: Run, benchmarks: list[dict]) -> list[str]:
         "task by task (context windows by TorchRL's `SliceSampler`). Times are median round times",
         "of one draw: MetaDreamer's context windows and PEARL's per-task uniform batches.",
         "",
-        "| draw | tasks | transitions per task | per-task TorchRL buffers | TaskReplay | speed-up "
+        "| draw | tasks | drawn per task | per-task TorchRL buffers | TaskReplay | speed-up "
         "| rounds | spread |",
         "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
