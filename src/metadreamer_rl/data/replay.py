@@ -128,7 +128,7 @@ class TaskReplay:
 
         Rows with the same ``"task_id"`` go to the same task, in time order. They must carry
         every entry stored so far; an entry new to the replay reads zero where earlier
-        transitions were written (e.g. MetaDreamer's ``"source"`` on its random episodes).
+        transitions were written.
         """
         if keys.TASK_ID not in transitions:
             raise KeyError(f"transitions need {keys.TASK_ID!r} to be sorted by task")
