@@ -334,8 +334,9 @@ class MetaDreamerTrainer:
         transitions also carry the policy's outputs (loc, scale, its latent input), which SAC
         recomputes and the later random episodes of explore-exploit lack.
         """
-        if self.replay.entries:
-            data = data.select(*self.replay.entries)
+        entries = self.replay.entries
+        if entries:
+            data = data.select(*entries)
         self.replay.extend(data)
         self.real_frames += data.numel()
 

@@ -54,11 +54,16 @@ class TaskReplay:
         self._clear_all()
 
     def _clear_all(self) -> None:
-        self._slot_task = torch.empty(0, dtype=torch.long)  # the task id each row holds
+        self._set_slot_tasks(torch.empty(0, dtype=torch.long))
         self._written = torch.empty(0, dtype=torch.long)  # transitions ever written per row
         self._data: TensorDictBase | None = None  # [rows allocated, capacity_per_task]
 
     # -- bookkeeping ---------------------------------------------------------------------
+
+    def _set_slot_tasks(self, slot_task: torch.Tensor) -> None:
+        """The task id each row holds, and the sorted view `_slots` looks ids up in."""
+        self._slot_task = slot_task
+        self._sorted_ids, self._sorted_rows = torch.sort(slot_task)
 
     @property
     def task_ids(self) -> list[int]:
@@ -72,9 +77,9 @@ class TaskReplay:
         """Each id's row (0 where unknown) and whether it has one."""
         if len(self._slot_task) == 0:
             return torch.zeros_like(task_ids), torch.zeros_like(task_ids, dtype=torch.bool)
-        sorted_ids, rows = torch.sort(self._slot_task)
+        sorted_ids = self._sorted_ids
         where = torch.searchsorted(sorted_ids, task_ids).clamp_max(len(sorted_ids) - 1)
-        return rows[where], sorted_ids[where] == task_ids
+        return self._sorted_rows[where], sorted_ids[where] == task_ids
 
     @property
     def entries(self) -> list:
@@ -140,7 +145,7 @@ class TaskReplay:
         ids = flat.get(keys.TASK_ID).reshape(-1).long()
         new = torch.unique(ids[~self._slots(ids)[1]])
         if len(new):
-            self._slot_task = torch.cat([self._slot_task, new])
+            self._set_slot_tasks(torch.cat([self._slot_task, new]))
             self._written = torch.cat([self._written, torch.zeros_like(new)])
             self._allocate(flat, len(self._slot_task))
         slots = self._slots(ids)[0]
@@ -267,7 +272,7 @@ class TaskReplay:
                 f"buffer per task), whose checkpoints this version cannot read"
             )
         self._clear_all()
-        self._slot_task = torch.as_tensor(state["task_ids"], dtype=torch.long).clone()
+        self._set_slot_tasks(torch.as_tensor(state["task_ids"], dtype=torch.long).clone())
         self._written = torch.as_tensor(state["written"], dtype=torch.long).clone()
         if state["data"] is not None:
             rows = (len(self._slot_task), self.capacity_per_task)
