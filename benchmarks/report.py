@@ -220,7 +220,7 @@ def _against_reference_section(
             info = bench["extra_info"]
             ratio = _transition_rate(bench) / _transition_rate(reference)
             if bench is not reference and info["batch_size"] == target_batch:
-                ratio_at_target = ratio
+                ratio_at_target = max(ratio, ratio_at_target or 0.0)  # the best subject there
             lines.append(_family_rate_row(family, bench, f"{ratio:.1f}x"))
         if ratio_at_target is None:
             verdicts.append(f"{family} NOT MEASURED (no B={target_batch} benchmark)")
@@ -261,7 +261,8 @@ def walker_throughput_section(run: Run, benchmarks: list[dict]) -> list[str]:
     intro = [
         "Each timed round of the batched env runs a fixed number of `env.step_and_maybe_reset`",
         "calls on pre-drawn random valid actions (the rows stepped in turn on one MuJoCo",
-        "model); the reference is one gymnasium `Walker2d-v5` on random actions, reset when an",
+        "model, or split over `simulator_threads` threads with a model each); the reference is",
+        "one gymnasium `Walker2d-v5` on random actions, reset when an",
         'episode ends. "MuJoCo alone" is `mujoco.mj_step` for frame_skip steps on one model',
         "with no env code around it: the most one thread can step exact Walker2d-v5 dynamics,",
         "so its ratio bounds what any single-threaded batched env can reach.",

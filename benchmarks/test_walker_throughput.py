@@ -2,7 +2,8 @@
 
 Transitions per second of `Walker2DEnv` at B = 1, 16, 64, stepped as a TorchRL collector does
 (`test_env_throughput._run_round`), next to gymnasium's `Walker2d-v5` (one env, gymnasium API)
-measured in the same run. Goal: at least 3x the single env's transitions/s at B = 64; the
+measured in the same run, and at B = 64 with the rows stepped on two threads
+(``simulator_threads=2``). Goal: at least 3x the single env's transitions/s at B = 64; the
 report gives the verdict (MuJoCo's step dominates both, so this is not asserted). Beside them,
 MuJoCo alone: ``mj_step`` for ``frame_skip`` steps on one model and data with no env code
 around it, the most one thread can step exact Walker2d-v5 dynamics, whatever the wrapper.
@@ -35,21 +36,28 @@ Z_LOW, Z_HIGH, ANGLE_LOW, ANGLE_HIGH = (
     for name in ("healthy_z_low", "healthy_z_high", "healthy_angle_low", "healthy_angle_high")
 )
 BATCH_SIZES = (1, 16, 64)
+THREADS = 2  # simulator threads of the threaded subject at B = 64: one per core here
 STEPS_PER_ROUND = 50  # batched env.step calls per timed round
 GYM_STEPS_PER_ROUND = 1000  # single-env gymnasium steps per timed round
 ROUNDS, WARMUP_ROUNDS = 5, 1
 
 
-@pytest.mark.parametrize("batch_size", BATCH_SIZES, ids=lambda b: f"B{b}")
-def test_batched_walker_throughput(benchmark, batch_size: int) -> None:
-    env = Walker2DEnv(Walker2DEnv.family.sample_uniform(batch_size, seed=0), seed=0)
+@pytest.mark.parametrize(
+    ("batch_size", "threads"),
+    [*((b, 1) for b in BATCH_SIZES), (BATCH_SIZES[-1], THREADS)],
+    ids=lambda v: str(v),
+)
+def test_batched_walker_throughput(benchmark, batch_size: int, threads: int) -> None:
+    tasks = Walker2DEnv.family.sample_uniform(batch_size, seed=0)
+    env = Walker2DEnv(tasks, seed=0, simulator_threads=threads)
     torch.manual_seed(0)
     state = {"td": env.reset(), "actions": env.action_spec.rand(torch.Size([STEPS_PER_ROUND]))}
     benchmark.group = GROUP
     benchmark.extra_info.update(
-        env="Walker2DEnv",
+        env="Walker2DEnv" if threads == 1 else f"Walker2DEnv ({threads} simulator threads)",
         family="walker2d",
         batch_size=batch_size,
+        threads=threads,
         api="step_and_maybe_reset",
         env_steps_per_round=STEPS_PER_ROUND,
         transitions_per_round=STEPS_PER_ROUND * batch_size,

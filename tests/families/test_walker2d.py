@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import pickle
 
 import gymnasium
 import numpy as np
@@ -216,6 +217,16 @@ class TestWalker2DEnv:
         gym_env = _gym_walker(float(env.factors[1, 0]), row[:9], row[9:18])
         assert np.array_equal(gym_env.data.qacc_warmstart, row[18:])
 
+    def test_partial_reset_draws_as_a_full_reset(self):
+        # Only the reset rows are simulated, but every row's noise is drawn: a row's start
+        # state does not depend on which other rows reset with it.
+        envs = [Walker2DEnv(WALKER2D.sample_uniform(3, seed=0), seed=5) for _ in range(2)]
+        for env in envs:
+            env.reset()
+        envs[0].reset(TensorDict({keys.RESET: torch.tensor([[False], [True], [False]])}, [3]))
+        envs[1].reset()
+        assert torch.equal(envs[0]._state[1], envs[1]._state[1])
+
     def test_same_seed_same_rollout(self):
         tasks = WALKER2D.sample_uniform(4, seed=1)
 
@@ -227,8 +238,35 @@ class TestWalker2DEnv:
         assert (a == b).all()
         assert not torch.equal(a[keys.OBSERVATION], c[keys.OBSERVATION])
 
+    @pytest.mark.parametrize("threads", [2, 3])
+    def test_threads_do_not_change_the_rollout(self, threads):
+        # 5 rows over 2 or 3 threads: unequal shares, resets included (random actions fall).
+        def run(simulator_threads):
+            env = Walker2DEnv(CORNER_FACTORS, seed=4, simulator_threads=simulator_threads)
+            torch.manual_seed(0)
+            return env, env.rollout(80, break_when_any_done=False)
+
+        (_, serial), (env, threaded) = run(1), run(threads)
+        assert bool(serial[keys.NEXT, keys.DONE].any())
+        assert (serial == threaded).all()
+        # Rows are split over their own models: each keeps its row's gravity.
+        assert len(env._sim._worlds) == threads
+        assert threaded.shape == (5, 80)
+
+    def test_threaded_env_pickles(self):
+        env = Walker2DEnv(WALKER2D.sample_uniform(4, seed=0), seed=0, simulator_threads=2)
+        env.rollout(3)
+        copy = pickle.loads(pickle.dumps(env))
+        assert copy._sim.threads == 2
+        assert copy.rollout(3).shape == (4, 3)
+
 
 class TestBadInputs:
+    @pytest.mark.parametrize("bad", [0, -1, 1.5, True])
+    def test_bad_simulator_threads(self, bad):
+        with pytest.raises(ValueError, match=r"threads must be a positive int"):
+            Walker2DEnv(WALKER2D.sample_uniform(2, seed=0), simulator_threads=bad)
+
     @pytest.mark.parametrize(("row", "name"), [([0.5, 0.0], "gravity"), ([9.8, 3.5], "v_goal")])
     def test_factor_outside_range_names_it(self, row, name):
         with pytest.raises(ValueError, match=rf"'{name}' = .* is outside"):

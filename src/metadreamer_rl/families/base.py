@@ -122,6 +122,15 @@ class MetaEnv(EnvBase, abc.ABC):
     def _initial_state(self, num: int) -> torch.Tensor:
         """``num`` start states ``[num, S]``, drawn with ``self._generator``."""
 
+    def _start_states(self, rows: torch.Tensor | None) -> torch.Tensor:
+        """Start states ``[B, S]`` for the rows that reset (bool ``[B]``; None: all).
+
+        The other rows are discarded. The default draws every row (`_initial_state`), so a
+        row's start does not depend on which others reset; a family whose start states are
+        expensive to simulate overrides this to draw alike but simulate only ``rows``.
+        """
+        return self._initial_state(self.batch_size[0])
+
     @abc.abstractmethod
     def _transition(
         self, state: torch.Tensor, action: torch.Tensor, factors: torch.Tensor
@@ -298,13 +307,12 @@ class MetaEnv(EnvBase, abc.ABC):
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDict:
         mask = None if tensordict is None else tensordict.get(keys.RESET, None)
-        fresh = self._initial_state(self.batch_size[0])
         if mask is None:
-            self._state = fresh
+            self._state = self._start_states(None)
             self._step_count.zero_()
         else:
             mask = mask.reshape(self.batch_size[0], 1)
-            self._state = torch.where(mask, fresh, self._state)
+            self._state = torch.where(mask, self._start_states(mask[:, 0]), self._state)
             self._step_count.masked_fill_(mask, 0)
         done = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)
         return self._outputs(

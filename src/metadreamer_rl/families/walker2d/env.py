@@ -32,6 +32,8 @@ class Walker2DEnv(MetaEnv):
     Args:
         tasks: as `MetaEnv`.
         horizon: episode length; default 1000, gymnasium's (the paper gives none).
+        simulator_threads: threads that step the rows' MuJoCo simulations in parallel (see
+            `WalkerSimulator`); worth it with a core free per thread, the results are the same.
         **kwargs: passed to `MetaEnv`.
 
     Example:
@@ -49,13 +51,17 @@ class Walker2DEnv(MetaEnv):
     analysis = "metadreamer_rl.families.walker2d.analysis"
     simulator_state_dim = sim.STATE_DIM
 
-    def __init__(self, tasks, *, horizon: int | None = None, **kwargs) -> None:
+    def __init__(
+        self, tasks, *, horizon: int | None = None, simulator_threads: int = 1, **kwargs
+    ) -> None:
         if horizon is not None:
             if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
                 raise ValueError(f"horizon must be a positive int, got {horizon!r}")
             self.horizon = horizon
         super().__init__(tasks, **kwargs)
-        self._sim = sim.WalkerSimulator(self.batch_size[0], int(_C["frame_skip"]))
+        self._sim = sim.WalkerSimulator(
+            self.batch_size[0], int(_C["frame_skip"]), threads=simulator_threads
+        )
         self._dt = self._sim.timestep * self._sim.frame_skip
         # MuJoCo's precision: a float32 state would drift from gymnasium's within a few steps.
         self._state = self._state.double()
@@ -69,15 +75,32 @@ class Walker2DEnv(MetaEnv):
     def _gravity(self, factors: torch.Tensor) -> np.ndarray:
         return factors[:, 0].double().cpu().numpy()
 
-    def _initial_state(self, num: int) -> torch.Tensor:
+    def _start_noise(self, num: int) -> np.ndarray:
+        """v5's uniform reset noise on qpos and qvel ``[num, 18]``."""
         scale = _C["reset_noise_scale"]
         u = torch.rand(
             num, sim.NQ + sim.NV, generator=self._generator, dtype=torch.float64, device=self.device
         )
-        noise = (scale * (2 * u - 1)).cpu().numpy()
+        return (scale * (2 * u - 1)).cpu().numpy()
+
+    def _simulated_starts(self, noise: np.ndarray, factors: torch.Tensor) -> torch.Tensor:
         qpos = self._sim.qpos0 + noise[:, : sim.NQ]
-        state = self._sim.start(qpos, noise[:, sim.NQ :], self._gravity(self._factors))
+        state = self._sim.start(qpos, noise[:, sim.NQ :], self._gravity(factors))
         return torch.from_numpy(state).to(self.device)
+
+    def _initial_state(self, num: int) -> torch.Tensor:
+        return self._simulated_starts(self._start_noise(num), self._factors[:num])
+
+    def _start_states(self, rows: torch.Tensor | None) -> torch.Tensor:
+        # Every row's noise is drawn (the same draws as a full reset); only the rows that reset
+        # run MuJoCo's forward pass.
+        if rows is None:
+            return self._initial_state(self.batch_size[0])
+        noise = self._start_noise(self.batch_size[0])
+        index = rows.nonzero()[:, 0]
+        states = self._state.clone()
+        states[index] = self._simulated_starts(noise[index.cpu().numpy()], self._factors[index])
+        return states
 
     def _transition(self, state, action, factors) -> torch.Tensor:
         ctrl = action.double().cpu().numpy()
