@@ -507,6 +507,44 @@ class TestSpeculation:
         # Start speeds are the traffic speed +-1 m/s; the mean of four of them is within 1 m/s.
         assert (estimate[:, 1] - tasks.factors[:, 1]).abs().max() < 1.0
 
+    def test_context_features_carry_p(self):
+        # The encoder's v0 features, summed over a task's transitions, give p as a slope:
+        # checked against the task's own factor, on clean longitudinal-only episodes.
+        tasks = HIGHWAY_MERGE_V0.sample_uniform(16, seed=4)
+        env = HighwayMergeV0Env(tasks, seed=4)
+        generator = torch.Generator().manual_seed(4)
+        actions = torch.tensor([0, 3, 4])[torch.randint(3, (5, 16), generator=generator)]
+        steps, td = [], env.reset()
+        for index in actions:
+            td = env.step(td.set(keys.ACTION, _one_hot(index)))
+            steps.append(td.clone())
+            td = step_mdp(td)
+        transitions = torch.stack(steps, dim=1)
+        features = HighwayMergeV0Env.context_features()(
+            transitions[keys.OBSERVATION],
+            transitions[keys.ACTION],
+            transitions[keys.NEXT, keys.REWARD],
+            transitions[keys.NEXT, keys.OBSERVATION],
+        )
+        assert features.shape == (16, 5, 5)
+        total = features.double().sum(1)
+        informed = total[:, 4] > 1e-6
+        assert informed.sum() >= 14
+        slope = total[informed, 3] / total[informed, 4]
+        torch.testing.assert_close(slope.float(), tasks.factors[informed, 0], atol=1e-3, rtol=0)
+        # Outside the law's window every feature is zero.
+        invalid = features[..., 0] == 0
+        assert bool(invalid.any())
+        assert (features[invalid] == 0).all()
+
+    def test_context_features_need_a_family_that_has_them(self):
+        trainer = EncoderDecoderTrainer(
+            HighwayMergeV0Env, EncoderDecoderConfig(latent_dim=3, context_features=True)
+        )
+        assert trainer.encoder.context_dim == 2 * 20 + 5 + 1 + 5
+        with pytest.raises(ValueError, match="Navigation2DEnv defines no context features"):
+            EncoderDecoderTrainer(Navigation2DEnv, EncoderDecoderConfig(context_features=True))
+
     def test_speculate_v1_gives_lower_bounds_in_range(self):
         tasks = HIGHWAY_MERGE_V1.sample_uniform(16, seed=1)
         env = HighwayMergeV1Env(tasks, seed=1)

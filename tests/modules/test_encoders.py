@@ -265,3 +265,52 @@ class TestContextEncoders:
         scale = torch.tensor([1.0, 1.0, 2.0])
         expected = torch.tensor([0.0, 0.5, 0.5 * (4 - 1) - math.log(2.0)])
         torch.testing.assert_close(latent_prior_kl(loc, scale), expected)
+
+
+class _SpeedFeatures(torch.nn.Module):
+    """A toy family feature: the squared change of the first observation entry."""
+
+    dim = 1
+
+    def forward(self, observation, action, reward, next_observation):
+        return (next_observation[..., :1] - observation[..., :1]).square()
+
+
+class TestContextFeatures:
+    @pytest.mark.parametrize("kind", KINDS)
+    def test_features_are_appended_to_every_tuple(self, kind):
+        encoder = make_context_encoder(
+            kind, observation_dim=2, action_dim=2, hidden_dim=16, features=_SpeedFeatures()
+        )
+        assert encoder.context_dim == 2 * 2 + 2 + 1 + 1
+        context = _context((3,), 5, 2, 2)
+        tuples = encoder.context_tuples(*context)
+        torch.testing.assert_close(tuples[..., -1:], _SpeedFeatures()(*context))
+        loc, scale = encoder(*context)
+        assert loc.shape == scale.shape == (3, 5, 4)
+
+    def test_online_gru_step_reads_the_features(self):
+        torch.manual_seed(0)
+        encoder = make_context_encoder(
+            "gru", observation_dim=2, action_dim=2, hidden_dim=16, features=_SpeedFeatures()
+        )
+        context = _context((3,), 4, 2, 2)
+        loc, _ = encoder(*context)
+        hidden = None
+        for t in range(4):
+            online, _, hidden = encoder.step(*[c[:, t] for c in context], hidden)
+        torch.testing.assert_close(online, loc[:, -1])
+
+    @pytest.mark.parametrize("dim", [None, -1, 1.5, True])
+    def test_features_without_an_int_dim_are_refused(self, dim):
+        features = _SpeedFeatures()
+        features.dim = dim
+        with pytest.raises(ValueError, match="non-negative int attribute 'dim'"):
+            make_context_encoder("gru", observation_dim=2, action_dim=2, features=features)
+
+    def test_features_of_the_wrong_shape_are_refused(self):
+        features = _SpeedFeatures()
+        features.dim = 2  # declares two, returns one
+        encoder = make_context_encoder("gru", observation_dim=2, action_dim=2, features=features)
+        with pytest.raises(ValueError, match=r"_SpeedFeatures must return features \(3, 5, 2\)"):
+            encoder(*_context((3,), 5, 2, 2))

@@ -41,6 +41,9 @@ class EncoderDecoderConfig(Config):
     physics_reward: bool = False
     """Physics-informed reward model: the family's known reward form with its task parameters
     read from z (`MetaEnv.reward_model`); False: the paper's plain network."""
+    context_features: bool = False
+    """Append the family's context features (`MetaEnv.context_features`) to every context tuple
+    the encoder reads; False: the paper's tuples alone."""
     beta: float = 4.0
     """KL weight; 1 is a plain VAE."""
     beta_warmup_steps: int = 500
@@ -113,6 +116,16 @@ class EncoderDecoderConfig(Config):
         return [f"min_context_length={m} (need None or 1..context_length)"]
 
 
+def _context_features(env_class: type[MetaEnv]) -> torch.nn.Module:
+    features = env_class.context_features()
+    if features is None:
+        raise ValueError(
+            f"context_features=True, but {env_class.__name__} defines no context features "
+            "(MetaEnv.context_features)"
+        )
+    return features
+
+
 def _bar_postfix(step: int, metrics: TensorDictBase) -> dict[str, str] | None:
     if step % 50:
         return None
@@ -172,6 +185,7 @@ class EncoderDecoderTrainer:
             action_dim=env_class.action_dim,
             latent_dim=c.latent_dim,
             hidden_dim=c.encoder_hidden_dim,
+            features=_context_features(env_class) if c.context_features else None,
         ).to(self.device)
         self.decoder = make_decoder(
             env_class,

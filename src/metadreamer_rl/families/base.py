@@ -186,6 +186,16 @@ class MetaEnv(EnvBase, abc.ABC):
         return None
 
     @classmethod
+    def context_features(cls) -> nn.Module | None:
+        """Extra features of a context tuple for the encoder, or None (the default).
+
+        A module ``(s, a, r, s') -> [..., F]`` with an int attribute ``dim`` (F), appended to
+        each tuple when `EncoderDecoderConfig.context_features` asks for it: known statistics
+        of a factor that the encoder would otherwise have to learn to compute from few tasks.
+        """
+        return None
+
+    @classmethod
     def reward_model(cls, latent_dim: int, hidden_dim: int) -> nn.Module | None:
         """A physics-informed reward module ``(s, a, s', z) -> r``, or None (the default).
 

@@ -62,14 +62,30 @@ class ContextEncoder(nn.Module, abc.ABC):
         observation_dim: S.
         action_dim: A (one-hot width for discrete actions).
         latent_dim: Z.
+        features: a family's context features (`MetaEnv.context_features`): a module
+            ``(s, a, r, s') -> [..., F]`` with an int attribute ``dim`` (F), appended to every
+            tuple; None: the tuple alone.
     """
 
-    def __init__(self, observation_dim: int, action_dim: int, latent_dim: int) -> None:
+    def __init__(
+        self,
+        observation_dim: int,
+        action_dim: int,
+        latent_dim: int,
+        *,
+        features: nn.Module | None = None,
+    ) -> None:
         super().__init__()
         self.observation_dim = observation_dim
         self.action_dim = action_dim
         self.latent_dim = latent_dim
-        self.context_dim = 2 * observation_dim + action_dim + 1
+        feature_dim = 0 if features is None else getattr(features, "dim", None)
+        if isinstance(feature_dim, bool) or not isinstance(feature_dim, int) or feature_dim < 0:
+            raise ValueError(
+                f"context features need a non-negative int attribute 'dim', got {feature_dim!r}"
+            )
+        self.features = features
+        self.context_dim = 2 * observation_dim + action_dim + 1 + feature_dim
 
     def forward(
         self,
@@ -83,7 +99,7 @@ class ContextEncoder(nn.Module, abc.ABC):
         if context.ndim < 2:
             raise ValueError(
                 f"{type(self).__name__}: context tuples must be [..., L, {self.context_dim}] "
-                f"(2*S + A + 1), got {tuple(context.shape)}"
+                f"(2*S + A + 1 + features), got {tuple(context.shape)}"
             )
         batch, (L, D) = context.shape[:-2], context.shape[-2:]
         loc, scale = self._encode(context.reshape(-1, L, D))
@@ -106,12 +122,25 @@ class ContextEncoder(nn.Module, abc.ABC):
         if widths != expected or next_observation.shape != observation.shape:
             raise ValueError(
                 f"{type(self).__name__}: context tuples must be [..., L, {self.context_dim}] "
-                f"(2*S + A + 1): observation, action and reward widths {expected} and s' shaped "
-                f"like s, got widths {widths} and s' {tuple(next_observation.shape)} for s "
-                f"{tuple(observation.shape)}"
+                f"(2*S + A + 1 + features): observation, action and reward widths {expected} "
+                f"and s' shaped like s, got widths {widths} and s' "
+                f"{tuple(next_observation.shape)} for s {tuple(observation.shape)}"
             )
         change = next_observation - observation
-        return torch.cat([observation, action.to(observation.dtype), reward, change], dim=-1)
+        parts = [observation, action.to(observation.dtype), reward, change]
+        if self.features is not None:
+            parts.append(self._features(observation, action, reward, next_observation))
+        return torch.cat(parts, dim=-1)
+
+    def _features(self, *tuple_parts: torch.Tensor) -> torch.Tensor:
+        features = self.features(*tuple_parts)
+        expected = (*tuple_parts[0].shape[:-1], self.features.dim)
+        if features.shape != expected:
+            raise ValueError(
+                f"{type(self.features).__name__} must return features {expected}, got "
+                f"{tuple(features.shape)}"
+            )
+        return features.to(tuple_parts[0].dtype)
 
     @abc.abstractmethod
     def _encode(self, context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -126,9 +155,15 @@ class GRUContextEncoder(ContextEncoder):
     """
 
     def __init__(
-        self, observation_dim: int, action_dim: int, latent_dim: int, *, hidden_dim: int = 64
+        self,
+        observation_dim: int,
+        action_dim: int,
+        latent_dim: int,
+        *,
+        hidden_dim: int = 64,
+        features: nn.Module | None = None,
     ) -> None:
-        super().__init__(observation_dim, action_dim, latent_dim)
+        super().__init__(observation_dim, action_dim, latent_dim, features=features)
         self.hidden_dim = hidden_dim
         self.embed = MLP(
             self.context_dim, hidden_dim, num_cells=[hidden_dim] * 2, activation_class=nn.ELU
@@ -178,8 +213,9 @@ class ProductOfGaussiansEncoder(ContextEncoder):
         *,
         hidden_dim: int = 64,
         num_layers: int = 2,
+        features: nn.Module | None = None,
     ) -> None:
-        super().__init__(observation_dim, action_dim, latent_dim)
+        super().__init__(observation_dim, action_dim, latent_dim, features=features)
         if num_layers < 1:
             raise ValueError(f"num_layers must be positive, got {num_layers}")
         self.net = MLP(
@@ -209,8 +245,9 @@ class AttentionContextEncoder(ContextEncoder):
         *,
         hidden_dim: int = 64,
         num_heads: int = 4,
+        features: nn.Module | None = None,
     ) -> None:
-        super().__init__(observation_dim, action_dim, latent_dim)
+        super().__init__(observation_dim, action_dim, latent_dim, features=features)
         if hidden_dim % num_heads:
             raise ValueError(
                 f"hidden_dim ({hidden_dim}) must be divisible by num_heads ({num_heads})"

@@ -18,6 +18,7 @@ from torchrl.data import Categorical, OneHot, TensorSpec, Unbounded
 
 from metadreamer_rl.families.base import MetaEnv
 from metadreamer_rl.families.highway_merge import state as sim
+from metadreamer_rl.families.highway_merge.context import RearResponseFeatures
 from metadreamer_rl.families.highway_merge.decoder import VehicleKinematicsTransition
 from metadreamer_rl.families.highway_merge.defaults import (
     RUN_DEFAULTS,
@@ -167,6 +168,11 @@ class HighwayMergeV0Env(HighwayMergeEnv):
     def traffic_speed(self, factors: torch.Tensor) -> torch.Tensor:
         """Factor column 1."""
         return factors[:, 1]
+
+    @classmethod
+    def context_features(cls) -> nn.Module:
+        """The rear vehicle's response to the ego per tuple (see context.py)."""
+        return RearResponseFeatures()
 
     @classmethod
     def speculate_factors(cls, transitions: TensorDictBase) -> torch.Tensor:

@@ -33,7 +33,9 @@ from metadreamer_rl.families.highway_merge.task import (
     SCENARIO,
 )
 
-__all__ = ["rear_samples", "speculate_hidas_factors", "speculate_proportional_factors"]
+__all__ = [
+    "rear_accelerations",
+    "rear_samples", "speculate_hidas_factors", "speculate_proportional_factors"]
 
 _ALONGSIDE = SCENARIO["vehicle_length"]
 _REAR = slot_slice("rear1")
@@ -49,10 +51,24 @@ def rear_samples(
     mean accelerations, the rear vehicle's speeds at both ends, and the first observation
     (``first_obs``).
     """
+    observation = transitions.get(keys.OBSERVATION)
+    next_observation = transitions.get((keys.NEXT, keys.OBSERVATION))
+    samples = rear_accelerations(observation, next_observation, window)
+    return {**samples, "first_obs": denormalise(observation.double())[..., 0, :]}
+
+
+def rear_accelerations(
+    observation: torch.Tensor, next_observation: torch.Tensor, window: str = "merging_lane"
+) -> dict[str, torch.Tensor]:
+    """`rear_samples` of normalised observations ``[..., 20]`` and their successors, float64.
+
+    ``valid``, ``ego_acc``, ``rear_acc``, ``rear_speed`` and ``rear_speed_next``; any leading
+    dimensions.
+    """
     if window not in ("merging_lane", "lane_change"):
         raise ValueError(f"window must be 'merging_lane' or 'lane_change', got {window!r}")
-    obs = denormalise(transitions.get(keys.OBSERVATION).double())
-    nxt_obs = transitions.get((keys.NEXT, keys.OBSERVATION))
+    obs = denormalise(observation.double())
+    nxt_obs = next_observation
     nxt = denormalise(nxt_obs.double())
     if window == "merging_lane":
         acting = (obs[..., 0] >= MERGED_BELOW) & (nxt[..., 0] >= MERGED_BELOW)
@@ -78,7 +94,6 @@ def rear_samples(
         "rear_acc": (speed_next - speed) / DT,
         "rear_speed": speed,
         "rear_speed_next": speed_next,
-        "first_obs": obs[..., 0, :],
     }
 
 
