@@ -35,7 +35,10 @@ from metadreamer_rl.families.highway_merge.task import (
 
 __all__ = [
     "rear_accelerations",
-    "rear_samples", "speculate_hidas_factors", "speculate_proportional_factors"]
+    "rear_samples",
+    "speculate_hidas_factors",
+    "speculate_proportional_factors",
+]
 
 _ALONGSIDE = SCENARIO["vehicle_length"]
 _REAR = slot_slice("rear1")
