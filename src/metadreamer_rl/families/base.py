@@ -123,11 +123,10 @@ class MetaEnv(EnvBase, abc.ABC):
         """``num`` start states ``[num, S]``, drawn with ``self._generator``."""
 
     def _start_states(self, rows: torch.Tensor | None) -> torch.Tensor:
-        """Start states ``[B, S]`` for the rows that reset (bool ``[B]``; None: all).
+        """Start states ``[B, S]`` for the rows that reset (bool ``[B]``; None: all); others unused.
 
-        The other rows are discarded. The default draws every row (`_initial_state`), so a
-        row's start does not depend on which others reset; a family whose start states are
-        expensive to simulate overrides this to draw alike but simulate only ``rows``.
+        Every row is drawn (`_initial_state`), so a row's start does not depend on which others
+        reset; a family with costly starts overrides this to draw alike, simulate only ``rows``.
         """
         return self._initial_state(self.batch_size[0])
 
@@ -187,11 +186,9 @@ class MetaEnv(EnvBase, abc.ABC):
 
     @classmethod
     def context_features(cls) -> nn.Module | None:
-        """Extra features of a context tuple for the encoder, or None (the default).
+        """A module ``(s, a, r, s') -> [..., dim]`` with an int ``dim``, or None (the default).
 
-        A module ``(s, a, r, s') -> [..., F]`` with an int attribute ``dim`` (F), appended to
-        each tuple when `EncoderDecoderConfig.context_features` asks for it: known statistics
-        of a factor that the encoder would otherwise have to learn to compute from few tasks.
+        Appended to every context tuple when `EncoderDecoderConfig.context_features` is on.
         """
         return None
 

@@ -2,9 +2,9 @@
 
 The rear vehicle of v0 accelerates at ``p * a_ego`` while the ego is on the merging lane in
 front of it, so ``p`` is the least-squares slope of its mean acceleration on the ego's over
-those decisions (`speculate_proportional_factors`). A GRU can learn that division from raw
-tuples only with many tasks (a supervised GRU memorised 32 tasks); given the slope's
-sufficient statistics per tuple, it has only to sum and divide them.
+those decisions (`speculate_proportional_factors`). From raw tuples of few tasks a GRU
+learns that division poorly (even trained on p directly it memorises the tasks); given the
+slope's sufficient statistics per tuple, it has only to sum and divide them.
 """
 
 from __future__ import annotations

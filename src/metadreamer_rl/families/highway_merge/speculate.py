@@ -70,9 +70,7 @@ def rear_accelerations(
     """
     if window not in ("merging_lane", "lane_change"):
         raise ValueError(f"window must be 'merging_lane' or 'lane_change', got {window!r}")
-    obs = denormalise(observation.double())
-    nxt_obs = next_observation
-    nxt = denormalise(nxt_obs.double())
+    obs, nxt = denormalise(observation.double()), denormalise(next_observation.double())
     if window == "merging_lane":
         acting = (obs[..., 0] >= MERGED_BELOW) & (nxt[..., 0] >= MERGED_BELOW)
     else:
@@ -88,7 +86,7 @@ def rear_accelerations(
         # the IDM meanwhile.
         & (rear[..., 1] < -_ALONGSIDE)
         & (rear_next[..., 1] < -_ALONGSIDE)
-        & ~observation_is_terminal(nxt_obs)[..., 0]
+        & ~observation_is_terminal(next_observation)[..., 0]
     )
     speed, speed_next = obs[..., 3] + rear[..., 3], nxt[..., 3] + rear_next[..., 3]
     return {
