@@ -504,6 +504,32 @@ class TestContextVAELoss:
         for name in ("transition_error", "reward_error"):
             torch.testing.assert_close(self._seeded(other, td)[name], self._seeded(loss, td)[name])
 
+    @pytest.mark.parametrize("reward_trains_latent", [True, False])
+    def test_reward_error_reaches_the_encoder_only_if_asked(self, reward_trains_latent):
+        torch.manual_seed(1)
+        decoder = make_decoder(
+            Walker2DEnv, latent_dim=self.LATENT_DIM, hidden_dim=16, physics=False
+        )
+        loss = ContextVAELoss(
+            self._create_mock_encoder(Walker2DEnv),
+            decoder,
+            reward_trains_transition=False,  # else the reward reaches z through s'
+            reward_trains_latent=reward_trains_latent,
+        )
+        td = self._create_mock_data(Walker2DEnv)
+        out = self._seeded(loss, td)
+        encoder = list(loss.encoder.parameters())
+        grads = torch.autograd.grad(out["loss_reward"], encoder, allow_unused=True)
+        reached = any(g is not None and bool(g.abs().sum() > 0) for g in grads)
+        assert reached is reward_trains_latent
+        # The reward model learns either way, and the transition error still trains the encoder.
+        reward_grads = torch.autograd.grad(
+            self._seeded(loss, td)["loss_reward"], list(loss.decoder.reward.parameters())
+        )
+        assert any(bool(g.abs().sum() > 0) for g in reward_grads)
+        grads = torch.autograd.grad(self._seeded(loss, td)["loss_transition"], encoder)
+        assert any(bool(g.abs().sum() > 0) for g in grads)
+
     def test_loss_uses_the_latent_noise(self):
         """Different noise seeds give different reconstructions, same KL and cluster terms."""
         loss = self._create_mock_loss(Navigation2DEnv)

@@ -85,6 +85,9 @@ class EncoderDecoderConfig(Config):
     reward_trains_transition: bool = True
     """Whether the reward error's gradient reaches the transition model through the predicted
     next state the reward model reads (see `ContextVAELoss`; Highway-Merging sets False)."""
+    reward_trains_latent: bool = True
+    """Whether the reward error's gradient reaches the latent and the encoder (see
+    `ContextVAELoss`); False: the latent is shaped by the next-state error alone."""
 
     config_name: ClassVar[str] = "encoder-decoder config"
     positive: ClassVar[tuple[str, ...]] = (
@@ -208,6 +211,7 @@ class EncoderDecoderTrainer:
             imagined_extrapolation=c.imagined_extrapolation,
             fit_terminal_transitions=c.fit_terminal_transitions,
             reward_trains_transition=c.reward_trains_transition,
+            reward_trains_latent=c.reward_trains_latent,
             transition_weights=env_class.transition_error_weights,
         )
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=c.lr)

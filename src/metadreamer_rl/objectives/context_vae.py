@@ -105,6 +105,11 @@ class ContextVAELoss(LossModule):
             rewards are large against the normalised states, their error would otherwise
             shape the predicted states to suit the reward model rather than the dynamics, as
             on Highway-Merging (see its `run_defaults`).
+        reward_trains_latent: whether the reward error's gradient reaches the latent (and so
+            the encoder). False detaches the latent the reward model reads: the latent is then
+            shaped by the dynamics alone, where rewards are per-window events (Highway-Merging's
+            bonuses and crashes) that it would otherwise learn to encode instead of the task.
+            With ``reward_trains_transition`` the reward still reaches it through s'.
         transition_weights: ``(observation, next_observation) -> weights [..., S]`` of each
             dimension's squared next-state error, e.g. a family's
             `MetaEnv.transition_error_weights`, which leaves out what is no dynamics (None,
@@ -157,6 +162,7 @@ class ContextVAELoss(LossModule):
         imagined_extrapolation: float = 0.0,
         fit_terminal_transitions: bool = True,
         reward_trains_transition: bool = True,
+        reward_trains_latent: bool = True,
         transition_weights: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
     ) -> None:
         super().__init__()
@@ -189,6 +195,7 @@ class ContextVAELoss(LossModule):
         self.imagined_extrapolation = imagined_extrapolation
         self.fit_terminal_transitions = bool(fit_terminal_transitions)
         self.reward_trains_transition = bool(reward_trains_transition)
+        self.reward_trains_latent = bool(reward_trains_latent)
         self.transition_weights = transition_weights
 
     @property
@@ -287,7 +294,8 @@ class ContextVAELoss(LossModule):
         latent_per_step = latent.unsqueeze(-2).expand(*latent.shape[:-1], L, latent.shape[-1])
         predicted_next = self.decoder.transition(observation, action, latent_per_step)
         reward_input = predicted_next if self.reward_trains_transition else predicted_next.detach()
-        predicted_reward = self.decoder.reward(observation, action, reward_input, latent_per_step)
+        reward_latent = latent_per_step if self.reward_trains_latent else latent_per_step.detach()
+        predicted_reward = self.decoder.reward(observation, action, reward_input, reward_latent)
 
         # Errors per transition (the reported reconstruction error); the loss uses their sum over
         # the window, the Gaussian log-likelihood of the whole context, so that beta = 1 is the
