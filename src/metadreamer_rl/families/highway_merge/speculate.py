@@ -57,7 +57,7 @@ def rear_samples(
     observation = transitions.get(keys.OBSERVATION)
     next_observation = transitions.get((keys.NEXT, keys.OBSERVATION))
     samples = rear_accelerations(observation, next_observation, window)
-    return {**samples, "first_obs": denormalise(observation.double())[..., 0, :]}
+    return {**samples, "first_obs": denormalise(observation[..., 0, :].double())}
 
 
 def rear_accelerations(

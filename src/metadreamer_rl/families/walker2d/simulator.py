@@ -63,9 +63,13 @@ class WalkerSimulator:
 
     def _rows(self, num: int, step_rows) -> None:
         """Calls ``step_rows(model, data, rows)`` on every thread's share of ``num`` rows."""
-        bounds = np.linspace(0, num, min(self.threads, max(num, 1)) + 1).astype(int)
+        parts = min(self.threads, num)
+        if parts <= 1:  # no share to hand out: the caller's thread steps them all
+            step_rows(*self._worlds[0], range(num))
+            return
+        bounds = [num * k // parts for k in range(parts + 1)]
         shares = [range(a, b) for a, b in itertools.pairwise(bounds)]
-        if self._pool is None and len(shares) > 1:
+        if self._pool is None:
             self._pool = ThreadPoolExecutor(self.threads - 1, thread_name_prefix="walker")
         futures = [
             self._pool.submit(step_rows, *world, rows)
