@@ -12,6 +12,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import pytest
 
+from metadreamer_rl.algorithms import EncoderDecoderConfig
 from metadreamer_rl.experiments import (
     METADREAMER_VARIANTS,
     EncoderDecoderRunConfig,
@@ -576,6 +577,13 @@ class TestRenderPolicy:
         assert link in _section(text, "navigation2d")
         assert text.count(link) == 1
         assert "## Figures (seed 0)" not in text  # the policy figures are in their section
+
+
+def test_the_settings_line_names_the_boolean_model_options_set_away_from_default():
+    assert table1_section._switched(EncoderDecoderConfig()) == ""
+    changed = EncoderDecoderConfig(context_features=True, reward_trains_latent=False)
+    assert table1_section._switched(changed) == ", context_features on, reward_trains_latent off"
+    assert table1_section._switched(EncoderDecoderConfig(physics=False)) == ""  # its own entry
 
 
 def test_run_names_of_the_two_commands_do_not_collide():

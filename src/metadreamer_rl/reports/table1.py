@@ -8,7 +8,7 @@ import math
 import shutil
 from collections import defaultdict
 from collections.abc import Sequence
-from dataclasses import asdict
+from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
 
@@ -136,9 +136,22 @@ def _setup_lines(configs: dict[str, dict]) -> list[str]:
             f"beta = {model.beta}, "
             f"alpha_T = {model.alpha_transition}, alpha_R = {model.alpha_reward}, "
             f"alpha_c1 = {model.alpha_intra}, alpha_c2 = {model.alpha_inter}, "
-            f"sigma = {model.sigma}; evaluation overrides {c['evaluation'] or 'none'}"
+            f"sigma = {model.sigma}, grad clip {model.grad_clip}{_switched(model)}; "
+            f"evaluation overrides {c['evaluation'] or 'none'}"
         )
     return lines
+
+
+def _switched(model: Any) -> str:
+    """``", F off, G on"``: the boolean model fields away from their default (not physics)."""
+    changed = [
+        f"{f.name} {'on' if getattr(model, f.name) else 'off'}"
+        for f in fields(model)
+        if f.name != "physics"
+        and isinstance(f.default, bool)
+        and getattr(model, f.name) != f.default
+    ]
+    return "".join(f", {entry}" for entry in changed)
 
 
 def _command_lines(commands: dict[str, str], families: Sequence[str]) -> list[str]:

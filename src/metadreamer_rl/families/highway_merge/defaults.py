@@ -34,3 +34,27 @@ RUN_DEFAULTS = {
 # actions) make up most of the rest. The encoder-decoder metrics with either are in the commit
 # message that set these.
 V0_EXPLORATION_ACTION_WEIGHTS = (0.3, 0.03, 0.07, 0.3, 0.3)
+
+# v0 on top of RUN_DEFAULTS. From raw tuples the encoder learned p poorly, and the reward
+# error (tens squared, fitted from the latent) shaped the latent into a code of each window's
+# rewards rather than of its task: the per-window spread of the latent came out close to the
+# per-task spread. The rear vehicle's response statistics per tuple (`context_features`) and a
+# reward model that reads a detached latent (`reward_trains_latent`) leave p to the
+# next-state error. The decoder then still shrank the rear vehicle's answer towards zero at
+# the ends of p's range: the KL term, at a quarter of its weight against every other term,
+# lets it go. That is written here as every other weight (and the gradient clip) times 4 at
+# the paper's beta = 4, which under Adam is the same run as beta = 1 with the others
+# unchanged, so that the beta = 1 ablation still means "the same model, beta = 1". The SFI
+# and rear-acceleration errors with each step are in the commit message that set these.
+_V0_WEIGHT_SCALE = 4.0
+_V0_MODEL = {
+    **RUN_DEFAULTS["encoder_decoder"]["model"],
+    "context_features": True,
+    "reward_trains_latent": False,
+    "alpha_transition": _V0_WEIGHT_SCALE * 1000.0,
+    "alpha_reward": _V0_WEIGHT_SCALE * 1.0,
+    "alpha_intra": _V0_WEIGHT_SCALE * 10.0,
+    "alpha_inter": _V0_WEIGHT_SCALE * 50.0,
+    "grad_clip": _V0_WEIGHT_SCALE * 10.0,
+}
+V0_RUN_DEFAULTS = {**RUN_DEFAULTS, "encoder_decoder": {"model": _V0_MODEL}}

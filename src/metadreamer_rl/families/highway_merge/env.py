@@ -23,6 +23,7 @@ from metadreamer_rl.families.highway_merge.decoder import VehicleKinematicsTrans
 from metadreamer_rl.families.highway_merge.defaults import (
     RUN_DEFAULTS,
     V0_EXPLORATION_ACTION_WEIGHTS,
+    V0_RUN_DEFAULTS,
 )
 from metadreamer_rl.families.highway_merge.dynamics import (
     RearModel,
@@ -164,6 +165,7 @@ class HighwayMergeV0Env(HighwayMergeEnv):
     rear_model = staticmethod(proportional_rear_acceleration)
     analysis = "metadreamer_rl.families.highway_merge.analysis"
     exploration_action_weights = V0_EXPLORATION_ACTION_WEIGHTS
+    run_defaults = V0_RUN_DEFAULTS
 
     def traffic_speed(self, factors: torch.Tensor) -> torch.Tensor:
         """Factor column 1."""
