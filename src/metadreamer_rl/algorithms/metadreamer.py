@@ -407,7 +407,8 @@ class MetaDreamerTrainer:
         the online protocol would have given with these weights.
         """
         L = self.model_config.context_length
-        parts = []
+        parts, windows, episode_of = [], [], []
+        rows = episodes = 0  # offsets into the concatenation of every task's part
         for task_id in self.tasks.task_ids.tolist():
             data = self.replay.transitions(task_id)
             steps = data.get(keys.STEP_COUNT).reshape(-1)
@@ -420,17 +421,22 @@ class MetaDreamerTrainer:
             window = (starts[:, None] + torch.arange(L, device=starts.device)).clamp(
                 max=len(steps) - 1
             )
-            z, next_z = episode_latents(self.label_encoder, data[window], context_steps=L)
-            episode = torch.searchsorted(starts, start)
-            step = steps.clamp(max=L - 1)
-            held = steps >= L
-            data.set(
-                keys.LATENT_SAMPLE,
-                torch.where(held[:, None], next_z[episode, -1], z[episode, step]),
-            )
-            data.set((keys.NEXT, *keys.LATENT_SAMPLE), next_z[episode, step])
+            windows.append(rows + window)
+            episode_of.append(episodes + torch.searchsorted(starts, start))
             parts.append(data)
-        return torch.cat(parts)
+            rows, episodes = rows + len(steps), episodes + len(starts)
+        # Every task's episodes in one encoder pass: L steps of one batch, not of N batches.
+        data = torch.cat(parts)
+        z, next_z = episode_latents(self.label_encoder, data[torch.cat(windows)], context_steps=L)
+        episode = torch.cat(episode_of)
+        steps = data.get(keys.STEP_COUNT).reshape(-1)
+        step = steps.clamp(max=L - 1)
+        held = steps >= L
+        data.set(
+            keys.LATENT_SAMPLE, torch.where(held[:, None], next_z[episode, -1], z[episode, step])
+        )
+        data.set((keys.NEXT, *keys.LATENT_SAMPLE), next_z[episode, step])
+        return data
 
     def prepare_policy_data(self) -> None:
         """Computes the real transitions' latents for the next policy updates."""
