@@ -12,6 +12,7 @@ from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTraine
 from metadreamer_rl.evaluation.rear_profiles import (
     DEFAULT_ACTIONS,
     DEFAULT_P_VALUES,
+    profile_agreement,
     rear_acceleration_error,
     rear_acceleration_profiles,
 )
@@ -147,3 +148,22 @@ def test_rear_error_refuses_other_families_and_empty_sizes():
     for sizes in ({"num_tasks": 0}, {"rollouts_per_task": 0}):
         with pytest.raises(ValueError, match="must be positive"):
             _error(trainer, **sizes)
+
+
+def test_agreement_of_hand_made_profiles():
+    nan = float("nan")
+    profiles = {
+        "ego_acc": [-1.5, 1.5, 0.0],
+        "p": [-1.0, 1.0],
+        "true": [[1.5, -1.5, nan], [-1.5, 1.5, nan]],
+        "real": [[1.0, -1.5, nan], [-1.5, 1.0, nan]],  # errors 0.5, 0, 0, 0.5
+        "p_between": [0.0],
+        "imagined": [[0.25, 2.0, nan]],  # law 0: errors 0.25, 2; the second is above both
+    }
+    agreement = profile_agreement(profiles)
+    assert agreement["real_error"] == pytest.approx(0.25)
+    assert agreement["interpolated_error"] == pytest.approx(1.125)
+    assert agreement["interpolated_between"] == pytest.approx(0.5)
+    profiles["imagined"] = [[nan, nan, nan]]
+    with pytest.raises(ValueError, match="no decision"):
+        profile_agreement(profiles)

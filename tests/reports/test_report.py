@@ -323,6 +323,23 @@ class TestTable1Command:
         assert markdown.count(table1_section.PROFILES_FIGURE) == 1
         # no paper row for a family the paper's Table 1 does not report
         assert "highway_merge_v0 (paper)" not in markdown
+        assert "dashed between neighbours" not in markdown  # no profiles records
+
+        configs = {
+            f"highway_merge_v0__{v}__0": asdict(
+                EncoderDecoderRunConfig.for_family("highway_merge_v0", variant=v)
+            )
+            for v in ("metadreamer", "no_physics")
+        }
+        agreement = table1_section._profile_records(run_dirs, configs)
+        assert {(r["table"], r["variant"]) for r in agreement} == {
+            ("profiles", "metadreamer"),
+            ("profiles", "no_physics"),
+        }
+        markdown = render_markdown(records + agreement, {"table1": COMMAND})
+        # real curves 1 against true 1.5: 0.5; the midpoint 0 against p_mid * a_ego = 0: 0
+        assert "| MetaDreamer | 0.500 | 0.000 | 100% |" in markdown
+        assert "| no physics | 0.500 | 0.000 | 100% |" in markdown
 
 
 # ---- the policy section ----------------------------------------------------------------------

@@ -37,6 +37,7 @@ from metadreamer_rl.tasks import TaskSet
 __all__ = [
     "DEFAULT_ACTIONS",
     "DEFAULT_P_VALUES",
+    "profile_agreement",
     "rear_acceleration_error",
     "rear_acceleration_profiles",
 ]
@@ -259,4 +260,30 @@ def rear_acceleration_profiles(
         "real": predicted[:n].tolist(),
         "p_between": ((p[1:] + p[:-1]) / 2).tolist(),
         "imagined": predicted[n:].tolist(),
+    }
+
+
+def profile_agreement(profiles: dict[str, Any]) -> dict[str, float]:
+    """How closely one model's profiles (`rear_acceleration_profiles`) follow the simulator.
+
+    Returns, over the decisions shown (finite entries):
+        ``real_error``: mean ``|real - true|`` of the real tasks' curves, in m/s^2;
+        ``interpolated_error``: mean ``|imagined - p_mid * a_ego|`` of the interpolated curves
+        (``p_mid`` the midpoint p; the law the simulator would follow at it);
+        ``interpolated_between``: the fraction of interpolated points that lie between their
+        two neighbouring real curves (ends included).
+    """
+    real, true = torch.tensor(profiles["real"]), torch.tensor(profiles["true"])
+    imagined = torch.tensor(profiles["imagined"])
+    law = torch.tensor(profiles["p_between"])[:, None] * torch.tensor(profiles["ego_acc"])
+    real_shown, imagined_shown = real.isfinite() & true.isfinite(), imagined.isfinite()
+    if not bool(real_shown.any()) or not bool(imagined_shown.any()):
+        raise ValueError("the profiles show no decision (every entry is NaN)")
+    low = torch.minimum(real[:-1], real[1:])
+    high = torch.maximum(real[:-1], real[1:])
+    between = (imagined >= low) & (imagined <= high)
+    return {
+        "real_error": float((real - true)[real_shown].abs().mean()),
+        "interpolated_error": float((imagined - law)[imagined_shown].abs().mean()),
+        "interpolated_between": float(between[imagined_shown].double().mean()),
     }

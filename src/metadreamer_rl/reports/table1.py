@@ -12,7 +12,7 @@ from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
 
-from metadreamer_rl.evaluation.rear_profiles import DEFAULT_P_VALUES
+from metadreamer_rl.evaluation.rear_profiles import DEFAULT_P_VALUES, profile_agreement
 from metadreamer_rl.evaluation.statistics import mean_std
 from metadreamer_rl.experiments import EncoderDecoderRunConfig, run_encoder_decoder
 from metadreamer_rl.experiments.encoder_decoder import FAMILY_METRIC_PREFIX
@@ -44,6 +44,7 @@ __all__ = [
 # interpolated-tasks figure sets MetaDreamer beside beta = 1 and no physics on Highway-Merging-v0.
 FIGURE_VARIANTS: dict[str, tuple[str, ...]] = {PROFILES_FAMILY: ("beta1", "no_physics")}
 PROFILES_FIGURE = f"{PROFILES_FAMILY}__rear_acceleration_profiles.png"
+PROFILES_TABLE = "profiles"
 PROFILE_PANELS = {
     "metadreamer": "MetaDreamer",
     "beta1": "beta = 1 (VAE)",
@@ -94,8 +95,22 @@ def run_table1(args: argparse.Namespace) -> tuple[list[dict], dict[str, dict]]:
         if config.seed == 0:
             _copy_figures(Path(run_dir), config)
     if PROFILES_FAMILY in args.families and args.ablations:
-        write_profiles_figure({Path(run_dir).name: Path(run_dir) for _, run_dir in jobs})
+        run_dirs = {Path(run_dir).name: Path(run_dir) for _, run_dir in jobs}
+        write_profiles_figure(run_dirs)
+        records += _profile_records(run_dirs, configs)
     return records, configs
+
+
+def _profile_records(run_dirs: dict[str, Path], configs: dict[str, dict]) -> list[dict]:
+    """``profiles`` records: `profile_agreement` of each seed-0 model of `PROFILE_PANELS`."""
+    records = []
+    for variant in PROFILE_PANELS:
+        name = f"{PROFILES_FAMILY}__{variant}__0"
+        if name in run_dirs and (path := run_dirs[name] / PROFILES_FILE).exists():
+            config = EncoderDecoderRunConfig.from_dict(configs[name])
+            agreement = profile_agreement(json.loads(path.read_text()))
+            records += [store.record(PROFILES_TABLE, config, m, v) for m, v in agreement.items()]
+    return records
 
 
 def write_profiles_figure(run_dirs: dict[str, Path]) -> Path | None:
@@ -305,4 +320,32 @@ def _profiles_lines(records: list[dict], commands: dict[str, str]) -> list[str]:
             cells = [metric_cell(m, values.get(m, math.nan)) for m in METRICS]
             lines.append(f"| {title} | 1 | " + " | ".join(cells) + " |")
     lines.append("")
-    return lines
+    return lines + _agreement_lines(records)
+
+
+def _agreement_lines(records: list[dict]) -> list[str]:
+    """The profiles' `profile_agreement` per model, where the command recorded it."""
+    rows = []
+    for variant, title in PROFILE_PANELS.items():
+        values = {
+            r["metric"]: r["value"]
+            for r in records
+            if (r["table"], r["family"], r["variant"]) == (PROFILES_TABLE, PROFILES_FAMILY, variant)
+        }
+        if values:
+            rows.append(
+                f"| {title} | {values['real_error']:.3f} | {values['interpolated_error']:.3f} | "
+                f"{100 * values['interpolated_between']:.0f}% |"
+            )
+    if not rows:
+        return []
+    return [
+        "How the curves follow the simulator (`profile_agreement`, the figure's decisions): the",
+        "mean error of the solid curves against p x a_ego, of the dashed ones against the",
+        "midpoint's p x a_ego, and the share of dashed points between their two neighbours.",
+        "",
+        "| model | solid error (m/s^2) | dashed error (m/s^2) | dashed between neighbours |",
+        "|---|---:|---:|---:|",
+        *rows,
+        "",
+    ]
