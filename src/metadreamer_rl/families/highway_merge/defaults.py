@@ -43,8 +43,8 @@ V0_EXPLORATION_ACTION_WEIGHTS = (0.3, 0.03, 0.07, 0.3, 0.3)
 # next-state error. The decoder then still shrank the rear vehicle's answer towards zero at
 # the ends of p's range: the KL term, at a quarter of its weight against every other term,
 # lets it go. That is written here as every other weight (and the gradient clip) times 4 at
-# the paper's beta = 4, which under Adam is the same run as beta = 1 with the others
-# unchanged, so that the beta = 1 ablation still means "the same model, beta = 1". The SFI
+# the paper's beta = 4, which Adam follows as it would beta = 1 with the others unchanged (up
+# to its epsilon and rounding), so that the beta = 1 ablation still changes beta alone. The SFI
 # and rear-acceleration errors with each step are in the commit message that set these.
 _V0_WEIGHT_SCALE = 4.0
 _V0_MODEL = {
