@@ -104,22 +104,26 @@ def run_table1(args: argparse.Namespace) -> tuple[list[dict], dict[str, dict]]:
 def _profile_records(run_dirs: dict[str, Path], configs: dict[str, dict]) -> list[dict]:
     """``profiles`` records: `profile_agreement` of each seed-0 model of `PROFILE_PANELS`."""
     records = []
-    for variant in PROFILE_PANELS:
-        name = f"{PROFILES_FAMILY}__{variant}__0"
-        if name in run_dirs and (path := run_dirs[name] / PROFILES_FILE).exists():
-            config = EncoderDecoderRunConfig.from_dict(configs[name])
-            agreement = profile_agreement(json.loads(path.read_text()))
-            records += [store.record(PROFILES_TABLE, config, m, v) for m, v in agreement.items()]
+    for variant, profiles in _seed0_profiles(run_dirs).items():
+        config = EncoderDecoderRunConfig.from_dict(configs[f"{PROFILES_FAMILY}__{variant}__0"])
+        agreement = profile_agreement(profiles)
+        records += [store.record(PROFILES_TABLE, config, m, v) for m, v in agreement.items()]
     return records
+
+
+def _seed0_profiles(run_dirs: dict[str, Path]) -> dict[str, dict]:
+    """The stored profiles of each `PROFILE_PANELS` variant's seed-0 run, where it has them."""
+    profiles = {}
+    for variant in PROFILE_PANELS:
+        run_dir = run_dirs.get(f"{PROFILES_FAMILY}__{variant}__0")
+        if run_dir is not None and (run_dir / PROFILES_FILE).exists():
+            profiles[variant] = json.loads((run_dir / PROFILES_FILE).read_text())
+    return profiles
 
 
 def write_profiles_figure(run_dirs: dict[str, Path]) -> Path | None:
     """Highway-Merging-v0's rear-acceleration profiles of the seed-0 runs of `PROFILE_PANELS`."""
-    profiles = {}
-    for variant, title in PROFILE_PANELS.items():
-        run_dir = run_dirs.get(f"{PROFILES_FAMILY}__{variant}__0")
-        if run_dir is not None and (run_dir / PROFILES_FILE).exists():
-            profiles[title] = json.loads((run_dir / PROFILES_FILE).read_text())
+    profiles = {PROFILE_PANELS[v]: data for v, data in _seed0_profiles(run_dirs).items()}
     if not profiles:
         return None
     figure = plot_rear_acceleration_profiles(profiles)
@@ -310,12 +314,7 @@ def _profiles_lines(records: list[dict], commands: dict[str, str]) -> list[str]:
     ]
     for variant, title in PROFILE_PANELS.items():
         table = "table1" if variant == "metadreamer" else "ablation"
-        values = {
-            r["metric"]: r["value"]
-            for r in records
-            if (r["table"], r["family"], r["variant"], r["seed"])
-            == (table, PROFILES_FAMILY, variant, 0)
-        }
+        values = _seed0_values(records, table, variant)
         if values:
             cells = [metric_cell(m, values.get(m, math.nan)) for m in METRICS]
             lines.append(f"| {title} | 1 | " + " | ".join(cells) + " |")
@@ -323,15 +322,21 @@ def _profiles_lines(records: list[dict], commands: dict[str, str]) -> list[str]:
     return lines + _agreement_lines(records)
 
 
+def _seed0_values(records: list[dict], table: str, variant: str) -> dict[str, Any]:
+    """``{metric: value}`` of the seed-0 `PROFILES_FAMILY` run of ``variant`` in ``table``."""
+    key = (table, PROFILES_FAMILY, variant, 0)
+    return {
+        r["metric"]: r["value"]
+        for r in records
+        if (r["table"], r["family"], r["variant"], r["seed"]) == key
+    }
+
+
 def _agreement_lines(records: list[dict]) -> list[str]:
     """The profiles' `profile_agreement` per model, where the command recorded it."""
     rows = []
     for variant, title in PROFILE_PANELS.items():
-        values = {
-            r["metric"]: r["value"]
-            for r in records
-            if (r["table"], r["family"], r["variant"]) == (PROFILES_TABLE, PROFILES_FAMILY, variant)
-        }
+        values = _seed0_values(records, PROFILES_TABLE, variant)
         if values:
             rows.append(
                 f"| {title} | {values['real_error']:.3f} | {values['interpolated_error']:.3f} | "
