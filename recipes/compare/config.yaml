@@ -6,7 +6,7 @@
 #   python recipes/compare/train.py overrides.pearl.algo.iterations=10   # a shorter PEARL
 # Rerunning the same command reuses finished runs and resumes interrupted ones (each run
 # checkpoints every iteration). Methods: "{MetaDreamer|PEARL|MAML}-{variant}", variants as in
-# metadreamer_rl.experiments.metadreamer.VARIANTS (baselines: R8, R16).
+# metadreamer_rl.experiments.variants.VARIANTS (baselines: R8, R16).
 
 families: [navigation2d]    # navigation2d | cartpole
 methods: [PEARL-R8, PEARL-R16, MetaDreamer-R8IR8, MetaDreamer-R8I8, MetaDreamer-R16I8, MAML-R8]

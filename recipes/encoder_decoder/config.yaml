@@ -4,9 +4,12 @@
 # Rerunning the same command resumes from the run directory's checkpoint.
 #
 # The schema is registered from the library's configs (metadreamer_rl.experiments.hydra_configs):
-#   family, variant (metadreamer | beta1 | no_physics | mlp_encoder | attention_encoder |
-#   no_intra | no_inter | no_cluster), seed, device, logger (csv | wandb | none), progress,
-#   torch_threads, run_dir;
+#   family, seed, device, logger (csv | wandb | none), progress, torch_threads, run_dir;
+#   variant  a config group (`--help` lists it: metadreamer | beta1 | no_physics | mlp_encoder |
+#            attention_encoder | no_intra | no_inter | no_cluster); each option sets the name and
+#            `ablation`, the model fields it overrides. A variant of your own is a file
+#            variant/NAME.yaml here: "# @package _global_", then "variant: NAME" and
+#            "ablation: {beta: 2.0}";
 #   run.*   every field of EncoderDecoderRunConfig (num_steps, num_train_tasks, exploration, ...);
 #   model.* every field of EncoderDecoderConfig (beta, latent_dim, physics, ...).
 # A field left at null takes the library's default for the family (its run_defaults included);
@@ -14,6 +17,7 @@
 
 defaults:
   - encoder_decoder_recipe
+  - variant: metadreamer
   - _self_
 
 hydra:

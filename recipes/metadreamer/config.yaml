@@ -5,9 +5,12 @@
 # prints its metrics).
 #
 # The schema is registered from the library's configs (metadreamer_rl.experiments.hydra_configs):
-#   family, variant (R8 | R16 | R8IR8 | R8I8 | R16I8 | R8I8s | R8x | R16x | R8IR8x | R8I8x |
-#   oracle | blind; see metadreamer_rl.experiments.metadreamer.VARIANTS), seed, device, logger
-#   (csv | wandb | none), progress, torch_threads, run_dir;
+#   family, seed, device, logger (csv | wandb | none), progress, torch_threads, run_dir;
+#   variant  a config group (`--help` lists it: R8 | R16 | R8IR8 | R8I8 | R16I8 | R8I8s | R8x |
+#            R16x | R8IR8x | R8I8x | oracle | blind; metadreamer_rl.experiments.variants); each
+#            option sets the name and `data`, what the variant is (a DataVariant). A variant of
+#            your own is a file variant/NAME.yaml here: "# @package _global_", then
+#            "variant: NAME" and "data: {train_grid: [2, 2], sources: [R, I]}";
 #   run.*   eval_every, checkpoint_every (MetaDreamerRunConfig);
 #   loop.*  every field of MetaDreamerConfig but those the variant sets (sources, oracle, blind);
 #   model.* every field of EncoderDecoderConfig.
@@ -17,6 +20,7 @@
 
 defaults:
   - metadreamer_recipe
+  - variant: R8
   - _self_
 
 hydra:

@@ -14,9 +14,11 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from metadreamer_rl.experiments import MetaDreamerRunConfig, run_metadreamer
-from metadreamer_rl.experiments.hydra_configs import register_recipe_configs
+from metadreamer_rl.experiments.hydra_configs import METADREAMER_RECIPE, register_recipe_configs
 
-register_recipe_configs()  # the schema config.yaml's defaults list names
+register_recipe_configs(
+    METADREAMER_RECIPE
+)  # the schema and variants config.yaml's defaults list names
 
 
 def run_config(cfg: DictConfig) -> MetaDreamerRunConfig:
@@ -24,6 +26,7 @@ def run_config(cfg: DictConfig) -> MetaDreamerRunConfig:
     return MetaDreamerRunConfig.for_family(
         cfg.family,
         variant=cfg.variant,
+        data=OmegaConf.to_container(cfg, resolve=True)["data"],  # set by the variant option
         seed=cfg.seed,
         device=cfg.device,
         logger=cfg.logger,

@@ -59,7 +59,7 @@ def _config(family: str = "navigation2d", model: dict | None = None, **overrides
 def _checkpoint(run_dir, config: EncoderDecoderRunConfig) -> dict:
     """The trainer state a run's checkpoint holds, after checking its kind and config."""
     path = run_dir / CHECKPOINT_FILE
-    RunCheckpoint(path, kind=CHECKPOINT_KIND, config=asdict(config)).check()
+    RunCheckpoint(path, kind=CHECKPOINT_KIND, config=config.to_dict()).check()
     return {"trainer": Checkpoint.read_component(path, "trainer")}
 
 
@@ -109,7 +109,7 @@ class TestOutputs:
             assert (run_dir / name).is_file(), name
         for name in ("latents_vs_factors.png", "reward_sweeps.png"):
             assert (run_dir / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
-        assert json.loads((run_dir / "config.json").read_text()) == asdict(config)
+        assert json.loads((run_dir / "config.json").read_text()) == config.to_dict()
         assert not list(run_dir.glob("*.tmp"))
 
     def test_load_encoder_decoder_returns_the_checkpointed_trainer(self, finished, tmp_path):
@@ -243,7 +243,7 @@ class TestResume:
         shutil.copytree(finished_dir, run_dir)
         with pytest.raises(CheckpointError):
             run_encoder_decoder(_config(num_steps=30), run_dir, progress=False)
-        assert json.loads((run_dir / "config.json").read_text()) == asdict(config)
+        assert json.loads((run_dir / "config.json").read_text()) == config.to_dict()
 
 
 class TestConfig:
@@ -283,9 +283,44 @@ class TestConfig:
         override = EncoderDecoderRunConfig.for_family("cartpole", model={"alpha_transition": 5.0})
         assert override.model_config().alpha_transition == 5.0
 
-    def test_from_dict_round_trips_asdict(self):
+    def test_from_dict_round_trips_to_dict(self):
         config = _config()
-        assert EncoderDecoderRunConfig.from_dict(asdict(config)) == config
+        assert EncoderDecoderRunConfig.from_dict(config.to_dict()) == config
+        assert "ablation" not in config.to_dict()  # a library variant: its name defines it
+
+    def test_an_ablation_of_ones_own_lands_in_the_model_config_and_is_recorded(self):
+        config = EncoderDecoderRunConfig.for_family(
+            "navigation2d", variant="beta2_flat", ablation={"beta": 2.0, "alpha_inter": 0.0}
+        )
+        model = config.model_config()
+        assert (model.beta, model.alpha_inter) == (2.0, 0.0)
+        assert config.run_name() == "navigation2d__beta2_flat__0"
+        assert config.to_dict()["ablation"] == {"beta": 2.0, "alpha_inter": 0.0}
+        assert EncoderDecoderRunConfig.from_dict(config.to_dict()) == config
+        with pytest.raises(ValueError, match=r"\['beta'\] are set by variant 'beta2_flat'"):
+            EncoderDecoderRunConfig.for_family(
+                "navigation2d", variant="beta2_flat", ablation={"beta": 2.0}, model={"beta": 3.0}
+            )
+
+    @pytest.mark.parametrize(
+        ("variant", "ablation", "message"),
+        [
+            ("beta1", {"beta": 2.0}, r"variant 'beta1' is the library's"),
+            ("mine", {"betta": 2.0}, r"unknown encoder-decoder config fields \['betta'\]"),
+            ("mine", {"beta": -1.0}, r"beta=-1.0 \(need >= 0\)"),
+        ],
+    )
+    def test_a_bad_ablation_of_ones_own_is_refused_naming_the_problem(
+        self, variant, ablation, message
+    ):
+        with pytest.raises(ValueError, match=message):
+            EncoderDecoderRunConfig.for_family("navigation2d", variant=variant, ablation=ablation)
+
+    def test_a_library_ablation_given_its_own_overrides_keeps_only_its_name(self):
+        config = EncoderDecoderRunConfig.for_family(
+            "navigation2d", variant="beta1", ablation={"beta": 1.0}
+        )
+        assert config.ablation is None
 
     def test_unknown_run_fields_are_named(self):
         with pytest.raises(ValueError, match=r"unknown run config fields \['bogus', 'steps'\]"):

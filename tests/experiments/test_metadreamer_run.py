@@ -22,6 +22,7 @@ from metadreamer_rl.experiments.metadreamer import (
     HELD_OUT_TASKS,
     MODEL_DEFAULTS,
     VARIANTS,
+    DataVariant,
     held_out_splits,
     random_policy_result,
 )
@@ -392,6 +393,48 @@ class TestResume:
 class TestVariants:
     def test_the_table_covers_every_variant(self):
         assert set(EXPECTED_VARIANTS) == set(VARIANTS)
+
+    @pytest.mark.parametrize("name", list(VARIANTS))
+    def test_every_variant_round_trips_through_its_plain_form(self, name):
+        assert DataVariant.from_dict(VARIANTS[name].to_dict()) == VARIANTS[name]
+
+    def test_a_variant_of_ones_own_trains_on_its_tasks_and_is_recorded(self):
+        staggered = {"train_grid": [1, 1], "sources": ["R", "I"], "layout": [[0, 0], [1, 0.5]]}
+        config = _config(variant="R2I8", data=staggered)
+        assert config.run_name() == "navigation2d__R2I8__0"
+        assert config.loop_config().sources == ("R", "I")
+        family = get_family("navigation2d")
+        tasks = config.make_trainer().tasks.factors
+        expected = torch.stack([family.low(), (family.low() + family.high()) / 2])
+        expected[1, 0] = family.high()[0]
+        assert torch.allclose(tasks, expected)
+        again = MetaDreamerRunConfig.from_dict(config.to_dict())
+        assert again == config
+        assert again.to_dict()["data"]["layout"] == [[0.0, 0.0], [1.0, 0.5]]
+
+    def test_a_library_variant_given_its_own_definition_keeps_only_its_name(self):
+        config = _config(variant="R8I8", data=VARIANTS["R8I8"].to_dict())
+        assert config.data is None
+        assert config.to_dict() == _config(variant="R8I8").to_dict()
+
+    @pytest.mark.parametrize(
+        ("variant", "data", "message"),
+        [
+            ("R8", {"train_grid": [2, 2], "sources": ["R"]}, r"variant 'R8' is the library's"),
+            ("mine", {"train_grid": [2, 2]}, r"missing fields \['sources'\]"),
+            ("mine", {"train_grid": [2, 2], "sources": ["R"], "grid": 1}, r"unknown fields"),
+            ("mine", {"train_grid": [2, 2, 2], "sources": ["R"]}, r"points_per_factor needs 2"),
+            ("mine", {"train_grid": [2, 2], "sources": ["Q"]}, r"sources must hold 'R'"),
+            ("mine", {"train_grid": "ab", "sources": ["R"]}, r"malformed values"),
+            ("mine", {"train_grid": [2, 2], "sources": ["R"], "layout": [[0, 2]]}, r"\[0, 1\]"),
+            ("mine", {"train_grid": [2, 2], "sources": ["R"], "layout": [[0]]}, r"2 unit coord"),
+            ("mine", {"train_grid": [2, 2], "sources": ["R"], "protocol": ["a"]}, r"protocol must"),
+            ("mine", None, r"unknown variant 'mine'.*or define your own"),
+        ],
+    )
+    def test_a_bad_variant_of_ones_own_is_refused_naming_the_problem(self, variant, data, message):
+        with pytest.raises(ValueError, match=message):
+            _config(variant=variant, data=data)
 
     @pytest.mark.parametrize("family", ["navigation2d", "cartpole"])
     @pytest.mark.parametrize("variant", sorted(EXPECTED_VARIANTS))

@@ -9,7 +9,11 @@ from types import ModuleType
 from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig
 
-from metadreamer_rl.experiments.hydra_configs import register_recipe_configs
+from metadreamer_rl.experiments.hydra_configs import (
+    ENCODER_DECODER_RECIPE,
+    METADREAMER_RECIPE,
+    register_recipe_configs,
+)
 
 
 def load_recipe(recipe: Path) -> ModuleType:
@@ -22,6 +26,21 @@ def load_recipe(recipe: Path) -> ModuleType:
 
 def compose_recipe(recipe: Path, *overrides: str) -> DictConfig:
     """The recipe's ``config.yaml`` with hydra command-line ``overrides`` applied."""
-    register_recipe_configs()  # as the recipe's train.py does on import
+    schema = f"{recipe.name}_recipe"
+    if schema in (ENCODER_DECODER_RECIPE, METADREAMER_RECIPE):
+        register_recipe_configs(schema)  # as the recipe's train.py does on import
     with initialize_config_dir(config_dir=str(recipe), version_base="1.3"):
         return compose(config_name="config", overrides=list(overrides))
+
+
+def compose_own_variant(recipe: Path, folder: Path, name: str, definition: str) -> DictConfig:
+    """The recipe composed with a variant of one's own: ``folder/variant/{name}.yaml``.
+
+    ``definition`` is the YAML line after ``variant: {name}`` (e.g. ``"ablation: {beta: 2}"``);
+    the folder joins the config search path, as a user's own variants folder would.
+    """
+    (folder / "variant").mkdir()
+    (folder / "variant" / f"{name}.yaml").write_text(
+        f"# @package _global_\nvariant: {name}\n{definition}\n"
+    )
+    return compose_recipe(recipe, f"hydra.searchpath=[file://{folder}]", f"variant={name}")

@@ -12,10 +12,10 @@ from pathlib import Path
 import pytest
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
-from recipe_helpers import compose_recipe, load_recipe
+from recipe_helpers import compose_own_variant, compose_recipe, load_recipe
 
 from metadreamer_rl.algorithms import EncoderDecoderConfig
-from metadreamer_rl.experiments import EncoderDecoderRunConfig
+from metadreamer_rl.experiments import VARIANTS, EncoderDecoderRunConfig
 from metadreamer_rl.reports import METRICS
 
 REPO = Path(__file__).resolve().parents[2]
@@ -139,7 +139,7 @@ class TestRunConfig:
 
     def test_the_schema_has_every_run_and_model_field_and_the_yaml_none(self):
         cfg = compose_recipe(RECIPE)
-        top_level = {"family", "variant", "seed", "device", "logger", "model"}
+        top_level = {"family", "variant", "ablation", "seed", "device", "logger", "model"}
         assert set(cfg.run) == {f.name for f in fields(EncoderDecoderRunConfig)} - top_level
         assert set(cfg.model) == {f.name for f in fields(EncoderDecoderConfig)}
         assert set(OmegaConf.load(RECIPE / "config.yaml")) == {"defaults", "hydra"}
@@ -157,7 +157,6 @@ class TestRunConfig:
         [
             ("+run.bogus=1", r"unknown run config fields \['bogus'\]"),
             ("+model.bogus=1", r"unknown encoder-decoder config fields \['bogus'\]"),
-            ("variant=nope", r"unknown variant 'nope'"),
             ("logger=tensorboard", r"got 'tensorboard'"),
             ("run.num_steps=0", r"num_steps=0 \(need > 0\)"),
         ],
@@ -180,3 +179,36 @@ class TestRunConfig:
             recipe.run_config(compose_recipe(RECIPE, "variant=no_intra")).model_config().alpha_intra
             == 0
         )
+
+
+class TestVariantGroup:
+    @pytest.mark.parametrize("name", list(VARIANTS))
+    def test_each_option_is_the_library_ablation_of_its_name(self, name):
+        cfg = compose_recipe(RECIPE, f"variant={name}")
+        assert (cfg.variant, OmegaConf.to_container(cfg.ablation)) == (name, VARIANTS[name])
+        config = load_recipe(RECIPE).run_config(cfg)
+        assert config == EncoderDecoderRunConfig.for_family("navigation2d", variant=name)
+        assert config.ablation is None
+        assert "ablation" not in config.to_dict()
+
+    def test_an_unknown_option_is_refused_by_hydra_naming_the_options(self):
+        with pytest.raises(ConfigCompositionException, match="no_cluster"):
+            compose_recipe(RECIPE, "variant=nope")
+
+    def test_an_ablation_of_ones_own_is_a_yaml_file(self, tmp_path):
+        cfg = compose_own_variant(RECIPE, tmp_path, "beta2", "ablation: {beta: 2.0}")
+        config = load_recipe(RECIPE).run_config(cfg)
+        assert cfg.run_dir == "runs/encoder_decoder/navigation2d__beta2__0"
+        assert config.model_config().beta == 2.0
+        assert config.to_dict()["ablation"] == {"beta": 2.0}
+
+    @pytest.mark.parametrize(
+        ("overrides", "message"),
+        [
+            (["variant=beta1", "ablation.beta=2"], r"variant 'beta1' is the library's"),
+            (["variant=beta1", "+ablation.bogus=1"], r"config fields \['bogus'\]"),
+        ],
+    )
+    def test_a_changed_definition_is_refused_by_the_library(self, overrides, message):
+        with pytest.raises(ValueError, match=message):
+            load_recipe(RECIPE).run_config(compose_recipe(RECIPE, *overrides))

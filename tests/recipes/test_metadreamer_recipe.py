@@ -12,10 +12,11 @@ from pathlib import Path
 import pytest
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
-from recipe_helpers import compose_recipe, load_recipe
+from recipe_helpers import compose_own_variant, compose_recipe, load_recipe
 
 from metadreamer_rl.algorithms import EncoderDecoderConfig, MetaDreamerConfig
 from metadreamer_rl.experiments import MetaDreamerRunConfig
+from metadreamer_rl.experiments.variants import VARIANTS, DataVariant
 
 REPO = Path(__file__).resolve().parents[2]
 RECIPE = REPO / "recipes" / "metadreamer"
@@ -102,6 +103,44 @@ class TestRunConfig:
         with pytest.raises(ConfigCompositionException, match="bogus"):
             compose_recipe(RECIPE, "loop.bogus=1")
 
+
+class TestVariantGroup:
+    @pytest.mark.parametrize("name", list(VARIANTS))
+    def test_each_option_is_the_library_variant_of_its_name(self, name):
+        cfg = compose_recipe(RECIPE, f"variant={name}")
+        assert cfg.variant == name
+        assert DataVariant.from_dict(OmegaConf.to_container(cfg.data)) == VARIANTS[name]
+        config = load_recipe(RECIPE).run_config(cfg)
+        assert config == MetaDreamerRunConfig.for_family("navigation2d", variant=name)
+        assert config.data is None
+        assert "data" not in config.to_dict()  # its name defines it
+
+    def test_an_unknown_option_is_refused_by_hydra_naming_the_options(self):
+        with pytest.raises(ConfigCompositionException, match="R8I8x"):
+            compose_recipe(RECIPE, "variant=R4")
+
+    def test_a_variant_of_ones_own_is_a_yaml_file(self, tmp_path):
+        definition = "data: {train_grid: [2, 2], sources: [R, I]}"
+        cfg = compose_own_variant(RECIPE, tmp_path, "R4I8", definition)
+        config = load_recipe(RECIPE).run_config(cfg)
+        assert cfg.run_dir == "runs/metadreamer/navigation2d__R4I8__0"
+        assert config.data_variant() == DataVariant((2, 2), ("R", "I"))
+        assert config.to_dict()["data"]["train_grid"] == [2, 2]
+        assert config.loop_config().sources == ("R", "I")
+        assert len(config.make_trainer().tasks) == 4
+
+    @pytest.mark.parametrize(
+        ("overrides", "message"),
+        [
+            (["variant=R8", "data.train_grid=[2,2]"], r"variant 'R8' is the library's"),
+            (["variant=R8", "+data.bogus=1"], r"unknown fields \['bogus'\]"),
+            (["variant=R8", "data.train_grid=[4]"], r"variant 'R8' is the library's"),
+        ],
+    )
+    def test_a_changed_definition_is_refused_by_the_library(self, overrides, message):
+        with pytest.raises(ValueError, match=message):
+            load_recipe(RECIPE).run_config(compose_recipe(RECIPE, *overrides))
+
     @pytest.mark.parametrize(
         ("override", "message"),
         [
@@ -109,7 +148,6 @@ class TestRunConfig:
             ("+loop.bogus=1", r"unknown MetaDreamer config fields \['bogus'\]"),
             ("+loop.sources=[R,I]", r"loop fields \['sources'\] are set by the variant"),
             ("+model.bogus=1", r"unknown encoder-decoder config fields \['bogus'\]"),
-            ("variant=R4", r"unknown variant 'R4'"),
             ("logger=tensorboard", r"got 'tensorboard'"),
             ("run.eval_every=0", r"eval_every=0 \(need > 0\)"),
             ("loop.gamma=2", r"gamma=2"),

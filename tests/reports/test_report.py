@@ -6,7 +6,6 @@ import argparse
 import csv
 import json
 import math
-from dataclasses import asdict
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -326,9 +325,9 @@ class TestTable1Command:
         assert "dashed between neighbours" not in markdown  # no profiles records
 
         configs = {
-            f"highway_merge_v0__{v}__0": asdict(
-                EncoderDecoderRunConfig.for_family("highway_merge_v0", variant=v)
-            )
+            f"highway_merge_v0__{v}__0": EncoderDecoderRunConfig.for_family(
+                "highway_merge_v0", variant=v
+            ).to_dict()
             for v in ("metadreamer", "no_physics")
         }
         agreement = table1_section._profile_records(run_dirs, configs)
@@ -728,7 +727,7 @@ class TestPolicyCommand:
         monkeypatch.chdir(tmp_path)
         (tmp_path / "docs").mkdir()
         config = EncoderDecoderRunConfig.for_family("navigation2d", logger="csv")
-        table1 = {config.run_name(): asdict(config)}
+        table1 = {config.run_name(): config.to_dict()}
         (tmp_path / "docs" / "results.json").write_text(
             json.dumps({"commands": {"table1": COMMAND}, "records": _records(), "configs": table1})
         )

@@ -1,7 +1,7 @@
 """Complete runs (data, training, evaluation, figures) that recipes and reports call.
 
 `VARIANTS` is the encoder-decoder run's ablations; the MetaDreamer run's data variants are
-`METADREAMER_VARIANTS` (``metadreamer_rl.experiments.metadreamer.VARIANTS``).
+`METADREAMER_VARIANTS` (``metadreamer_rl.experiments.variants.VARIANTS``).
 """
 
 from metadreamer_rl.experiments.encoder_decoder import (

@@ -9,6 +9,7 @@ from __future__ import annotations
 import inspect
 import json
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import ModuleType
@@ -26,6 +27,7 @@ from metadreamer_rl.evaluation.metrics import evaluate_encoder_decoder
 from metadreamer_rl.experiments.family_hooks import family_analysis, family_run_defaults
 from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
 from metadreamer_rl.experiments.runner import RESOLVED_CONFIG_FILE
+from metadreamer_rl.experiments.variants import own_variant
 from metadreamer_rl.families import get_env_class
 from metadreamer_rl.imagination import active_dimensions
 from metadreamer_rl.plotting import plot_latents_vs_factors, save_figure
@@ -67,6 +69,12 @@ MODEL_DEFAULTS: dict[str, Any] = {
 }
 
 
+def _checked_overrides(overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """An ablation's model-field overrides, each field checked to be one of the model's."""
+    EncoderDecoderConfig.from_dict({**asdict(EncoderDecoderConfig()), **overrides})
+    return dict(overrides)
+
+
 @dataclass
 class EncoderDecoderRunConfig(Config):
     """Everything one encoder-decoder run depends on."""
@@ -74,7 +82,8 @@ class EncoderDecoderRunConfig(Config):
     family: str = "navigation2d"
     """Task family name."""
     variant: str = "metadreamer"
-    """Ablation variant (see VARIANTS); its overrides apply on top of ``model``."""
+    """Ablation variant: a name in `VARIANTS`, or a name of your own with ``ablation``; its
+    overrides apply on top of ``model``."""
     seed: int = 0
     """Seeds tasks, data, initialisation and evaluation."""
     num_train_tasks: int = 32
@@ -100,6 +109,10 @@ class EncoderDecoderRunConfig(Config):
     """Keyword overrides for `evaluate_encoder_decoder` (e.g. num_train_batches)."""
     model: dict[str, Any] = field(default_factory=dict)
     """Fields of `EncoderDecoderConfig` (before the variant's overrides)."""
+    ablation: dict[str, Any] | None = None
+    """A variant of your own: the `EncoderDecoderConfig` fields it overrides (None:
+    ``VARIANTS[variant]``). Given for a library variant it must equal that variant's, and is
+    then dropped."""
 
     config_name: ClassVar[str] = "run config"
     positive: ClassVar[tuple[str, ...]] = (
@@ -113,13 +126,12 @@ class EncoderDecoderRunConfig(Config):
 
     def __post_init__(self) -> None:
         get_env_class(self.family)  # raises on an unknown family
+        self.ablation = own_variant(self.variant, self.ablation, VARIANTS, _checked_overrides)
         super().__post_init__()
         self.model_config()  # validates the model fields early, before any work
 
     def _problems(self) -> list[str]:
         problems = []
-        if self.variant not in VARIANTS:
-            problems.append(f"unknown variant {self.variant!r}; choose one of {sorted(VARIANTS)}")
         if self.exploration not in ("random", "ou"):
             problems.append(f"exploration must be 'random' or 'ou', got {self.exploration!r}")
         if self.logger not in LOGGERS:
@@ -156,7 +168,7 @@ class EncoderDecoderRunConfig(Config):
         config = cls.from_dict(
             {"family": family, **fields_, "model": {**MODEL_DEFAULTS, **family_model, **own_model}}
         )
-        variant = VARIANTS[config.variant]
+        variant = config.variant_overrides()
         clash = sorted(k for k, v in own_model.items() if k in variant and variant[k] != v)
         if clash:
             raise ValueError(
@@ -165,9 +177,20 @@ class EncoderDecoderRunConfig(Config):
             )
         return config
 
+    def variant_overrides(self) -> dict[str, Any]:
+        """The model fields the variant sets (``VARIANTS[variant]`` or ``ablation``)."""
+        return dict(VARIANTS[self.variant] if self.ablation is None else self.ablation)
+
     def model_config(self) -> EncoderDecoderConfig:
         """The model config with the variant's overrides applied."""
-        return EncoderDecoderConfig.from_dict({**self.model, **VARIANTS[self.variant]})
+        return EncoderDecoderConfig.from_dict({**self.model, **self.variant_overrides()})
+
+    def to_dict(self) -> dict[str, Any]:
+        """As `Config.to_dict`, without ``ablation`` for a library variant (its name defines it)."""
+        values = super().to_dict()
+        if self.ablation is None:
+            del values["ablation"]
+        return values
 
     def resolved_configs(self) -> dict[str, Any]:
         """The trainer's config, defaults included, as its checkpoint holds it."""
@@ -192,7 +215,7 @@ def run_encoder_decoder(
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    config_dict = asdict(config)
+    config_dict = config.to_dict()
     env_class = get_env_class(config.family)
     device = torch.device(config.device)
 

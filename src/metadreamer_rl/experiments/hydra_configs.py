@@ -5,6 +5,12 @@ recipe's YAML holds only what it changes and the hydra settings; every field of 
 configs is a typed, documented-by-its-dataclass key that defaults to None, meaning "the
 library's default for this family". A field added to a config dataclass is settable from the
 command line with no YAML edit.
+
+Variants are a config group (``variant=R8I8``; ``--help`` lists them): each option sets the
+``variant`` name and what the variant is (the MetaDreamer recipe's ``data``, a `DataVariant`;
+the encoder-decoder recipe's ``ablation``, model overrides), generated from the library's
+``VARIANTS``. A variant of one's own is a YAML file in the recipe's ``variant/`` folder (or on
+``hydra.searchpath``) that sets both under a new name.
 """
 
 from __future__ import annotations
@@ -16,12 +22,14 @@ from typing import Any, Optional
 from hydra.core.config_store import ConfigStore
 
 from metadreamer_rl.algorithms import EncoderDecoderConfig, MetaDreamerConfig
+from metadreamer_rl.experiments import encoder_decoder, variants
 from metadreamer_rl.experiments.encoder_decoder import EncoderDecoderRunConfig
 from metadreamer_rl.experiments.metadreamer import MetaDreamerRunConfig
 
 __all__ = [
     "ENCODER_DECODER_RECIPE",
     "METADREAMER_RECIPE",
+    "VARIANT_GROUP",
     "nullable_fields",
     "register_recipe_configs",
 ]
@@ -29,8 +37,11 @@ __all__ = [
 ENCODER_DECODER_RECIPE = "encoder_decoder_recipe"
 METADREAMER_RECIPE = "metadreamer_recipe"
 _SCALARS = (bool, int, float, str)
-# Top-level keys of both recipes, passed to `for_family` by name rather than through ``run``.
-_TOP_LEVEL = {"family", "variant", "seed", "device", "logger"}
+VARIANT_GROUP = "variant"
+"""The config group of both recipes' variants."""
+# Top-level keys of both recipes, passed to `for_family` by name rather than through ``run``
+# (the variant's definition, ``data`` or ``ablation``, comes with its group option).
+_TOP_LEVEL = {"family", "variant", "seed", "device", "logger", "data", "ablation"}
 # MetaDreamer loop fields its data variant sets (see VARIANTS).
 _VARIANT_OWNED = {"sources", "oracle", "blind"}
 
@@ -57,11 +68,15 @@ def nullable_fields(config_class: type, name: str, *, exclude: set[str] = frozen
     return dataclasses.make_dataclass(name, members)
 
 
-def _recipe(name: str, run_dir: str, variant: str, **groups: type) -> type:
-    """A recipe's schema: the run's top-level settings and one nullable group per config."""
+def _recipe(name: str, run_dir: str, variant: str, definition: str, **groups: type) -> type:
+    """A recipe's schema: the run's top-level settings and one nullable group per config.
+
+    ``definition`` names the key of the variant's definition, which its group option sets.
+    """
     members = [
         ("family", str, dataclasses.field(default="navigation2d")),
         ("variant", str, dataclasses.field(default=variant)),
+        (definition, Any, dataclasses.field(default=None)),
         ("seed", int, dataclasses.field(default=0)),
         ("device", str, dataclasses.field(default="cpu")),
         ("logger", str, dataclasses.field(default="csv")),
@@ -77,8 +92,14 @@ def _recipe(name: str, run_dir: str, variant: str, **groups: type) -> type:
     return dataclasses.make_dataclass(name, members)
 
 
-def register_recipe_configs(store: ConfigStore | None = None) -> None:
-    """Stores both recipes' schemas (`ENCODER_DECODER_RECIPE`, `METADREAMER_RECIPE`)."""
+def register_recipe_configs(recipe: str, store: ConfigStore | None = None) -> None:
+    """Stores both recipes' schemas and ``recipe``'s variants as the group `VARIANT_GROUP`.
+
+    ``recipe``: `ENCODER_DECODER_RECIPE` or `METADREAMER_RECIPE`, the recipe being composed
+    (the two share the group's name, so a process registers the variants of one).
+    """
+    if recipe not in (ENCODER_DECODER_RECIPE, METADREAMER_RECIPE):
+        raise ValueError(f"recipe must be {ENCODER_DECODER_RECIPE!r} or {METADREAMER_RECIPE!r}")
     store = store or ConfigStore.instance()
     encoder_decoder_run = nullable_fields(
         EncoderDecoderRunConfig, "EncoderDecoderRunFields", exclude=_TOP_LEVEL | {"model"}
@@ -94,6 +115,7 @@ def register_recipe_configs(store: ConfigStore | None = None) -> None:
             "EncoderDecoderRecipe",
             "runs/encoder_decoder/${family}__${variant}__${seed}",
             "metadreamer",
+            "ablation",
             run=encoder_decoder_run,
             model=model,
         ),
@@ -104,8 +126,21 @@ def register_recipe_configs(store: ConfigStore | None = None) -> None:
             "MetaDreamerRecipe",
             "runs/metadreamer/${family}__${variant}__${seed}",
             "R8",
+            "data",
             run=metadreamer_run,
             loop=loop,
             model=model,
         ),
     )
+    # The recipe's config directory adds the options of its own ``variant/`` files.
+    if recipe == ENCODER_DECODER_RECIPE:
+        options = {name: {"ablation": dict(v)} for name, v in encoder_decoder.VARIANTS.items()}
+    else:
+        options = {name: {"data": v.to_dict()} for name, v in variants.VARIANTS.items()}
+    for name, definition in options.items():
+        store.store(
+            group=VARIANT_GROUP,
+            name=name,
+            node={"variant": name, **definition},
+            package="_global_",
+        )

@@ -8,7 +8,7 @@ import math
 import shutil
 from collections import defaultdict
 from collections.abc import Sequence
-from dataclasses import asdict, fields
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -81,7 +81,7 @@ def run_table1(args: argparse.Namespace) -> tuple[list[dict], dict[str, dict]]:
                     family, variant=variant, seed=seed, logger="csv", **overrides
                 )
                 run_dir = Path(args.runs) / config.run_name()
-                jobs.append((asdict(config), str(run_dir)))
+                jobs.append((config.to_dict(), str(run_dir)))
                 tables.append("table1" if variant == "metadreamer" else "ablation")
     done = [finished(EncoderDecoderRunConfig, job) for job in jobs]
     results = run_or_reuse(
