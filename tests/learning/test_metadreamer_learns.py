@@ -4,8 +4,9 @@ A few minutes on one core. The test compares the policy acting on the posterior 
 online (the meta-test protocol, which training collects under) with the same policy given each
 task's own z (its mean posterior over stored context windows), the prior mean z = 0 and a
 random policy, on the 8 meta-training goals; the full-length runs on held-out goals and the
-other variants are in docs/results.md. Measured with these defaults (seed 0, one thread):
-adapted -52.0, own z -44.3, prior z -174.5, random -192.9.
+other variants are in docs/results.md. The run is the family's R8 run, shortened: 15
+iterations, and 2500 encoder pretraining steps instead of its 4000 (the returns each budget
+gave are in the commit message that set it).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from metadreamer_rl.families import make_meta_env
 from metadreamer_rl.families.navigation2d import NAVIGATION2D
 
 ITERATIONS = 15
+PRETRAIN_STEPS = 2500
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +33,9 @@ def returns():
     with torch.random.fork_rng():
         torch.set_num_threads(1)  # reproducible and no slower on 2 cores
         config = MetaDreamerRunConfig.for_family(
-            "navigation2d", variant="R8", loop={"iterations": ITERATIONS}
+            "navigation2d",
+            variant="R8",
+            loop={"iterations": ITERATIONS, "encoder_pretrain_steps": PRETRAIN_STEPS},
         )
         tasks = held_out_splits(NAVIGATION2D, seed=0).train
         trainer = MetaDreamerTrainer(tasks, config.loop_config(), config.model_config(), seed=0)
