@@ -51,6 +51,23 @@ def test_to_dict_is_what_json_holds():
     assert _Example.from_dict(_Example(width=3).to_dict()).to_dict() == _Example(width=3).to_dict()
 
 
+@dataclass
+class _Extended(_Example):
+    extra: dict | None = None
+
+    omitted_when_none: ClassVar[tuple[str, ...]] = ("extra",)
+
+
+def test_a_field_omitted_when_none_leaves_the_older_json_while_unset():
+    assert _Extended(width=3).to_dict() == _Example(width=3).to_dict()
+    assert (
+        _Extended.from_dict(_Example(width=3).to_dict()).to_dict() == _Extended(width=3).to_dict()
+    )
+    given = _Extended(extra={"a": (1, 2)})
+    assert given.to_dict()["extra"] == {"a": [1, 2]}
+    assert _Extended.from_dict(given.to_dict()).to_dict() == given.to_dict()
+
+
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [

@@ -41,6 +41,9 @@ class Config:
     positive: ClassVar[tuple[str, ...]] = ()
     non_negative: ClassVar[tuple[str, ...]] = ()
     unit_interval: ClassVar[tuple[str, ...]] = ()
+    omitted_when_none: ClassVar[tuple[str, ...]] = ()
+    """Fields `to_dict` leaves out while None (optional fields that, unset, leave the config as
+    JSON held it before they existed: runs recorded earlier still match)."""
 
     def __post_init__(self) -> None:
         self.check()
@@ -93,7 +96,11 @@ class Config:
 
     def to_dict(self) -> dict[str, Any]:
         """The config as JSON holds it (tuples as lists), as config.json and checkpoints do."""
-        return json.loads(json.dumps(asdict(self)))  # type: ignore[call-overload]
+        values = json.loads(json.dumps(asdict(self)))  # type: ignore[call-overload]
+        for name in self.omitted_when_none:
+            if values[name] is None:
+                del values[name]
+        return values
 
 
 def check_positive_int(name: str, value: Any) -> None:

@@ -115,6 +115,7 @@ class EncoderDecoderRunConfig(Config):
     then dropped."""
 
     config_name: ClassVar[str] = "run config"
+    omitted_when_none: ClassVar[tuple[str, ...]] = ("ablation",)  # unset: a library variant
     positive: ClassVar[tuple[str, ...]] = (
         "num_train_tasks",
         "rollouts_per_task",
@@ -184,13 +185,6 @@ class EncoderDecoderRunConfig(Config):
     def model_config(self) -> EncoderDecoderConfig:
         """The model config with the variant's overrides applied."""
         return EncoderDecoderConfig.from_dict({**self.model, **self.variant_overrides()})
-
-    def to_dict(self) -> dict[str, Any]:
-        """As `Config.to_dict`, without ``ablation`` for a library variant (its name defines it)."""
-        values = super().to_dict()
-        if self.ablation is None:
-            del values["ablation"]
-        return values
 
     def resolved_configs(self) -> dict[str, Any]:
         """The trainer's config, defaults included, as its checkpoint holds it."""

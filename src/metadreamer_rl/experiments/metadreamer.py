@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from metadreamer_rl.algorithms import (
     EncoderDecoderConfig,
@@ -102,6 +102,8 @@ class MetaDreamerRunConfig(RunSettings):
     """A variant of your own: the fields of `DataVariant` (None: ``VARIANTS[variant]``). Given
     for a library variant it must equal that variant's, and is then dropped."""
 
+    omitted_when_none: ClassVar[tuple[str, ...]] = ("data",)  # unset: a library variant
+
     def __post_init__(self) -> None:
         get_env_class(self.family)  # raises on an unknown family
         self.data = own_variant(self.variant, self.data, VARIANTS, DataVariant.from_dict)
@@ -121,13 +123,6 @@ class MetaDreamerRunConfig(RunSettings):
     def data_variant(self) -> DataVariant:
         """The variant's real tasks and sources (``VARIANTS[variant]`` or ``data``)."""
         return VARIANTS[self.variant] if self.data is None else DataVariant.from_dict(self.data)
-
-    def to_dict(self) -> dict[str, Any]:
-        """As `Config.to_dict`, without ``data`` for a library variant (its name defines it)."""
-        values = super().to_dict()
-        if self.data is None:
-            del values["data"]
-        return values
 
     @classmethod
     def for_family(
