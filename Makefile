@@ -18,10 +18,12 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	MPLBACKEND=Agg $(PY) -m metadreamer_rl.demo
 
+# Two pytest-xdist workers, one per core of the CI machine; each test file runs whole on one
+# worker, so its module fixtures (the learning runs) are built once.
 test: $(STAMP)
 	$(PY) -m ruff check src tests benchmarks recipes
 	$(PY) -m ruff format --check src tests benchmarks recipes
-	MPLBACKEND=Agg $(PY) -m pytest -q
+	MPLBACKEND=Agg $(PY) -m pytest -q -n 2 --dist loadfile
 
 benchmarks: $(STAMP)
 	$(PY) -m pytest benchmarks/test_env_throughput.py --benchmark-json docs/benchmarks/env_throughput.json
