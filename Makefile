@@ -30,4 +30,7 @@ benchmarks: $(STAMP)
 	$(PY) -m pytest benchmarks/test_metadreamer_speed.py --torch-threads 1 --benchmark-json docs/benchmarks/metadreamer_speed.json
 	$(PY) -m pytest benchmarks/test_highway_throughput.py --torch-threads 1 --benchmark-json docs/benchmarks/highway_throughput.json
 	$(PY) -m pytest benchmarks/test_baseline_budget.py --torch-threads 1 --benchmark-json docs/benchmarks/baseline_budget.json
-	$(PY) benchmarks/report.py docs/benchmarks/env_throughput.json docs/benchmarks/metadreamer_speed.json docs/benchmarks/highway_throughput.json docs/benchmarks/baseline_budget.json
+	$(PY) -m pytest benchmarks/test_walker_throughput.py --torch-threads 1 --benchmark-json docs/benchmarks/walker_throughput.json
+	$(PY) -m pytest benchmarks/test_replay_speed.py --torch-threads 1 --benchmark-json docs/benchmarks/replay_sampling.json
+	$(PY) -m pytest benchmarks/test_rollout_overhead.py --torch-threads 1 --benchmark-json docs/benchmarks/rollout_overhead.json
+	$(PY) benchmarks/report.py docs/benchmarks/*.json

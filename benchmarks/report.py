@@ -48,6 +48,10 @@ PEARL_UPDATE_GROUP, PEARL_LONG_ITERATIONS = "pearl_update", 256
 # TaskReplay against one TorchRL buffer per task (benchmarks/test_replay_speed.py).
 REPLAY_GROUP = "replay_sampling"
 
+# Episodes through TorchRL's rollout against a hand loop of steps (benchmarks/
+# test_rollout_overhead.py).
+ROLLOUT_GROUP = "rollout_overhead"
+
 # One z-conditioned SAC update may take at most this multiple of the plain TorchRL update.
 SAC_UPDATE_TARGET_RATIO = 1.25
 
@@ -468,6 +472,31 @@ def replay_sampling_section(run: Run, benchmarks: list[dict]) -> list[str]:
     return lines
 
 
+def rollout_overhead_section(run: Run, benchmarks: list[dict]) -> list[str]:
+    """One episode of every task through `EnvBase.rollout` against a hand loop of steps."""
+    lines = [
+        "One episode of every row of a batched env (the same deterministic policy, the same",
+        "starts and returns) played by TorchRL's `env.rollout(horizon, policy,",
+        "break_when_all_done=True)`, as meta-test and MAML play theirs, and by a hand loop of",
+        "`env.step` and `step_mdp`. Times are median round times of one episode.",
+        "",
+        "| family | tasks | horizon | hand loop | rollout | rollout / hand loop | rounds "
+        "| spread |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for family, family_benchmarks in _by_family(benchmarks).items():
+        reference, others = _split_reference(run, f"{ROLLOUT_GROUP} ({family})", family_benchmarks)
+        for bench in others:
+            info = bench["extra_info"]
+            lines.append(
+                f"| {family} | {info['num_tasks']} | {info['horizon']} "
+                f"| {_ms(_median_s(reference))} | {_ms(_median_s(bench))} "
+                f"| {_median_s(bench) / _median_s(reference):.2f}x | {bench['stats']['rounds']} "
+                f"| {_spread(bench)} |"
+            )
+    return lines
+
+
 def generic_section(run: Run, benchmarks: list[dict]) -> list[str]:
     """Fallback for a group without its own section: round times and rates."""
     lines = [
@@ -529,6 +558,12 @@ SECTIONS: dict[str, Section] = {
         pytest_command=".venv/bin/pytest benchmarks/test_replay_speed.py --torch-threads 1 "
         "--benchmark-json docs/benchmarks/replay_sampling.json",
         write=replay_sampling_section,
+    ),
+    ROLLOUT_GROUP: Section(
+        title="TorchRL's rollout against a hand loop of steps",
+        pytest_command=".venv/bin/pytest benchmarks/test_rollout_overhead.py --torch-threads 1 "
+        "--benchmark-json docs/benchmarks/rollout_overhead.json",
+        write=rollout_overhead_section,
     ),
 }
 
