@@ -478,7 +478,9 @@ def rollout_overhead_section(run: Run, benchmarks: list[dict]) -> list[str]:
         "One episode of every row of a batched env (the same deterministic policy, the same",
         "starts and returns) played by TorchRL's `env.rollout(horizon, policy,",
         "break_when_all_done=True)`, as meta-test and MAML play theirs, and by a hand loop of",
-        "`env.step` and `step_mdp`. Times are median round times of one episode.",
+        "`env.step` and `step_mdp`. Times are median round times of one episode. CartPole's",
+        "episodes end when every pole has fallen, so its round times vary with the starts (its",
+        "spread); both subjects play the same starts in the same order.",
         "",
         "| family | tasks | horizon | hand loop | rollout | rollout / hand loop | rounds "
         "| spread |",
