@@ -5,11 +5,19 @@
 #   python recipes/compare/train.py families=[cartpole] seeds=[0] jobs=2
 #   python recipes/compare/train.py overrides.pearl.algo.iterations=10   # a shorter PEARL
 # Rerunning the same command reuses finished runs and resumes interrupted ones (each run
-# checkpoints every iteration). Methods: "{MetaDreamer|PEARL|MAML}-{variant}", variants as in
-# metadreamer_rl.experiments.variants.VARIANTS (baselines: R8, R16).
+# checkpoints every iteration).
+#
+# methods  a config group of which the comparison selects several (`--help` lists them):
+#          "{MetaDreamer|PEARL|MAML}-{variant}", MetaDreamer with each data variant of
+#          metadreamer_rl.experiments.variants.VARIANTS, the baselines with R8 and R16; each
+#          option shows under methods.NAME the algorithm and variant it stands for.
+#            python recipes/compare/train.py methods=[PEARL-R8,MetaDreamer-R8I8]
+
+defaults:
+  - methods: [PEARL-R8, PEARL-R16, MetaDreamer-R8IR8, MetaDreamer-R8I8, MetaDreamer-R16I8, MAML-R8]
+  - _self_
 
 families: [navigation2d]    # navigation2d | cartpole
-methods: [PEARL-R8, PEARL-R16, MetaDreamer-R8IR8, MetaDreamer-R8I8, MetaDreamer-R16I8, MAML-R8]
 seeds: [0, 1, 2]
 # threshold = random + fraction x (best baseline's final return - random); see
 # metadreamer_rl.evaluation.comparison

@@ -13,13 +13,19 @@ from omegaconf import DictConfig, OmegaConf
 
 from metadreamer_rl.evaluation.comparison import render_data_efficiency
 from metadreamer_rl.experiments.comparison import comparison_runs, run_comparison, save_comparison
+from metadreamer_rl.experiments.hydra_configs import COMPARE_RECIPE, register_recipe_configs
 from metadreamer_rl.experiments.jobs import check_engine
+
+register_recipe_configs(COMPARE_RECIPE)  # the group of methods, before hydra composes
 
 
 def comparison_arguments(cfg: DictConfig) -> dict:
     """`run_comparison`'s arguments from the hydra config, every run config checked first."""
+    methods = list(cfg.get("methods") or {})  # the selected options of the group, in order
+    if not methods:
+        raise ValueError("methods selects no method; choose at least one, e.g. methods=[PEARL-R8]")
     arguments = {
-        "methods": list(cfg.methods),
+        "methods": methods,
         "seeds": [int(seed) for seed in cfg.seeds],
         "runs_dir": cfg.runs_dir,
         "jobs": int(cfg.jobs),
@@ -39,7 +45,7 @@ def comparison_arguments(cfg: DictConfig) -> dict:
         arguments["overrides"],
     )
     if arguments["reference"] not in arguments["methods"]:
-        raise ValueError(f"reference {cfg.reference!r} is not among methods {list(cfg.methods)}")
+        raise ValueError(f"reference {cfg.reference!r} is not among methods {methods}")
     return arguments
 
 

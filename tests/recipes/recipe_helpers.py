@@ -10,6 +10,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig
 
 from metadreamer_rl.experiments.hydra_configs import (
+    COMPARE_RECIPE,
     ENCODER_DECODER_RECIPE,
     METADREAMER_RECIPE,
     register_recipe_configs,
@@ -27,7 +28,7 @@ def load_recipe(recipe: Path) -> ModuleType:
 def compose_recipe(recipe: Path, *overrides: str) -> DictConfig:
     """The recipe's ``config.yaml`` with hydra command-line ``overrides`` applied."""
     schema = f"{recipe.name}_recipe"
-    if schema in (ENCODER_DECODER_RECIPE, METADREAMER_RECIPE):
+    if schema in (COMPARE_RECIPE, ENCODER_DECODER_RECIPE, METADREAMER_RECIPE):
         register_recipe_configs(schema)  # as the recipe's train.py does on import
     with initialize_config_dir(config_dir=str(recipe), version_base="1.3"):
         return compose(config_name="config", overrides=list(overrides))

@@ -9,7 +9,10 @@ import sys
 from pathlib import Path
 
 import pytest
+from hydra.errors import MissingConfigException
 from recipe_helpers import compose_recipe, load_recipe
+
+from metadreamer_rl.experiments.comparison import method_names, parse_method
 
 REPO = Path(__file__).resolve().parents[2]
 RECIPE = REPO / "recipes" / "compare"
@@ -63,10 +66,38 @@ class TestArguments:
         assert arguments["seeds"] == [0, 1, 2]
         assert arguments["reference"] == "PEARL-R8"
 
-    def test_a_bad_method_or_field_fails_before_any_run(self):
+    def test_the_methods_group_offers_every_method_as_what_its_name_says(self):
+        cfg = compose_recipe(RECIPE, f"methods=[{','.join(method_names())}]")
+        assert list(cfg.methods) == list(method_names())
+        for name, option in cfg.methods.items():
+            assert (option.algorithm, option.variant) == parse_method(name)
+        assert load_recipe(RECIPE).comparison_arguments(cfg)["methods"] == list(method_names())
+
+    def test_the_selection_keeps_its_order(self):
+        cfg = compose_recipe(RECIPE, "methods=[MAML-R16,PEARL-R8,MetaDreamer-oracle]")
+        arguments = load_recipe(RECIPE).comparison_arguments(cfg)
+        assert arguments["methods"] == ["MAML-R16", "PEARL-R8", "MetaDreamer-oracle"]
+
+    def test_an_unknown_or_empty_selection_is_refused(self):
+        with pytest.raises(MissingConfigException, match="methods/SAC-R8"):
+            compose_recipe(RECIPE, "methods=[SAC-R8]")
+        with pytest.raises(ValueError, match="selects no method"):
+            load_recipe(RECIPE).comparison_arguments(compose_recipe(RECIPE, "methods=[]"))
+
+    def test_help_lists_the_methods(self):
+        result = subprocess.run(
+            [sys.executable, str(RECIPE / "train.py"), "--help"],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=TIMEOUT,
+        )
+        assert result.returncode == 0, result.stderr
+        listed = next(line for line in result.stdout.splitlines() if line.startswith("methods:"))
+        assert sorted(listed.removeprefix("methods:").strip().split(", ")) == sorted(method_names())
+
+    def test_a_bad_field_or_reference_fails_before_any_run(self):
         module = load_recipe(RECIPE)
-        with pytest.raises(ValueError, match="Method one of"):
-            module.comparison_arguments(compose_recipe(RECIPE, "methods=[SAC-R8]"))
         with pytest.raises(ValueError, match="learning_rate"):
             module.comparison_arguments(
                 compose_recipe(RECIPE, "+overrides.pearl.algo={learning_rate:0.1}")

@@ -23,10 +23,15 @@ from metadreamer_rl.evaluation.comparison import (
     plot_comparison,
     render_data_efficiency,
 )
-from metadreamer_rl.experiments.baselines import BaselineRunConfig, run_baseline
+from metadreamer_rl.experiments.baselines import (
+    BASELINE_VARIANTS,
+    BaselineRunConfig,
+    run_baseline,
+)
 from metadreamer_rl.experiments.jobs import map_jobs
 from metadreamer_rl.experiments.metadreamer import MetaDreamerRunConfig, run_metadreamer
 from metadreamer_rl.experiments.runner import read_learning_curve
+from metadreamer_rl.experiments.variants import VARIANTS
 from metadreamer_rl.plotting import save_figure
 
 __all__ = [
@@ -35,6 +40,7 @@ __all__ = [
     "REFERENCE",
     "ComparisonRun",
     "comparison_runs",
+    "method_names",
     "parse_method",
     "parse_overrides",
     "run_comparison",
@@ -83,6 +89,13 @@ def parse_overrides(items: Sequence[str]) -> dict[str, dict[str, Any]]:
                 raise ValueError(f"override {item!r}: {name!r} is already set to a value")
         node[fields[-1]] = value
     return out
+
+
+def method_names() -> tuple[str, ...]:
+    """Every method name: MetaDreamer with each data variant, the baselines with theirs."""
+    return tuple(f"MetaDreamer-{variant}" for variant in VARIANTS) + tuple(
+        f"{method}-{variant}" for method in ("PEARL", "MAML") for variant in BASELINE_VARIANTS
+    )
 
 
 def parse_method(name: str) -> tuple[str, str]:

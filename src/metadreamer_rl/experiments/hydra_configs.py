@@ -11,6 +11,11 @@ Variants are a config group (``variant=R8I8``; ``--help`` lists them): each opti
 the encoder-decoder recipe's ``ablation``, model overrides), generated from the library's
 ``VARIANTS``. A variant of one's own is a YAML file in the recipe's ``variant/`` folder (or on
 ``hydra.searchpath``) that sets both under a new name.
+
+The compare recipe's methods are a config group too, of which it selects several
+(``methods=[PEARL-R8,MetaDreamer-R8I8]``): each option, named as in
+`metadreamer_rl.experiments.comparison`, lands under ``methods.{name}`` and shows the algorithm
+and variant the name stands for.
 """
 
 from __future__ import annotations
@@ -23,12 +28,15 @@ from hydra.core.config_store import ConfigStore
 
 from metadreamer_rl.algorithms import EncoderDecoderConfig, MetaDreamerConfig
 from metadreamer_rl.experiments import encoder_decoder, variants
+from metadreamer_rl.experiments.comparison import method_names, parse_method
 from metadreamer_rl.experiments.encoder_decoder import EncoderDecoderRunConfig
 from metadreamer_rl.experiments.metadreamer import MetaDreamerRunConfig
 
 __all__ = [
+    "COMPARE_RECIPE",
     "ENCODER_DECODER_RECIPE",
     "METADREAMER_RECIPE",
+    "METHOD_GROUP",
     "VARIANT_GROUP",
     "nullable_fields",
     "register_recipe_configs",
@@ -36,9 +44,13 @@ __all__ = [
 
 ENCODER_DECODER_RECIPE = "encoder_decoder_recipe"
 METADREAMER_RECIPE = "metadreamer_recipe"
+COMPARE_RECIPE = "compare_recipe"
+_RECIPES = (ENCODER_DECODER_RECIPE, METADREAMER_RECIPE, COMPARE_RECIPE)
 _SCALARS = (bool, int, float, str)
 VARIANT_GROUP = "variant"
-"""The config group of both recipes' variants."""
+"""The config group of both single-run recipes' variants."""
+METHOD_GROUP = "methods"
+"""The compare recipe's config group of methods, several selected at once."""
 # Top-level keys of both recipes, passed to `for_family` by name rather than through ``run``
 # (the variant's definition, ``data`` or ``ablation``, comes with its group option).
 _TOP_LEVEL = {"family", "variant", "seed", "device", "logger", "data", "ablation"}
@@ -92,15 +104,34 @@ def _recipe(name: str, run_dir: str, variant: str, definition: str, **groups: ty
     return dataclasses.make_dataclass(name, members)
 
 
-def register_recipe_configs(recipe: str, store: ConfigStore | None = None) -> None:
-    """Stores both recipes' schemas and ``recipe``'s variants as the group `VARIANT_GROUP`.
+def _store_methods(store: ConfigStore) -> None:
+    """The compare recipe's `METHOD_GROUP`: one option per method name."""
+    for name in method_names():
+        algorithm, variant = parse_method(name)
+        store.store(
+            group=METHOD_GROUP,
+            name=name,
+            node={"algorithm": algorithm, "variant": variant},
+            # Selected several at once, each option needs a key of its own.
+            package=f"{METHOD_GROUP}.{name}",
+        )
 
-    ``recipe``: `ENCODER_DECODER_RECIPE` or `METADREAMER_RECIPE`, the recipe being composed
-    (the two share the group's name, so a process registers the variants of one).
+
+def register_recipe_configs(recipe: str, store: ConfigStore | None = None) -> None:
+    """Stores the config groups of ``recipe``, the recipe being composed.
+
+    ``recipe`` is `COMPARE_RECIPE`, `ENCODER_DECODER_RECIPE` or `METADREAMER_RECIPE`.
+
+    The compare recipe gets `METHOD_GROUP`. Each single-run recipe gets both single-run
+    schemas and its own variants as `VARIANT_GROUP` (the two recipes share the group's name, so
+    a process registers the variants of one).
     """
-    if recipe not in (ENCODER_DECODER_RECIPE, METADREAMER_RECIPE):
-        raise ValueError(f"recipe must be {ENCODER_DECODER_RECIPE!r} or {METADREAMER_RECIPE!r}")
+    if recipe not in _RECIPES:
+        raise ValueError(f"recipe must be one of {_RECIPES}, got {recipe!r}")
     store = store or ConfigStore.instance()
+    if recipe == COMPARE_RECIPE:
+        _store_methods(store)
+        return
     encoder_decoder_run = nullable_fields(
         EncoderDecoderRunConfig, "EncoderDecoderRunFields", exclude=_TOP_LEVEL | {"model"}
     )
