@@ -203,6 +203,24 @@ class TestRefusals:
         assert "family" not in message
         assert counter.step == 0  # refused before anything was loaded
 
+    def test_unchecked_fields_are_left_to_the_components(self, tmp_path):
+        # A field whose effect a component checks on load (a trainer its resolved configs)
+        # may be written otherwise, e.g. once a default moved into a config dataclass.
+        path = tmp_path / CHECKPOINT_FILE
+        _saved(path, step=7)
+        moved = {**CONFIG, "model": {}}
+        counter = _Counter()
+        RunCheckpoint(path, kind=KIND, config=moved, unchecked=("model",), trainer=counter).restore(
+            {"trainer"}
+        )
+        assert counter.step == 7
+        with pytest.raises(CheckpointError, match=r"\['model'\]"):
+            _checkpoint(path, config=moved).restore()
+        with pytest.raises(CheckpointError, match=r"\['num_steps'\]"):
+            RunCheckpoint(
+                path, kind=KIND, config={**moved, "num_steps": 30}, unchecked=("model",)
+            ).check()
+
     def test_a_component_that_refuses_its_state_is_named(self, tmp_path):
         path = tmp_path / CHECKPOINT_FILE
         linear = torch.nn.Linear(1, 1)

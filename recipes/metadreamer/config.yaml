@@ -14,9 +14,10 @@
 #   run.*   eval_every, checkpoint_every (MetaDreamerRunConfig);
 #   loop.*  every field of MetaDreamerConfig but those the variant sets (sources, oracle, blind);
 #   model.* every field of EncoderDecoderConfig.
-# A field left at null takes the library's default for the family
-# (metadreamer_rl.experiments.metadreamer.MODEL_DEFAULTS, then the family's own run_defaults,
-# kept in its folder's defaults.py); this file holds only what the recipe changes.
+# A field left at null takes the library's default for the family: the config dataclass's,
+# then the family's own run_defaults (its folder's defaults.py); a MetaDreamer run also trains
+# its posteriors on short prefixes (metadreamer_rl.experiments.metadreamer.POLICY_MODEL_DEFAULTS).
+# This file holds only what the recipe changes.
 
 defaults:
   - metadreamer_recipe

@@ -59,6 +59,9 @@ class RunCheckpoint:
         path: the archive, usually ``run_dir / CHECKPOINT_FILE``.
         kind: what wrote it (``"policy_run"``, ...); another kind is refused.
         config: the run's config as a dict; a checkpoint of another config is refused.
+        unchecked: fields of ``config`` left out of that comparison because a component checks
+            what they set when it loads (a trainer its own resolved configs), so that a
+            default moved between layers does not refuse a checkpoint of the same run.
         **components: objects with ``state_dict`` / ``load_state_dict`` (saved with
             ``torch.save`` payloads, which keep optimiser states and replay storages as they
             are) or JSON values (a mutable dict or list is restored in place). The process
@@ -76,12 +79,19 @@ class RunCheckpoint:
     """
 
     def __init__(
-        self, path: str | Path, *, kind: str, config: Mapping[str, Any], **components: Any
+        self,
+        path: str | Path,
+        *,
+        kind: str,
+        config: Mapping[str, Any],
+        unchecked: Collection[str] = (),
+        **components: Any,
     ) -> None:
         if _RNG in components:
             raise ValueError(f"component name {_RNG!r} is reserved for the process RNGs")
         # As the JSON manifest will hold it (tuples as lists), so that equal configs compare equal.
         self.path, self.kind, self.config = Path(path), kind, json.loads(json.dumps(dict(config)))
+        self.unchecked = frozenset(unchecked)
         self._checkpoint = Checkpoint(format="archive")
         torch_payload = StateDictCheckpointAdapter(payload_format="torch")
         for name, component in {**components, _RNG: GlobalRNGState()}.items():
@@ -146,11 +156,13 @@ class RunCheckpoint:
                 f"library reads {FORMAT_VERSION}"
             )
         saved = metadata.get("config")
-        if saved != self.config:
-            saved = saved if isinstance(saved, dict) else {}
-            changed = sorted(
-                k for k in saved.keys() | self.config.keys() if saved.get(k) != self.config.get(k)
-            )
+        saved = saved if isinstance(saved, dict) else {}
+        changed = sorted(
+            k
+            for k in (saved.keys() | self.config.keys()) - self.unchecked
+            if saved.get(k) != self.config.get(k)
+        )
+        if changed:
             raise CheckpointError(
                 f"{self.path} was written by a run with another config (fields {changed} "
                 "differ); use another run directory or delete the checkpoint"

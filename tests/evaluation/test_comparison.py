@@ -218,7 +218,8 @@ class TestOverrides:
         overrides = parse_overrides(["pearl.algo.iterations=256"])
         (run,) = comparison_runs(["navigation2d"], ["PEARL-R8"], [0], tmp_path, overrides)
         assert run.config.algo["iterations"] == 256
-        assert run.config.algo["train_steps_per_iteration"] == 1000  # the family's defaults kept
+        assert run.config.algo_config().iterations == 256
+        assert run.config.algo["reward_scale"] == 100.0  # the family's defaults kept
 
     def test_the_command_rejects_a_bad_item_before_any_run(self, capsys):
         with pytest.raises(SystemExit):

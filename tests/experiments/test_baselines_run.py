@@ -10,7 +10,7 @@ import torch
 from metadreamer_rl.algorithms import MAMLTrainer
 from metadreamer_rl.algorithms.pearl import PEARLTrainer
 from metadreamer_rl.checkpoint import CheckpointError
-from metadreamer_rl.experiments.baselines import ALGO_DEFAULTS, BaselineRunConfig, run_baseline
+from metadreamer_rl.experiments.baselines import BaselineRunConfig, run_baseline
 from metadreamer_rl.experiments.runner import read_learning_curve
 from metadreamer_rl.families import Navigation2DEnv
 
@@ -54,7 +54,7 @@ def _run(config, run_dir) -> dict:
 class TestConfig:
     def test_family_defaults_apply_and_arguments_win(self):
         config = BaselineRunConfig.for_family("pearl", "navigation2d")
-        assert config.algo == {**ALGO_DEFAULTS["pearl"], **Navigation2DEnv.run_defaults["pearl"]}
+        assert config.algo == Navigation2DEnv.run_defaults["pearl"]
         config = BaselineRunConfig.for_family("pearl", "navigation2d", algo={"gamma": 0.9})
         assert config.algo_config().gamma == 0.9
 

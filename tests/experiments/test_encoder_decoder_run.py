@@ -19,7 +19,6 @@ from metadreamer_rl.experiments import VARIANTS, EncoderDecoderRunConfig, run_en
 from metadreamer_rl.experiments import encoder_decoder as experiment
 from metadreamer_rl.experiments.encoder_decoder import (
     CHECKPOINT_KIND,
-    MODEL_DEFAULTS,
 )
 from metadreamer_rl.families import CartPoleEnv
 from metadreamer_rl.reports import METRICS
@@ -222,16 +221,20 @@ class TestResume:
         assert not (tmp_path / "metrics.json").exists()
 
     @pytest.mark.parametrize(
-        ("overrides", "field"),
-        [({"num_steps": 30}, "num_steps"), ({"model": {"lr": 1e-4}}, "model")],
+        ("overrides", "match"),
+        [
+            # The run names its own changed fields, the trainer a changed model field.
+            ({"num_steps": 30}, r"fields \['num_steps'\] differ"),
+            ({"model": {"lr": 1e-4}}, r"another config .*'lr': \(0.002, 0.0001\)"),
+        ],
         ids=["num_steps", "model_lr"],
     )
-    def test_a_changed_config_raises_naming_the_field(self, finished, tmp_path, overrides, field):
+    def test_a_changed_config_raises_naming_the_field(self, finished, tmp_path, overrides, match):
         config, finished_dir, _ = finished
         run_dir = tmp_path / config.run_name()
         shutil.copytree(finished_dir, run_dir)
         changed = _config(**overrides)
-        with pytest.raises(CheckpointError, match=rf"fields \['{field}'\] differ"):
+        with pytest.raises(CheckpointError, match=match):
             run_encoder_decoder(changed, run_dir, progress=False)
         assert _checkpoint(run_dir, config)["trainer"]["iteration"] == config.num_steps
 
@@ -252,7 +255,7 @@ class TestConfig:
         config = EncoderDecoderRunConfig.for_family("navigation2d", variant=variant, seed=2)
         model = config.model_config()
         assert isinstance(model, EncoderDecoderConfig)
-        expected = {**asdict(EncoderDecoderConfig()), **MODEL_DEFAULTS, **VARIANTS[variant]}
+        expected = {**asdict(EncoderDecoderConfig()), **VARIANTS[variant]}
         assert asdict(model) == expected
         assert config.run_name() == f"navigation2d__{variant}__2"
 
@@ -273,8 +276,8 @@ class TestConfig:
         )
         assert nav.exploration == "random"
         assert nav.num_steps == EncoderDecoderRunConfig.num_steps
-        assert nav.model_config().beta == MODEL_DEFAULTS["beta"]
-        assert nav.model_config().alpha_inter == MODEL_DEFAULTS["alpha_inter"]
+        assert nav.model == {}  # Navigation-2D keeps the library's defaults
+        assert nav.model_config() == EncoderDecoderConfig()
         cartpole = EncoderDecoderRunConfig.for_family("cartpole", exploration=None)
         assert cartpole.exploration == "random"
         # the family's model defaults sit between the library's and the caller's

@@ -12,7 +12,7 @@ import pytest
 import torch
 from torchrl.checkpoint import Checkpoint
 
-from metadreamer_rl.algorithms import MetaDreamerTrainer
+from metadreamer_rl.algorithms import EncoderDecoderConfig, MetaDreamerTrainer
 from metadreamer_rl.checkpoint import CHECKPOINT_FILE, CheckpointError, RunCheckpoint
 from metadreamer_rl.experiments import MetaDreamerRunConfig, run_metadreamer
 from metadreamer_rl.experiments import metadreamer as experiment
@@ -20,7 +20,7 @@ from metadreamer_rl.experiments.metadreamer import (
     CHECKPOINT_KIND,
     CURVE_FIELDS,
     HELD_OUT_TASKS,
-    MODEL_DEFAULTS,
+    POLICY_MODEL_DEFAULTS,
     VARIANTS,
     DataVariant,
     held_out_splits,
@@ -318,6 +318,20 @@ class TestResume:
         with pytest.raises(CheckpointError, match="grad_clip"):
             _run(config, run_dir)
 
+    def test_a_default_moved_into_the_config_dataclass_keeps_a_run_finished(
+        self, finished, tmp_path, monkeypatch
+    ):
+        # Before the library's model defaults moved into EncoderDecoderConfig, config.json
+        # spelled them out; the resolved configs, not the spelling, decide.
+        config, finished_dir, finished_metrics = finished
+        run_dir = tmp_path / config.run_name()
+        shutil.copytree(finished_dir, run_dir)
+        written = json.loads((run_dir / "config.json").read_text())
+        written["model"] = {**written["model"], "grad_clip": EncoderDecoderConfig.grad_clip}
+        (run_dir / "config.json").write_text(json.dumps(written))
+        monkeypatch.setattr(experiment, "MetaDreamerTrainer", None)  # nothing may be built
+        assert _run(config, run_dir) == finished_metrics
+
     def test_a_run_stopped_after_its_last_checkpoint_only_evaluates(self, finished, tmp_path):
         config, finished_dir, finished_metrics = finished
         run_dir = tmp_path / config.run_name()
@@ -372,19 +386,20 @@ class TestResume:
             _run(config, tmp_path)
 
     @pytest.mark.parametrize(
-        ("overrides", "field"),
+        ("overrides", "match"),
         [
-            ({"loop": {"iterations": 3}}, "loop"),
-            ({"variant": "R16"}, "variant"),
-            ({"eval_every": 2}, "eval_every"),
+            # The trainer names a changed loop or model field, the run its own fields.
+            ({"loop": {"iterations": 3}}, r"another config .*'iterations': \(2, 3\)"),
+            ({"variant": "R16"}, r"fields \['variant'\] differ"),
+            ({"eval_every": 2}, r"fields \['eval_every'\] differ"),
         ],
         ids=["loop_iterations", "variant", "eval_every"],
     )
-    def test_a_changed_config_raises_naming_the_field(self, finished, tmp_path, overrides, field):
+    def test_a_changed_config_raises_naming_the_field(self, finished, tmp_path, overrides, match):
         config, finished_dir, _ = finished
         run_dir = tmp_path / config.run_name()
         shutil.copytree(finished_dir, run_dir)
-        with pytest.raises(CheckpointError, match=rf"fields \['{field}'\] differ"):
+        with pytest.raises(CheckpointError, match=match):
             _run(_config(**overrides), run_dir)
         assert json.loads((run_dir / "config.json").read_text()) == config.to_dict()
         assert (run_dir / "metrics.json").is_file()
@@ -495,7 +510,7 @@ class TestConfig:
         assert nav.variant == "R8"
         navigation = Navigation2DEnv.run_defaults["metadreamer"]
         assert nav.loop == navigation["loop"]
-        assert nav.model == {**MODEL_DEFAULTS, **navigation["model"]}
+        assert nav.model == {**POLICY_MODEL_DEFAULTS, **navigation["model"]}
         assert nav.model_config().tasks_per_batch == 16
         assert nav.model_config().min_context_length == 4
         assert nav.loop_config().iterations == MetaDreamerRunConfig().loop_config().iterations
@@ -519,7 +534,7 @@ class TestConfig:
         assert (loop.iterations, loop.sources) == (7, ("R", "I"))
         assert loop.alpha_pi == MetaDreamerRunConfig().loop_config().alpha_pi
         assert config.model_config().beta == 2.0
-        assert config.model_config().lr == MODEL_DEFAULTS["lr"]
+        assert config.model_config().lr == EncoderDecoderConfig.lr
         assert config.run_name() == "navigation2d__R16I8__4"
 
     def test_from_dict_round_trips_to_dict(self):

@@ -15,8 +15,15 @@ from torchrl.data import Bounded, TensorSpec
 from torchrl.envs.utils import check_env_specs
 
 from metadreamer_rl import keys, registry
-from metadreamer_rl.experiments import EncoderDecoderRunConfig, run_encoder_decoder
+from metadreamer_rl.algorithms import EncoderDecoderConfig, MetaDreamerConfig, PEARLConfig
+from metadreamer_rl.experiments import (
+    EncoderDecoderRunConfig,
+    MetaDreamerRunConfig,
+    run_encoder_decoder,
+)
+from metadreamer_rl.experiments.baselines import BaselineRunConfig
 from metadreamer_rl.experiments.encoder_decoder import load_encoder_decoder
+from metadreamer_rl.experiments.metadreamer import POLICY_MODEL_DEFAULTS
 from metadreamer_rl.families import MetaEnv, get_env_class, make_meta_env, register_family
 from metadreamer_rl.reports import METRICS
 from metadreamer_rl.tasks import GenerativeFactor, TaskFamily, TaskSet, make_splits
@@ -128,6 +135,18 @@ def test_speculation_recovers_the_goal():
     tasks = DRIFT1D.grid([5])
     rollout = make_meta_env(tasks, seed=1).rollout(Drift1DEnv.horizon)
     assert torch.allclose(Drift1DEnv.speculate_factors(rollout), tasks.factors, atol=1e-4)
+
+
+def test_its_run_configs_take_the_library_defaults_and_its_own_only():
+    # Fields the family leaves out keep the config dataclasses' defaults, never another
+    # family's tuning.
+    model = EncoderDecoderRunConfig.for_family("test_drift1d").model_config()
+    assert model == EncoderDecoderConfig(physics=False)
+    policy = MetaDreamerRunConfig.for_family("test_drift1d")
+    assert policy.model_config() == EncoderDecoderConfig(physics=False, **POLICY_MODEL_DEFAULTS)
+    assert policy.loop_config() == MetaDreamerConfig(sources=("R",))
+    pearl = BaselineRunConfig.for_family("pearl", "test_drift1d").algo_config()
+    assert pearl == PEARLConfig()
 
 
 def test_an_encoder_decoder_run_and_its_metrics(tmp_path):

@@ -32,7 +32,7 @@ class EncoderDecoderConfig(Config):
     """Z: latent dimensions, more than the factors (the inactive ones stay at the prior)."""
     encoder: str = "gru"
     """Encoder: "gru" (MetaDreamer), "mlp" (PEARL's product of Gaussians) or "attention"."""
-    encoder_hidden_dim: int = 64
+    encoder_hidden_dim: int = 128
     """Width of the encoder's layers."""
     decoder_hidden_dim: int = 128
     """Width of the decoder's layers."""
@@ -48,17 +48,18 @@ class EncoderDecoderConfig(Config):
     """KL weight; 1 is a plain VAE."""
     beta_warmup_steps: int = 500
     """beta ramps linearly from 0 over these steps, which avoids early posterior collapse."""
-    alpha_transition: float = 1.0
+    alpha_transition: float = 30.0
     """alpha_T, weight of the next-state error."""
-    alpha_reward: float = 1.0
+    alpha_reward: float = 30.0
     """alpha_R, weight of the reward error."""
-    alpha_intra: float = 1.0
+    alpha_intra: float = 10.0
     """alpha_c1, weight of the intra-cluster loss (0 drops it)."""
-    alpha_inter: float = 1.0
-    """alpha_c2, weight of the inter-cluster loss (0 drops it)."""
+    alpha_inter: float = 50.0
+    """alpha_c2, weight of the inter-cluster loss (0 drops it). A strong hinge keeps task means
+    apart, which stops Navigation-2D settling on one latent dimension for its two factors."""
     sigma: float = 1.0
     """Hinge of the inter-cluster loss: task means closer than this are pushed apart."""
-    lr: float = 1e-3
+    lr: float = 2e-3
     """Adam learning rate."""
     grad_clip: float = 10.0
     """Global gradient-norm clip."""

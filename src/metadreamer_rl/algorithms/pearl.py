@@ -19,7 +19,9 @@ Where this differs from oyster, and why:
 * ``batch_size_per_task`` defaults to 16 (oyster: 256 per task, 4096 transitions per update
   with 16 tasks): 16 x 16 = 256 transitions per update, the batch MetaDreamer's SAC uses, and
   a sixteenth of the CPU time, which makes a Navigation-2D run fit in minutes on two cores.
-  ``train_steps_per_iteration`` is 200 (oyster's point robot: 1000) for the same reason.
+  ``train_steps_per_iteration`` is oyster's point robot's 1000 and ``iterations`` 12, so that a
+  Navigation-2D run takes 15 minutes on one core; ``gamma`` is 0.95 (oyster: 0.99), the
+  discount MetaDreamer's SAC uses.
 * Episodes, not step counts: oyster's point-robot counts (200 initial, 200 prior, 200 extra
   posterior steps per task with 20-step paths) become 2 episodes each of this library's
   100-step Navigation-2D.
@@ -93,7 +95,7 @@ _STORED_KEYS = (
 class PEARLConfig(Config):
     """PEARL's hyperparameters; defaults from oyster's ``configs/default.py`` unless noted."""
 
-    iterations: int = 50
+    iterations: int = 12
     """Data collection / training iterations after `pretrain`."""
     latent_dim: int = 5
     """Size of z."""
@@ -112,8 +114,8 @@ class PEARLConfig(Config):
     reward_scale: float = 5.0
     """Factor on rewards in the Bellman target; with the temperature fixed at 1 it sets how
     much entropy matters (oyster: 5 by default, 100 for its point robot)."""
-    gamma: float = 0.99
-    """Discount."""
+    gamma: float = 0.95
+    """Discount (oyster's 0.99 is for its 20-step point robot)."""
     tau: float = 0.005
     """Soft-update rate of the target networks."""
     meta_batch: int = 16
@@ -132,8 +134,8 @@ class PEARLConfig(Config):
     """Episodes per collected task with z from the posterior (encoder and RL replay)."""
     extra_posterior_episodes: int = 2
     """Episodes per collected task with z from the posterior (RL replay only)."""
-    train_steps_per_iteration: int = 200
-    """Updates per iteration (oyster's point robot: 1000)."""
+    train_steps_per_iteration: int = 1000
+    """Updates per iteration."""
     policy_mean_reg: float = 1e-3
     """Weight of the squared pre-squash action mean."""
     policy_std_reg: float = 1e-3

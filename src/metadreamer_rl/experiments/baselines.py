@@ -24,7 +24,7 @@ from metadreamer_rl.experiments.runner import (
 )
 from metadreamer_rl.families import get_env_class
 
-__all__ = ["ALGO_DEFAULTS", "BASELINE_VARIANTS", "METHODS", "BaselineRunConfig", "run_baseline"]
+__all__ = ["BASELINE_VARIANTS", "METHODS", "BaselineRunConfig", "run_baseline"]
 
 METHODS: dict[str, tuple[type, type]] = {
     "pearl": (PEARLConfig, PEARLTrainer),
@@ -32,21 +32,6 @@ METHODS: dict[str, tuple[type, type]] = {
 }
 BASELINE_VARIANTS = ("R8", "R16")
 """Real training task sets (MetaDreamer's variants of the same names, real data only)."""
-
-# Per-method overrides of the algorithm configs' defaults, with the reason; each family adds
-# its own (`MetaEnv.run_defaults`).
-ALGO_DEFAULTS: dict[str, dict[str, Any]] = {
-    "pearl": {
-        # oyster's point robot (the reference's closest task to Navigation-2D) takes 1000
-        # updates per iteration; 12 iterations of them keep a run inside 15 minutes on one core.
-        "train_steps_per_iteration": 1000,
-        "iterations": 12,
-        # The discount MetaDreamer's SAC uses on these families (oyster's 0.99 is for its
-        # 20-step point robot).
-        "gamma": 0.95,
-    },
-    "maml": {},
-}
 
 
 @dataclass
@@ -63,6 +48,7 @@ class BaselineRunConfig(RunSettings):
     """Fields of the method's config (`PEARLConfig` or `MAMLConfig`)."""
 
     config_name: ClassVar[str] = "baseline run config"
+    resolved_fields: ClassVar[tuple[str, ...]] = ("algo",)
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -81,8 +67,8 @@ class BaselineRunConfig(RunSettings):
     def for_family(
         cls, method: str, family: str, *, algo: dict[str, Any] | None = None, **overrides: Any
     ) -> BaselineRunConfig:
-        """The method's defaults, then the family's (`MetaEnv.run_defaults`), then ``algo``."""
-        defaults = {**ALGO_DEFAULTS.get(method, {}), **family_run_defaults(family, method)}
+        """The method config's defaults, then the family's (`MetaEnv.run_defaults`), then algo."""
+        defaults = family_run_defaults(family, method)
         return cls.from_dict(
             {"method": method, "family": family, **overrides, "algo": {**defaults, **(algo or {})}}
         )
@@ -126,6 +112,7 @@ def run_baseline(
         checkpoint_every=config.checkpoint_every,
         logger=config.logger,
         resolved=config.resolved_configs(),
+        resolved_fields=config.resolved_fields,
     )
     extra = {
         "family": config.family,

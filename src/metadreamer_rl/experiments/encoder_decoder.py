@@ -55,20 +55,6 @@ VARIANTS: dict[str, dict[str, Any]] = {
 }
 
 
-MODEL_DEFAULTS: dict[str, Any] = {
-    "beta": 4.0,
-    "alpha_transition": 30.0,
-    "alpha_reward": 30.0,
-    "alpha_intra": 10.0,
-    # A strong hinge keeps task means apart, which stops Navigation-2D settling on a single
-    # latent dimension (goal distance) for its two factors.
-    "alpha_inter": 50.0,
-    "sigma": 1.0,
-    "lr": 2e-3,
-    "encoder_hidden_dim": 128,
-}
-
-
 def _checked_overrides(overrides: Mapping[str, Any]) -> dict[str, Any]:
     """An ablation's model-field overrides, each field checked to be one of the model's."""
     EncoderDecoderConfig.from_dict({**asdict(EncoderDecoderConfig()), **overrides})
@@ -116,6 +102,8 @@ class EncoderDecoderRunConfig(Config):
 
     config_name: ClassVar[str] = "run config"
     omitted_when_none: ClassVar[tuple[str, ...]] = ("ablation",)  # unset: a library variant
+    resolved_fields: ClassVar[tuple[str, ...]] = ("model",)
+    """Fields whose every effect ``resolved_configs()`` holds (`RunSpec.resolved_fields`)."""
     positive: ClassVar[tuple[str, ...]] = (
         "num_train_tasks",
         "rollouts_per_task",
@@ -167,7 +155,7 @@ class EncoderDecoderRunConfig(Config):
         fields_ = {**family_fields, **{k: v for k, v in overrides.items() if v is not None}}
         own_model = {k: v for k, v in (model or {}).items() if v is not None}
         config = cls.from_dict(
-            {"family": family, **fields_, "model": {**MODEL_DEFAULTS, **family_model, **own_model}}
+            {"family": family, **fields_, "model": {**family_model, **own_model}}
         )
         variant = config.variant_overrides()
         clash = sorted(k for k, v in own_model.items() if k in variant and variant[k] != v)
@@ -237,6 +225,7 @@ def run_encoder_decoder(
         run_dir / CHECKPOINT_FILE,
         kind=CHECKPOINT_KIND,
         config=config_dict,
+        unchecked=config.resolved_fields,  # the trainer checks its own config
         trainer=trainer,
         run=progress_state,
     )
@@ -311,7 +300,11 @@ def load_encoder_decoder(
         get_env_class(config.family), config.model_config(), device=device, seed=config.seed
     )
     RunCheckpoint(
-        run_dir / CHECKPOINT_FILE, kind=CHECKPOINT_KIND, config=config_dict, trainer=trainer
+        run_dir / CHECKPOINT_FILE,
+        kind=CHECKPOINT_KIND,
+        config=config_dict,
+        unchecked=config.resolved_fields,
+        trainer=trainer,
     ).restore({"trainer"})
     return trainer
 

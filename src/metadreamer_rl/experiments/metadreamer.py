@@ -17,7 +17,6 @@ from metadreamer_rl.algorithms import (
     MetaDreamerTrainer,
 )
 from metadreamer_rl.checkpoint import CHECKPOINT_FILE, RunCheckpoint
-from metadreamer_rl.experiments import encoder_decoder
 from metadreamer_rl.experiments.family_hooks import family_run_defaults
 from metadreamer_rl.experiments.runner import (
     CURVE_FIELDS,
@@ -34,7 +33,7 @@ from metadreamer_rl.tasks import TaskFamily, TaskSplits, make_splits
 __all__ = [
     "CURVE_FIELDS",
     "HELD_OUT_TASKS",
-    "MODEL_DEFAULTS",
+    "POLICY_MODEL_DEFAULTS",
     "VARIANTS",
     "DataVariant",
     "MetaDreamerRunConfig",
@@ -53,21 +52,17 @@ HELD_OUT_TASKS = 64
 set by which few tasks were drawn."""
 
 
-# The encoder-decoder run's model defaults, plus two the policy needs: posteriors trained on
-# short prefixes, since meta-test infers z online from the first transition on, and batches of
-# 16 tasks, so that every task of R16 is in every batch as every task of R8 is.
-MODEL_DEFAULTS: dict[str, Any] = {
-    **encoder_decoder.MODEL_DEFAULTS,
-    "tasks_per_batch": 16,
-    "min_context_length": 4,
-}
+POLICY_MODEL_DEFAULTS: dict[str, Any] = {"min_context_length": 4}
+"""Where a MetaDreamer run's encoder-decoder differs from the encoder-decoder study's: its
+posteriors train on short prefixes too, since meta-test infers z online from the first
+transition on."""
 
 
 def model_defaults(family: str) -> dict[str, Any]:
-    """`MODEL_DEFAULTS`, then the family's encoder-decoder and MetaDreamer model defaults."""
+    """`POLICY_MODEL_DEFAULTS`, then the family's encoder-decoder and MetaDreamer model defaults."""
     family_model = family_run_defaults(family, "encoder_decoder").get("model", {})
     own = family_run_defaults(family, "metadreamer").get("model", {})
-    return {**MODEL_DEFAULTS, **family_model, **own}
+    return {**POLICY_MODEL_DEFAULTS, **family_model, **own}
 
 
 def held_out_splits(family: TaskFamily, seed: int) -> TaskSplits:
@@ -103,6 +98,7 @@ class MetaDreamerRunConfig(RunSettings):
     for a library variant it must equal that variant's, and is then dropped."""
 
     omitted_when_none: ClassVar[tuple[str, ...]] = ("data",)  # unset: a library variant
+    resolved_fields: ClassVar[tuple[str, ...]] = ("loop", "model")
 
     def __post_init__(self) -> None:
         get_env_class(self.family)  # raises on an unknown family
@@ -190,6 +186,7 @@ def load_trainer(config: MetaDreamerRunConfig, run_dir: str | Path) -> MetaDream
         Path(run_dir) / CHECKPOINT_FILE,
         kind=CHECKPOINT_KIND,
         config=config.to_dict(),
+        unchecked=config.resolved_fields,
         trainer=trainer,
     ).restore({"trainer"})
     return trainer
@@ -221,6 +218,7 @@ def run_metadreamer(
         checkpoint_every=config.checkpoint_every,
         logger=config.logger,
         resolved=config.resolved_configs(),
+        resolved_fields=config.resolved_fields,
     )
 
     def extra(trainer: MetaTrainer) -> dict[str, Any]:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import csv
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -80,6 +80,8 @@ class RunSettings(Config):
 
     config_name: ClassVar[str] = "run config"
     positive: ClassVar[tuple[str, ...]] = ("eval_every", "checkpoint_every")
+    resolved_fields: ClassVar[tuple[str, ...]] = ()
+    """Fields whose every effect ``resolved_configs()`` holds (`RunSpec.resolved_fields`)."""
 
     def _problems(self) -> list[str]:
         if self.logger in LOGGERS:
@@ -109,14 +111,24 @@ class RunSpec:
     resolved: dict[str, Any] = field(default_factory=dict)
     """The trainer's configs with every default filled in, keyed as its ``state_dict`` holds
     them (see `finished_metrics`)."""
+    resolved_fields: tuple[str, ...] = ()
+    """Fields of ``config`` whose every effect ``resolved`` holds (the run config's
+    ``resolved_fields``): compared through ``resolved``, not as written."""
 
 
 def _as_json(value: Any) -> Any:
     return json.loads(json.dumps(value))  # tuples as lists, as a JSON file holds them
 
 
+def _without(config: dict[str, Any], fields: Sequence[str]) -> dict[str, Any]:
+    return {k: v for k, v in config.items() if k not in fields}
+
+
 def finished_metrics(
-    run_dir: str | Path, config: dict[str, Any], resolved: dict[str, Any]
+    run_dir: str | Path,
+    config: dict[str, Any],
+    resolved: dict[str, Any],
+    resolved_fields: Sequence[str] = (),
 ) -> dict[str, Any] | None:
     """The metrics of a finished run of exactly this config, defaults included, else None.
 
@@ -126,10 +138,17 @@ def finished_metrics(
     those recorded in ``resolved_config.json``, or for runs older than that file, those in
     its checkpoint (of either format). Otherwise the run is trained on, and its checkpoint
     refuses to load when only a default differs, so stale results are never reused silently.
+    ``resolved_fields`` (e.g. ``model``) are left out of the ``config.json`` comparison:
+    ``resolved`` holds all they set, so a default moved from a run layer into a config
+    dataclass keeps a finished run finished.
     """
     run_dir = Path(run_dir)
     done, saved = run_dir / "metrics.json", run_dir / "config.json"
-    if not (done.exists() and saved.exists() and json.loads(saved.read_text()) == config):
+    if not (done.exists() and saved.exists()):
+        return None
+    if _without(json.loads(saved.read_text()), resolved_fields) != _without(
+        config, resolved_fields
+    ):
         return None
     recorded = run_dir / RESOLVED_CONFIG_FILE
     if recorded.exists():
@@ -256,7 +275,7 @@ def run_meta_training(
     """
     run_dir = Path(run_dir)
     config_path, metrics_path = run_dir / "config.json", run_dir / "metrics.json"
-    finished = finished_metrics(run_dir, spec.config, spec.resolved)
+    finished = finished_metrics(run_dir, spec.config, spec.resolved, spec.resolved_fields)
     if finished is not None:
         if progress:
             print(f"{spec.name} is finished; metrics in {metrics_path}")
@@ -267,7 +286,12 @@ def run_meta_training(
     # The run's own progress, a JSON component restored in place.
     run: dict[str, Any] = {"curve": [], "logger": None, "train_seconds": 0.0}
     checkpoint = RunCheckpoint(
-        run_dir / CHECKPOINT_FILE, kind=spec.kind, config=spec.config, trainer=trainer, run=run
+        run_dir / CHECKPOINT_FILE,
+        kind=spec.kind,
+        config=spec.config,
+        unchecked=spec.resolved_fields,  # the trainer checks its own configs
+        trainer=trainer,
+        run=run,
     )
     if checkpoint.exists():
         checkpoint.restore()

@@ -20,7 +20,7 @@ def finished(config_class, job: Job) -> dict[str, Any] | None:
     """The metrics of a finished run of exactly this config, defaults included, else None."""
     config_dict, run_dir = job
     resolved = config_class.from_dict(config_dict).resolved_configs()
-    return finished_metrics(run_dir, config_dict, resolved)
+    return finished_metrics(run_dir, config_dict, resolved, config_class.resolved_fields)
 
 
 def run_job(config_class, run, job: Job) -> dict[str, Any]:
