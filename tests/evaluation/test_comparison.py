@@ -16,7 +16,12 @@ from metadreamer_rl.evaluation.comparison import (
     threshold_return,
 )
 from metadreamer_rl.evaluation.statistics import mean_curve
-from metadreamer_rl.experiments.comparison import comparison_runs, parse_method, parse_overrides
+from metadreamer_rl.experiments.comparison import (
+    comparison_runs,
+    method_names,
+    parse_method,
+    parse_overrides,
+)
 from metadreamer_rl.reports import main, render_markdown
 
 
@@ -220,6 +225,13 @@ class TestOverrides:
         assert run.config.algo["iterations"] == 256
         assert run.config.algo_config().iterations == 256
         assert run.config.algo["reward_scale"] == 100.0  # the family's defaults kept
+
+    def test_the_command_rejects_an_unknown_method_listing_the_known_ones(self, capsys):
+        with pytest.raises(SystemExit):
+            main(["compare", "--methods", "PEARL-R8", "SAC-R8"])
+        error = capsys.readouterr().err
+        assert "invalid choice: 'SAC-R8'" in error
+        assert all(name in error for name in method_names())
 
     def test_the_command_rejects_a_bad_item_before_any_run(self, capsys):
         with pytest.raises(SystemExit):

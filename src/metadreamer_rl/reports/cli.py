@@ -7,7 +7,12 @@ import json
 import sys
 
 from metadreamer_rl.experiments import METADREAMER_VARIANTS
-from metadreamer_rl.experiments.comparison import DEFAULT_METHODS, parse_overrides, run_comparison
+from metadreamer_rl.experiments.comparison import (
+    DEFAULT_METHODS,
+    method_names,
+    parse_overrides,
+    run_comparison,
+)
 from metadreamer_rl.experiments.jobs import ENGINES, check_engine
 from metadreamer_rl.families.highway_merge.outcomes import outcome_tables
 from metadreamer_rl.reports import store
@@ -52,7 +57,14 @@ def parser() -> argparse.ArgumentParser:
     compare = sub.add_parser("compare", help="data efficiency of MetaDreamer, PEARL and MAML")
     compare.add_argument("--families", nargs="+", default=["navigation2d", "cartpole"])
     compare.add_argument("--seeds", type=int, default=3)
-    compare.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS))
+    compare.add_argument(
+        "--methods",
+        nargs="+",
+        choices=method_names(),
+        default=list(DEFAULT_METHODS),
+        metavar="METHOD",
+        help=f"methods, {{Method}}-{{variant}}: {', '.join(method_names())}",
+    )
     compare.add_argument(
         "--fractions",
         type=float,
