@@ -68,7 +68,8 @@ class EncoderDecoderConfig(Config):
     windows_per_task: int = 8
     """M: windows of each task in a batch (the cluster losses compare them)."""
     tasks_per_batch: int = 16
-    """Tasks drawn (without replacement) for each batch; all tasks if fewer."""
+    """Tasks drawn (without replacement) for each batch; all tasks if fewer. 16, so that every
+    task of R16 is in every batch, as every task of R8 is."""
     min_context_length: int | None = None
     """If set, train posteriors after random prefixes of at least this many tuples (for online
     adaptation); None trains the whole-window posterior only."""
