@@ -93,8 +93,10 @@ def parse_overrides(items: Sequence[str]) -> dict[str, dict[str, Any]]:
 
 def method_names() -> tuple[str, ...]:
     """Every method name: MetaDreamer with each data variant, the baselines with theirs."""
-    return tuple(f"MetaDreamer-{variant}" for variant in VARIANTS) + tuple(
-        f"{method}-{variant}" for method in ("PEARL", "MAML") for variant in BASELINE_VARIANTS
+    return tuple(
+        f"{name}-{variant}"
+        for name, method in _METHODS.items()
+        for variant in (VARIANTS if method == "metadreamer" else BASELINE_VARIANTS)
     )
 
 
