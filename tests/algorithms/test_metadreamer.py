@@ -15,7 +15,9 @@ from metadreamer_rl.algorithms import (
     normalised_factors,
 )
 from metadreamer_rl.collectors.mixed_source import Source
+from metadreamer_rl.data import collect_transitions
 from metadreamer_rl.families.cartpole import CARTPOLE
+from metadreamer_rl.families.highway_merge import HIGHWAY_MERGE_V0
 from metadreamer_rl.families.navigation2d import NAVIGATION2D
 
 TINY_LOOP = {
@@ -404,6 +406,29 @@ def test_no_interpolation_yet_falls_back_to_the_mean_latent():
 def test_train_iteration_needs_pretraining():
     with pytest.raises(RuntimeError, match="pretrain"):
         make_trainer().train_iteration()
+
+
+def test_first_random_episodes_ignore_the_familys_exploration_weights():
+    # They are the policy's first data: v0's skewed context exploration would starve it of
+    # lane changes. Explore-exploit's exploring episodes keep the family's weights.
+    config = MetaDreamerConfig.from_dict(
+        {**TINY_LOOP, "protocol": "explore_exploit", "exploration": "random"}
+    )
+    tasks = HIGHWAY_MERGE_V0.sample_uniform(2, seed=0)
+    trainer = MetaDreamerTrainer(tasks, config, TINY_MODEL, seed=0)
+    assert trainer.env_class.exploration_action_weights is not None
+    trainer.pretrain()
+    T = trainer.env_class.horizon
+    uniform = collect_transitions(tasks, seed=0, family_action_weights=False)
+    for row, task_id in enumerate(tasks.task_ids.tolist()):
+        stored = trainer.replay.transitions(task_id)[:T]
+        torch.testing.assert_close(stored[keys.ACTION], uniform[row][keys.ACTION])
+    seed = int(torch.randint(2**31, (1,), generator=copy.deepcopy(trainer.generator)))
+    trainer.explore()
+    weighted = collect_transitions(tasks, seed=seed)
+    for row, task_id in enumerate(tasks.task_ids.tolist()):
+        explored = trainer.replay.transitions(task_id)[T : 2 * T]
+        torch.testing.assert_close(explored[keys.ACTION], weighted[row][keys.ACTION])
 
 
 def test_discrete_actions_use_discrete_sac():

@@ -630,5 +630,16 @@ class TestV0Exploration:
             V0_EXPLORATION_ACTION_WEIGHTS[1] / sum(V0_EXPLORATION_ACTION_WEIGHTS), abs=0.02
         )
 
+    def test_family_weights_can_be_turned_off(self):
+        tasks = HIGHWAY_MERGE_V0.sample_uniform(2, seed=0)
+        uniform = RandomPolicy(
+            HighwayMergeV0Env(HIGHWAY_MERGE_V0.sample_uniform(4, seed=0)).action_spec
+        )
+        plain = collect_transitions(tasks, rollouts_per_task=2, policy=uniform, seed=0)
+        off = collect_transitions(tasks, rollouts_per_task=2, seed=0, family_action_weights=False)
+        torch.testing.assert_close(off[keys.ACTION], plain[keys.ACTION])
+        family = collect_transitions(tasks, rollouts_per_task=2, seed=0)
+        assert not torch.equal(family[keys.ACTION], off[keys.ACTION])
+
     def test_v1_explores_uniformly(self):
         assert HighwayMergeV1Env.exploration_action_weights is None

@@ -299,7 +299,12 @@ class MetaDreamerTrainer:
         if self.pretrained:
             return
         c = self.config
-        self._store_random_episodes(c.initial_episodes, seed=self.seed)
+        # These episodes are SAC's first data as well as the encoder's context, so their
+        # actions are uniform: a family's exploration weights, tuned for context (v0's rare
+        # lane changes), would leave the policy few examples of the actions it rarely draws.
+        self._store_real(
+            self._random_episodes(c.initial_episodes, seed=self.seed, family_action_weights=False)
+        )
         if not c.oracle:
             self.encoder_decoder.train(self.replay, c.encoder_pretrain_steps, progress=progress)
             # The label encoder starts from the pretrained weights: averaging toward them from
@@ -307,10 +312,17 @@ class MetaDreamerTrainer:
             self.label_encoder.load_state_dict(self.encoder_decoder.encoder.state_dict())
         self.pretrained = True
 
-    def _random_episodes(self, episodes: int, *, seed: int) -> TensorDictBase:
+    def _random_episodes(
+        self, episodes: int, *, seed: int, family_action_weights: bool = True
+    ) -> TensorDictBase:
         """``episodes`` random-policy episodes per task ``[N * e, T]``, labelled with z = 0."""
         data = collect_transitions(
-            self.tasks, rollouts_per_task=episodes, policy="random", seed=seed, device=self.device
+            self.tasks,
+            rollouts_per_task=episodes,
+            policy="random",
+            seed=seed,
+            device=self.device,
+            family_action_weights=family_action_weights,
         )
         # The replay's keys are the collector's: a key only these episodes carry would hold
         # uninitialised memory in the rows the collector writes.
@@ -339,10 +351,6 @@ class MetaDreamerTrainer:
             data = data.select(*entries)
         self.replay.extend(data)
         self.real_frames += data.numel()
-
-    def _store_random_episodes(self, episodes: int, *, seed: int) -> None:
-        """``episodes`` random-policy episodes per task into B, labelled with z = 0."""
-        self._store_real(self._random_episodes(episodes, seed=seed))
 
     def explore(self) -> torch.Tensor:
         """A random-action episode per task into B; ``[N, Z]``: the z revealed after each."""

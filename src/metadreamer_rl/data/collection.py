@@ -56,6 +56,7 @@ def collect_transitions(
     seed: int = 0,
     device: torch.device | str = "cpu",
     workers: int = 1,
+    family_action_weights: bool = True,
 ) -> TensorDictBase:
     """Steps ``rollouts_per_task`` copies of every task for ``steps`` steps.
 
@@ -75,6 +76,9 @@ def collect_transitions(
             (TorchRL's `MultiSyncCollector`) with its env and torch seeded by ``seed + i``.
             The data are a function of the seed and W, but not the one-process data: the
             collector's trial call of the policy shifts each worker's noise by one step.
+        family_action_weights: an exploration policy draws discrete actions with the
+            family's `MetaEnv.exploration_action_weights` (False: uniformly). The weights
+            shape context data; data a policy learns from may want every action as often.
 
     Returns:
         Transitions ``[N * rollouts_per_task, steps]``, rows grouped task by task.
@@ -87,7 +91,8 @@ def collect_transitions(
         raise ValueError("collect_transitions needs at least one task, got none")
     env_class = get_env_class(tasks.family.name)
     steps = env_class.horizon if steps is None else steps
-    explore = partial(make_exploration_policy, action_weights=env_class.exploration_action_weights)
+    weights = env_class.exploration_action_weights if family_action_weights else None
+    explore = partial(make_exploration_policy, action_weights=weights)
     if workers == 1:
         env = _collection_env(tasks, rollouts_per_task, seed, device)
         if isinstance(policy, str):

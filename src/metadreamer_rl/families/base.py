@@ -83,6 +83,7 @@ class MetaEnv(EnvBase, abc.ABC):
     # Relative probabilities of the discrete actions under "random" exploration (the context
     # data of the encoder-decoder study and of explore-exploit meta-test), e.g. to keep
     # Highway-Merging's ego beside the rear vehicle; None: uniform (TorchRL's RandomPolicy).
+    # A MetaDreamer run's first random episodes ignore them: they are the policy's data too.
     exploration_action_weights: ClassVar[tuple[float, ...] | None] = None
 
     def __init__(
