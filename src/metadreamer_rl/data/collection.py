@@ -21,7 +21,7 @@ from metadreamer_rl.data.exploration import ExplorationKind, make_exploration_po
 from metadreamer_rl.families import get_env_class
 from metadreamer_rl.tasks import TaskSet
 
-__all__ = ["collect_transitions"]
+__all__ = ["collect_transitions", "seeded_worker_env", "split_tasks"]
 
 
 def _collection_env(
@@ -39,12 +39,23 @@ def _collection_env(
     return TransformedEnv(base, InitTracker())  # marks episode starts, for stateful policies
 
 
-def _seeded_collection_env(
+def seeded_worker_env(
     tasks: TaskSet, rollouts_per_task: int, seed: int, device: torch.device | str
 ) -> EnvBase:
-    """A worker's env; seeding torch there too, as `collect_transitions` does in-process."""
+    """A worker process's env of ``tasks``; it seeds torch there too (the policy's noise).
+
+    Rows as in `collect_transitions`, with TorchRL's `InitTracker`; pass it to a
+    `MultiSyncCollector` as ``partial(seeded_worker_env, tasks, rollouts, seed, device)``.
+    """
     torch.manual_seed(seed)  # the exploration noise the worker draws
     return _collection_env(tasks, rollouts_per_task, seed, device)
+
+
+def split_tasks(tasks: TaskSet, parts: int) -> list[TaskSet]:
+    """``tasks`` in at most ``parts`` contiguous, non-empty slices of near-equal size."""
+    check_positive_int("parts", parts)
+    slices = [tasks[index] for index in torch.arange(len(tasks)).tensor_split(parts)]
+    return [part for part in slices if len(part) > 0]
 
 
 def collect_transitions(
@@ -99,8 +110,7 @@ def collect_transitions(
             policy = explore(env.base_env.action_spec, policy)
         torch.manual_seed(seed)
         return env.rollout(steps, policy=policy, break_when_any_done=False)
-    parts = [tasks[index] for index in torch.arange(len(tasks)).tensor_split(workers)]
-    parts = [part for part in parts if len(part) > 0]
+    parts = split_tasks(tasks, workers)
     rows = [len(part) * rollouts_per_task for part in parts]
     policies: dict[str, object] = {"policy": policy}
     if isinstance(policy, str):
@@ -112,7 +122,7 @@ def collect_transitions(
         }
     collector = MultiSyncCollector(
         [
-            partial(_seeded_collection_env, part, rollouts_per_task, seed + i, device)
+            partial(seeded_worker_env, part, rollouts_per_task, seed + i, device)
             for i, part in enumerate(parts)
         ],
         **policies,
