@@ -18,7 +18,7 @@ from metadreamer_rl import keys
 from metadreamer_rl.data.replay import TaskReplay
 from metadreamer_rl.families.base import MetaEnv, checked_action
 from metadreamer_rl.modules.decoders import ContextDecoder, decoder_module
-from metadreamer_rl.modules.latent import checked_latents
+from metadreamer_rl.modules.latent import checked_latents, checked_replacement
 
 __all__ = ["ImaginedMetaEnv", "start_observation_pool"]
 
@@ -176,13 +176,11 @@ class ImaginedMetaEnv(ModelBasedEnvBase):
         They take effect at the next step; call `reset` (or `rollout`, which resets) to start
         episodes of the new tasks.
         """
-        latents = checked_latents(latents, "latents")
-        if latents.shape != self._latents.shape:
-            raise ValueError(
-                f"set_latents needs latents of shape {tuple(self._latents.shape)} (batch size "
-                f"and latent size are fixed; build a new env to change them), got "
-                f"{tuple(latents.shape)}"
-            )
+        latents = checked_replacement(
+            latents,
+            self._latents,
+            "batch size and latent size are fixed; build a new env to change them",
+        )
         pool = (
             self._pool if start_observations is None else self._checked_starts(start_observations)
         )

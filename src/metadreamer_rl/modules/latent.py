@@ -358,6 +358,17 @@ def checked_latents(latents: Any, name: str) -> torch.Tensor:
     return latents.detach()
 
 
+def checked_replacement(latents: Any, current: torch.Tensor, why_fixed: str) -> torch.Tensor:
+    """`checked_latents` of a ``set_latents`` call, which must keep ``current``'s shape."""
+    latents = checked_latents(latents, "latents")
+    if latents.shape != current.shape:
+        raise ValueError(
+            f"set_latents needs latents of shape {tuple(current.shape)} ({why_fixed}), got "
+            f"{tuple(latents.shape)}"
+        )
+    return latents
+
+
 class _LatentWriter(Transform):
     """Base of the latent providers: writes ``latent_key`` ``[N, Z]`` and declares its spec."""
 
@@ -411,12 +422,7 @@ class LatentContext(_LatentWriter):
         the old z unless the env is reset after this call (``collector.reset()``);
         `MixedSourceCollector.set_latents` does that reset.
         """
-        latents = checked_latents(latents, "latents")
-        if latents.shape != self.latents.shape:
-            raise ValueError(
-                f"set_latents needs latents of shape {tuple(self.latents.shape)} (one per env "
-                f"row; Z is fixed), got {tuple(latents.shape)}"
-            )
+        latents = checked_replacement(latents, self.latents, "one per env row; Z is fixed")
         self.latents.copy_(latents)
 
     def _check_batch(self, batch: torch.Size) -> None:
