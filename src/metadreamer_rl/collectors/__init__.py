@@ -1,6 +1,7 @@
 """Collectors: real and imagined experience, tagged by source, for the policy's replay buffers."""
 
 from metadreamer_rl.collectors.mixed_source import SOURCE_DTYPE, MixedSourceCollector, Source
+from metadreamer_rl.collectors.real_workers import TaskLatents
 from metadreamer_rl.modules.latent import LatentContext, OnlinePosterior, OracleLatent
 
 __all__ = [
@@ -10,4 +11,5 @@ __all__ = [
     "OnlinePosterior",
     "OracleLatent",
     "Source",
+    "TaskLatents",
 ]

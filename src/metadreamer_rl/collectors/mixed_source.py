@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from enum import IntEnum
+from types import MappingProxyType
 from typing import Any
 
 import torch
@@ -22,6 +23,7 @@ from torchrl.envs import EnvBase, Transform, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
 from metadreamer_rl import keys
+from metadreamer_rl.collectors.real_workers import TaskLatents, make_real_worker_collector
 from metadreamer_rl.imagination.imagined_env import ImaginedMetaEnv
 from metadreamer_rl.modules.latent import LatentContext, checked_latents
 
@@ -76,7 +78,11 @@ class MixedSourceCollector(BaseCollector):
     A ratio of 0 (or a missing one) disables a source: nothing of it is stepped or returned.
 
     - R: ``real_env`` (one real task per row) wrapped in `LatentContext(real_latents)`, or in
-      the latent provider given as ``real_latent_provider`` (e.g. `OnlinePosterior`).
+      the latent provider given as ``real_latent_provider`` (e.g. `OnlinePosterior`). Given a
+      list of env factories instead, each is stepped in its own process (TorchRL's
+      `MultiSyncCollector`, for envs that are slow to step), their rows one after another;
+      the latents then travel with the policy (`TaskLatents`), so they must be fixed per task:
+      no ``real_latent_provider``.
     - IR: ``imagined_real_env``, an `ImaginedMetaEnv` whose rows are the real tasks, each
       repeated ``r`` times (row ``i`` is task ``i // r``); the collector sets its latents to
       ``real_latents.repeat_interleave(r)``, so they always match R's.
@@ -91,7 +97,8 @@ class MixedSourceCollector(BaseCollector):
 
     Args:
         policy: the z-conditioned policy (e.g. the actor of `make_sac_agent`).
-        real_env: the real tasks' batched env, batch ``[N]``.
+        real_env: the real tasks' batched env, batch ``[N]``, or one factory per worker
+            process of such envs (their rows, in order, make the N; task ids distinct).
         real_latents: ``[N, Z]``, the latent of each real task (the IR env's latents; with a
             ``real_latent_provider``, the real env reads z from that instead).
         real_latent_provider: a latent transform for the real env in place of
@@ -119,7 +126,7 @@ class MixedSourceCollector(BaseCollector):
     def __init__(
         self,
         policy: TensorDictModuleBase,
-        real_env: EnvBase,
+        real_env: EnvBase | Sequence[Callable[[], EnvBase]],
         real_latents: torch.Tensor,
         *,
         real_latent_provider: Transform | None = None,
@@ -136,10 +143,24 @@ class MixedSourceCollector(BaseCollector):
         if int(frames_per_batch) != frames_per_batch or frames_per_batch < 1:
             raise ValueError(f"frames_per_batch must be a positive integer, got {frames_per_batch}")
         real_latents = checked_latents(real_latents, "real_latents")
-        if real_env.batch_size != real_latents.shape[:1]:
+        worker_rows, worker_ids = None, None
+        if not isinstance(real_env, EnvBase):
+            if real_latent_provider is not None:
+                raise ValueError(
+                    "real envs in worker processes act on fixed latents that travel with the "
+                    "policy: a real_latent_provider (an env transform) would not see the "
+                    "trainer's updates there"
+                )
+            worker_rows, worker_ids = self._probe_worker_envs(real_env)
+            real_rows = sum(worker_rows)
+        else:
+            real_rows = real_env.batch_size.numel()
+        if real_latents.shape[0] != real_rows or (
+            isinstance(real_env, EnvBase) and real_env.batch_size != real_latents.shape[:1]
+        ):
             raise ValueError(
-                f"real_latents must have one row per real env row: env batch size "
-                f"{tuple(real_env.batch_size)}, got latents {tuple(real_latents.shape)}"
+                f"real_latents must have one row per real env row: {real_rows} env rows, got "
+                f"latents {tuple(real_latents.shape)}"
             )
         for name, env in (
             ("imagined_real_env", imagined_real_env),
@@ -149,11 +170,18 @@ class MixedSourceCollector(BaseCollector):
                 raise TypeError(f"{name} must be an ImaginedMetaEnv, got {type(env).__name__}")
         self.policy = policy
         self.latent_key = latent_key
-        self.latent_context = LatentContext(real_latents, latent_key=latent_key)
-        self.real_latent_provider = real_latent_provider or self.latent_context
-        self._real_base = real_env
+        self.real_workers = 1 if worker_rows is None else len(worker_rows)
+        if worker_rows is None:
+            self.latent_context = LatentContext(real_latents, latent_key=latent_key)
+            self.real_latent_provider = real_latent_provider or self.latent_context
+            self._real_base = real_env
+            real = TransformedEnv(real_env, self.real_latent_provider)
+        else:
+            self.latent_context = TaskLatents(worker_ids, real_latents, latent_key=latent_key)
+            self.real_latent_provider = None
+            self._real_base, real = None, None
         envs: dict[Source, EnvBase | None] = {
-            Source.REAL: TransformedEnv(real_env, self.real_latent_provider),
+            Source.REAL: real,
             Source.IMAGINED_REAL: imagined_real_env,
             Source.IMAGINARY: imaginary_env,
         }
@@ -169,14 +197,15 @@ class MixedSourceCollector(BaseCollector):
             self._repeats = self._ir_repeats(imagined_real_env, real_latents)
             imagined_real_env.set_latents(real_latents.repeat_interleave(self._repeats, 0))
 
-        self.ratios = self._checked_ratios(ratios, envs)
+        # The real source is always there, in this process or in workers.
+        self.ratios = self._checked_ratios(ratios, {**envs, Source.REAL: real_env})
         self.frames_per_source: dict[str, int] = {}
         for source, ratio in self.ratios.items():
             if ratio == 0:
                 continue
             env = envs[source]
             frames = ratio * frames_per_batch
-            rows = env.batch_size.numel()
+            rows = real_rows if source == Source.REAL else env.batch_size.numel()
             if abs(frames - round(frames)) > 1e-6 or round(frames) % rows != 0:
                 raise ValueError(
                     f"{source.label}: ratio {ratio} x frames_per_batch {frames_per_batch} = "
@@ -192,8 +221,19 @@ class MixedSourceCollector(BaseCollector):
         self.exploration_type = exploration_type
         self._frames_collected = 0  # our own counters: BaseCollector's are private
         self._batches = 0
-        self._collectors: dict[str, Collector] = {}
+        self._collectors: dict[str, BaseCollector] = {}
         for label, frames in self.frames_per_source.items():
+            if label == Source.REAL.label and worker_rows is not None:
+                self._collectors[label] = make_real_worker_collector(
+                    real_env,
+                    policy,
+                    self.latent_context,
+                    frames_per_row=frames // real_rows,
+                    rows=worker_rows,
+                    exploration_type=exploration_type,
+                    reset_at_each_iter=reset_at_each_iter,
+                )
+                continue
             self._collectors[label] = Collector(
                 envs[Source.from_label(label)],
                 policy,
@@ -208,6 +248,29 @@ class MixedSourceCollector(BaseCollector):
         self.closed = False
 
     # ---- configuration ------------------------------------------------------------------------
+    @staticmethod
+    def _probe_worker_envs(
+        factories: Sequence[Callable[[], EnvBase]],
+    ) -> tuple[list[int], torch.Tensor]:
+        """Rows and task ids of the envs the factories make (each built once, here)."""
+        factories = list(factories)
+        if not factories or not all(callable(f) for f in factories):
+            raise TypeError("real_env must be an EnvBase or a non-empty list of env factories")
+        rows, ids = [], []
+        for factory in factories:
+            env = factory()
+            try:
+                if len(env.batch_size) != 1:
+                    raise ValueError(
+                        f"a real worker env must have a batch of rows [n], got "
+                        f"{tuple(env.batch_size)}"
+                    )
+                rows.append(env.batch_size[0])
+                ids.append(env.reset().get(keys.TASK_ID).reshape(-1).cpu())
+            finally:
+                env.close()
+        return rows, torch.cat(ids)
+
     @staticmethod
     def _ir_repeats(env: ImaginedMetaEnv, real_latents: torch.Tensor) -> int:
         M, N = env.batch_size[0], real_latents.shape[0]
@@ -225,7 +288,7 @@ class MixedSourceCollector(BaseCollector):
 
     @staticmethod
     def _checked_ratios(
-        ratios: Mapping[str, float] | None, envs: Mapping[Source, EnvBase | None]
+        ratios: Mapping[str, float] | None, envs: Mapping[Source, object]
     ) -> dict[Source, float]:
         if ratios is None:
             ratios = {s.label: 1.0 for s, env in envs.items() if env is not None}
@@ -246,8 +309,13 @@ class MixedSourceCollector(BaseCollector):
         return tuple(self._collectors)
 
     @property
-    def real_env(self) -> TransformedEnv:
-        """The real env, wrapped in its latent provider."""
+    def source_collectors(self) -> Mapping[str, BaseCollector]:
+        """The TorchRL collector stepping each enabled source, by label (read-only)."""
+        return MappingProxyType(self._collectors)
+
+    @property
+    def real_env(self) -> TransformedEnv | None:
+        """The real env, wrapped in its latent provider (None: it runs in worker processes)."""
         return self._envs[Source.REAL]
 
     @property
@@ -333,6 +401,9 @@ class MixedSourceCollector(BaseCollector):
                 device=data.device,
             )
             data.set(keys.SOURCE, tag)
+            if label == Source.REAL.label and self.real_workers > 1:
+                # The policy wrote each row's latent for s; it is fixed per task: that of s'.
+                data.get(keys.NEXT).set(self.latent_key, data.get(self.latent_key).clone())
             # Each source's collector numbers its own trajectories from 0; interleaving the
             # numbers (id * sources + source) makes them unique across sources.
             ids = data.get(_TRAJ_IDS, None)
@@ -357,9 +428,11 @@ class MixedSourceCollector(BaseCollector):
 
     def set_seed(self, seed: int, static_seed: bool = False) -> int:
         """Seeds the envs of all sources in turn (R, IR, I); returns the last seed."""
-        for env in self._envs.values():
+        for source, env in self._envs.items():
             if env is not None:
                 seed = env.set_seed(seed, static_seed=static_seed)
+            elif source == Source.REAL:  # its envs are the workers'
+                seed = self._collectors[source.label].set_seed(seed, static_seed=static_seed)
         return seed
 
     def update_policy_weights_(
@@ -420,6 +493,7 @@ class MixedSourceCollector(BaseCollector):
             sources={
                 label: {k: v for k, v in c.state_dict().items() if k in _SOURCE_STATE}
                 for label, c in self._collectors.items()
+                if isinstance(c, Collector)  # a worker collector's state is its workers'
             },
         )
 
@@ -454,6 +528,10 @@ class MixedSourceCollector(BaseCollector):
         for label, gen_state in state_dict["generators"].items():
             if label in generators:
                 generators[label].set_state(gen_state)
+        if self.real_workers > 1:
+            # Worker envs' generators live in their processes and are not saved: seeding them
+            # from the frame count keeps a resumed run reproducible, though not the unpaused one.
+            self._collectors[Source.REAL.label].set_seed(self._frames_collected)
         if reset:
             self.reset()
 
