@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import copy
+import subprocess
+import sys
 from functools import partial
 
 import pytest
@@ -134,6 +136,34 @@ def test_worker_collector_is_torchrls_multisync():
         assert collector.real_env is None
     finally:
         collector.shutdown()
+
+
+_NEVER_SHUT_DOWN = """
+import torch
+from functools import partial
+from metadreamer_rl.collectors import MixedSourceCollector
+from metadreamer_rl.data.collection import seeded_worker_env, split_tasks
+from metadreamer_rl.families import Navigation2DEnv
+from metadreamer_rl.modules.actor_critic import make_sac_agent
+
+if __name__ == "__main__":
+    tasks = Navigation2DEnv.family.sample_uniform(4, seed=0)
+    actor, _ = make_sac_agent(Navigation2DEnv, latent_dim=3, hidden_dim=8)
+    factories = [partial(seeded_worker_env, part, 1, 0, "cpu") for part in split_tasks(tasks, 2)]
+    collector = MixedSourceCollector(actor, factories, torch.zeros(4, 3), frames_per_batch=8)
+    collector.next()
+    print("collected")
+"""
+
+
+def test_a_collector_never_shut_down_lets_the_interpreter_exit(tmp_path):
+    script = tmp_path / "never_shut_down.py"  # spawned workers re-import a main file
+    script.write_text(_NEVER_SHUT_DOWN)
+    done = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "collected" in done.stdout
 
 
 def test_workers_reject_an_env_transform_latent_provider():

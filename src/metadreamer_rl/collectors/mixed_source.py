@@ -8,6 +8,7 @@ fixed latent per task, or `OnlinePosterior`); `MixedSourceCollector` mixes sourc
 from __future__ import annotations
 
 import math
+import weakref
 from collections import OrderedDict
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from enum import IntEnum
@@ -233,6 +234,9 @@ class MixedSourceCollector(BaseCollector):
                     exploration_type=exploration_type,
                     reset_at_each_iter=reset_at_each_iter,
                 )
+                # Live workers keep the interpreter from exiting: they are shut down when this
+                # collector goes, or at exit, even if nobody calls `shutdown`.
+                self._release_workers = weakref.finalize(self, self._collectors[label].shutdown)
                 continue
             self._collectors[label] = Collector(
                 envs[Source.from_label(label)],
@@ -458,6 +462,8 @@ class MixedSourceCollector(BaseCollector):
         self.closed = True
         for collector in self._collectors.values():
             collector.shutdown(timeout=timeout, close_env=close_env, raise_on_error=raise_on_error)
+        if self.real_workers > 1:
+            self._release_workers.detach()
         self._iterators.clear()
 
     # ---- checkpoints --------------------------------------------------------------------------
