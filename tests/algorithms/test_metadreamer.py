@@ -84,6 +84,17 @@ class TestConfig:
         with pytest.raises(ValueError, match=message):
             MetaDreamerConfig(**fields)
 
+    def test_real_workers_need_fixed_latents(self):
+        with pytest.raises(ValueError, match="real_workers=2 steps the real envs"):
+            MetaDreamerConfig(real_workers=2)  # acting on the online posterior
+        with pytest.raises(ValueError, match="real_workers"):
+            MetaDreamerConfig(real_workers=0)
+        for fixed in ({"oracle": True}, {"real_latent": "task"}):
+            MetaDreamerConfig(real_workers=2, **fixed)
+        MetaDreamerConfig(
+            real_workers=2, protocol="explore_exploit", exploration="random"
+        )  # acts on the z its random episode reveals
+
     def test_unknown_field_and_kind_are_named(self):
         with pytest.raises(ValueError, match="polcy_lr"):
             MetaDreamerConfig.from_dict({"polcy_lr": 1.0})
@@ -429,6 +440,27 @@ def test_first_random_episodes_ignore_the_familys_exploration_weights():
     for row, task_id in enumerate(tasks.task_ids.tolist()):
         explored = trainer.replay.transitions(task_id)[T : 2 * T]
         torch.testing.assert_close(explored[keys.ACTION], weighted[row][keys.ACTION])
+
+
+def test_real_workers_collect_each_task_on_its_latent():
+    trainer = make_trainer(("R", "IR"), real_latent="task", real_workers=2)
+    try:
+        assert trainer.collector.real_workers == 2
+        trainer.pretrain()
+        N, T = 4, trainer.env_class.horizon
+        metrics = trainer.train_iteration()
+        assert torch.isfinite(torch.tensor(list(metrics.values()))).all()
+        assert trainer.real_frames == 2 * N * T
+        acted = trainer.collector.real_latents  # the iteration's z of each task
+        for row, task_id in enumerate(trainer.tasks.task_ids.tolist()):
+            collected = trainer.replay.transitions(task_id)[T:]
+            assert len(collected) == T
+            want = acted[row].expand(T, -1)
+            torch.testing.assert_close(collected[keys.LATENT_SAMPLE], want)
+            torch.testing.assert_close(collected[(keys.NEXT, *keys.LATENT_SAMPLE)], want)
+            torch.testing.assert_close(collected[keys.TASK_ID], torch.full((T,), task_id))
+    finally:
+        trainer.close()
 
 
 def test_discrete_actions_use_discrete_sac():

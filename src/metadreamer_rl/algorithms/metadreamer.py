@@ -27,6 +27,7 @@ from __future__ import annotations
 import copy
 import warnings
 from dataclasses import asdict
+from functools import partial
 from typing import Any, ClassVar
 
 import torch
@@ -39,6 +40,7 @@ from metadreamer_rl.algorithms.metadreamer_config import MetaDreamerConfig
 from metadreamer_rl.checkpoint import check_trainer_state
 from metadreamer_rl.collectors.mixed_source import MixedSourceCollector, Source
 from metadreamer_rl.data import TaskReplay, collect_transitions
+from metadreamer_rl.data.collection import seeded_worker_env, split_tasks
 from metadreamer_rl.evaluation.adaptation import (
     AdaptationResult,
     evaluate_fixed_latents,
@@ -206,8 +208,14 @@ class MetaDreamerTrainer:
                 seed=self.seed + len(imagined_envs) + 1,
             )
             ratios[label] = rows * c.imagination_horizon / frames
+        if c.real_workers > 1:
+            real_env.close()  # it gave the specs; the workers build their own
+            real_env = [
+                partial(seeded_worker_env, part, 1, self.seed + i, self.device)
+                for i, part in enumerate(split_tasks(self.tasks, c.real_workers))
+            ]
         provider = None
-        if self.online_latents and not self.explores_randomly:
+        if c.acts_on_online_posterior:
             provider = OnlinePosterior(
                 self.label_encoder,
                 context_steps=self.model_config.context_length,
@@ -587,6 +595,10 @@ class MetaDreamerTrainer:
         env = make_meta_env(tasks, seed=seed, device=self.device)
         latent_dim = self.collector.real_latents.shape[-1]
         return evaluate_fixed_latents(env, self.actor, torch.zeros(len(tasks), latent_dim))
+
+    def close(self) -> None:
+        """Shuts down the collector (and its worker processes, with ``real_workers > 1``)."""
+        self.collector.shutdown()
 
     # ---- checkpoints --------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

@@ -31,6 +31,12 @@ class MetaDreamerConfig(Config):
     """Random-policy episodes per task collected before training starts."""
     episodes_per_iteration: int = 1
     """Real episodes per task collected with the policy in every iteration."""
+    real_workers: int = 1
+    """Processes stepping the real tasks' envs (TorchRL's `MultiSyncCollector`), the tasks
+    split between them; worth it where an env is slow to step (the highway-env reference,
+    MuJoCo). Above 1 the real episodes need fixed latents (the oracle, its blind twin, a
+    ``real_latent`` other than "online", or random exploration): the online posterior is an
+    env transform, in this process."""
     encoder_pretrain_steps: int = 1000
     """Encoder-decoder updates on the initial data."""
     encoder_steps_per_iteration: int = 50
@@ -113,6 +119,7 @@ class MetaDreamerConfig(Config):
         "iterations",
         "initial_episodes",
         "episodes_per_iteration",
+        "real_workers",
         "policy_updates_per_iteration",
         "batch_size",
         "posterior_windows",
@@ -168,6 +175,12 @@ class MetaDreamerConfig(Config):
                 "protocol='explore_exploit' collects an exploration and an exploitation episode "
                 f"per task: episodes_per_iteration must be >= 2, got {self.episodes_per_iteration}"
             )
+        if self.real_workers > 1 and self.acts_on_online_posterior:
+            problems.append(
+                f"real_workers={self.real_workers} steps the real envs in other processes, where "
+                "the online posterior (an env transform here) cannot follow: use real_workers=1 "
+                "or fixed latents (oracle, real_latent other than 'online', or random exploration)"
+            )
         unknown = sorted(set(self.imaginary_kinds) - set(KINDS))
         if unknown or not self.imaginary_kinds:
             problems.append(
@@ -182,6 +195,12 @@ class MetaDreamerConfig(Config):
         """Whether each iteration adds a random-action exploration episode per task."""
         random_exploration = self.protocol == "explore_exploit" and self.exploration == "random"
         return not self.oracle and random_exploration
+
+    @property
+    def acts_on_online_posterior(self) -> bool:
+        """Whether real episodes act on the online posterior (else on a fixed z per task)."""
+        online = not self.oracle and self.real_latent == "online"
+        return online and not self.explores_randomly
 
     @property
     def real_episodes(self) -> int:
