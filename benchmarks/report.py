@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,6 +51,10 @@ REPLAY_GROUP = "replay_sampling"
 # Episodes through TorchRL's rollout against a hand loop of steps (benchmarks/
 # test_rollout_overhead.py).
 ROLLOUT_GROUP = "rollout_overhead"
+
+# MetaDreamer's real source in this process against worker processes (benchmarks/
+# test_real_workers.py).
+REAL_WORKERS_GROUP = "real_workers"
 
 # One z-conditioned SAC update may take at most this multiple of the plain TorchRL update.
 SAC_UPDATE_TARGET_RATIO = 1.25
@@ -125,6 +129,14 @@ def _by_family(benchmarks: list[dict]) -> dict[str, list[dict]]:
     for bench in benchmarks:
         families.setdefault(bench["extra_info"]["family"], []).append(bench)
     return families
+
+
+def _family_references(
+    run: Run, group: str, benchmarks: list[dict]
+) -> Iterator[tuple[str, dict, list[dict]]]:
+    """Each family's name, its reference benchmark and the others, in order of appearance."""
+    for family, family_benchmarks in _by_family(benchmarks).items():
+        yield family, *_split_reference(run, f"{group} ({family})", family_benchmarks)
 
 
 def _family_rate_row(family: str, bench: dict, ratio: str) -> str:
@@ -486,8 +498,7 @@ def rollout_overhead_section(run: Run, benchmarks: list[dict]) -> list[str]:
         "| spread |",
         "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for family, family_benchmarks in _by_family(benchmarks).items():
-        reference, others = _split_reference(run, f"{ROLLOUT_GROUP} ({family})", family_benchmarks)
+    for family, reference, others in _family_references(run, ROLLOUT_GROUP, benchmarks):
         for bench in others:
             info = bench["extra_info"]
             lines.append(
@@ -495,6 +506,28 @@ def rollout_overhead_section(run: Run, benchmarks: list[dict]) -> list[str]:
                 f"| {_ms(_median_s(reference))} | {_ms(_median_s(bench))} "
                 f"| {_median_s(bench) / _median_s(reference):.2f}x | {bench['stats']['rounds']} "
                 f"| {_spread(bench)} |"
+            )
+    return lines
+
+
+def real_workers_section(run: Run, benchmarks: list[dict]) -> list[str]:
+    """One iteration's real batch collected in this process and by worker processes."""
+    lines = [
+        "One round is one iteration's real batch of `MixedSourceCollector` (an episode of every",
+        "task under a SAC actor): in this process (`real_workers = 1`, the reference) or split",
+        "over worker processes by TorchRL's `MultiSyncCollector`, whose per-batch syncing of the",
+        "actor and latents is in the round. Rates use the median round time.",
+        "",
+        "| family | tasks | horizon | workers | transitions/s | vs one process | rounds | spread |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for family, reference, others in _family_references(run, REAL_WORKERS_GROUP, benchmarks):
+        for bench in [reference, *sorted(others, key=lambda b: b["extra_info"]["workers"])]:
+            info, rate = bench["extra_info"], _transition_rate(bench)
+            lines.append(
+                f"| {family} | {info['num_tasks']} | {info['horizon']} | {info['workers']} "
+                f"| {_fmt(rate)} | {rate / _transition_rate(reference):.2f}x "
+                f"| {bench['stats']['rounds']} | {_spread(bench)} |"
             )
     return lines
 
@@ -560,6 +593,12 @@ SECTIONS: dict[str, Section] = {
         pytest_command=".venv/bin/pytest benchmarks/test_replay_speed.py --torch-threads 1 "
         "--benchmark-json docs/benchmarks/replay_sampling.json",
         write=replay_sampling_section,
+    ),
+    REAL_WORKERS_GROUP: Section(
+        title="Real episodes in worker processes",
+        pytest_command=".venv/bin/pytest benchmarks/test_real_workers.py --torch-threads 1 "
+        "--benchmark-json docs/benchmarks/real_workers.json",
+        write=real_workers_section,
     ),
     ROLLOUT_GROUP: Section(
         title="TorchRL's rollout against a hand loop of steps",
