@@ -273,6 +273,26 @@ class TestResume:
         assert torch.equal(resumed["rng"]["torch_cpu"], expected["rng"]["torch_cpu"])
         assert _without_timing(metrics) == _without_timing(expected_metrics)
 
+    def test_the_trainer_is_closed_whether_the_run_ends_or_is_interrupted(
+        self, tmp_path, monkeypatch
+    ):
+        closed = []
+        original = MetaDreamerTrainer.close
+
+        def close(self):
+            closed.append(self.iteration)
+            original(self)
+
+        monkeypatch.setattr(MetaDreamerTrainer, "close", close)
+        config = _config(logger="none")
+        with monkeypatch.context() as patch:
+            _interrupt_on_call(patch, 2)
+            with pytest.raises(KeyboardInterrupt):
+                _run(config, tmp_path / "run")
+        assert closed == [1]  # at the interruption, its workers with it
+        _run(config, tmp_path / "run")
+        assert closed == [1, config.loop_config().iterations]
+
     def test_the_logger_resumes_its_files(self, finished, tmp_path, monkeypatch):
         config = finished[0]
         run_dir = tmp_path / config.run_name()

@@ -357,6 +357,9 @@ class MAMLTrainer:
         result = self.evaluate(tasks, seed=seed)
         return AdaptationResult(result.returns[:, :1], result.task_ids)
 
+    def close(self) -> None:
+        """Nothing to release: MAML steps its envs in this process."""
+
     # ---- environments and rollouts ------------------------------------------------------------
     def _make_env(self, tasks: TaskSet, index: torch.Tensor, *, repeats: int, seed: int) -> MetaEnv:
         """One env row per episode: task ``index[i]`` in rows ``i * repeats ...``, in order."""

@@ -437,6 +437,9 @@ class PEARLTrainer:
         latents = torch.zeros(len(tasks), self.config.latent_dim, device=self.device)
         return evaluate_fixed_latents(env, self.actor, latents)
 
+    def close(self) -> None:
+        """Nothing to release: PEARL steps its envs in this process."""
+
     # ---- checkpoints --------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         """Networks (with targets), optimiser, both replays, generator and counters."""

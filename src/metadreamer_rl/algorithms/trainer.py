@@ -66,3 +66,6 @@ class MetaTrainer(Trainer, Protocol):
     def evaluate_prior(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:
         """The policy before adapting to the task."""
         ...
+
+    def close(self) -> None:
+        """Releases what outlives the trainer's memory (worker processes); idempotent."""

@@ -274,15 +274,29 @@ def run_meta_training(
         CheckpointError: the checkpoint is corrupt or was written by another config.
     """
     run_dir = Path(run_dir)
-    config_path, metrics_path = run_dir / "config.json", run_dir / "metrics.json"
     finished = finished_metrics(run_dir, spec.config, spec.resolved, spec.resolved_fields)
     if finished is not None:
         if progress:
-            print(f"{spec.name} is finished; metrics in {metrics_path}")
+            print(f"{spec.name} is finished; metrics in {run_dir / 'metrics.json'}")
         return finished
 
     run_dir.mkdir(parents=True, exist_ok=True)
     trainer = make_trainer()
+    try:
+        return _train_and_evaluate(trainer, spec, run_dir, progress, extra_metrics)
+    finally:
+        trainer.close()  # its worker processes go now, not when the trainer is collected
+
+
+def _train_and_evaluate(
+    trainer: MetaTrainer,
+    spec: RunSpec,
+    run_dir: Path,
+    progress: bool,
+    extra_metrics: Callable[[MetaTrainer], dict[str, Any]] | None,
+) -> dict[str, Any]:
+    """`run_meta_training`'s work once ``run_dir`` is known unfinished."""
+    config_path, metrics_path = run_dir / "config.json", run_dir / "metrics.json"
     # The run's own progress, a JSON component restored in place.
     run: dict[str, Any] = {"curve": [], "logger": None, "train_seconds": 0.0}
     checkpoint = RunCheckpoint(
