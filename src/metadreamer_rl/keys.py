@@ -30,6 +30,10 @@ LATENT_SAMPLE = (LATENT, "sample")
 # sample so that policy losses never touch the encoder's graph.
 POLICY_LATENT = (LATENT, "policy_input")
 
+# The transition just stepped, carried into the next step's input so that a policy-side
+# posterior in a worker process can add it to its context (`collectors.real_workers`).
+LAST_TRANSITION = "last_transition"
+
 # Which data source produced a transition: real (R), imagined-real (IR) or imaginary (I).
 SOURCE = "source"
 

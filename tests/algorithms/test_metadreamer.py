@@ -15,6 +15,7 @@ from metadreamer_rl.algorithms import (
     normalised_factors,
 )
 from metadreamer_rl.collectors.mixed_source import Source
+from metadreamer_rl.collectors.worker_posterior import PolicyPosterior
 from metadreamer_rl.data import collect_transitions
 from metadreamer_rl.families.cartpole import CARTPOLE
 from metadreamer_rl.families.highway_merge import HIGHWAY_MERGE_V0
@@ -84,16 +85,9 @@ class TestConfig:
         with pytest.raises(ValueError, match=message):
             MetaDreamerConfig(**fields)
 
-    def test_real_workers_need_fixed_latents(self):
-        with pytest.raises(ValueError, match="real_workers=2 steps the real envs"):
-            MetaDreamerConfig(real_workers=2)  # acting on the online posterior
+    def test_real_workers_must_be_positive(self):
         with pytest.raises(ValueError, match="real_workers"):
             MetaDreamerConfig(real_workers=0)
-        for fixed in ({"oracle": True}, {"real_latent": "task"}):
-            MetaDreamerConfig(real_workers=2, **fixed)
-        MetaDreamerConfig(
-            real_workers=2, protocol="explore_exploit", exploration="random"
-        )  # acts on the z its random episode reveals
 
     def test_unknown_field_and_kind_are_named(self):
         with pytest.raises(ValueError, match="polcy_lr"):
@@ -459,6 +453,21 @@ def test_real_workers_collect_each_task_on_its_latent():
             torch.testing.assert_close(collected[keys.LATENT_SAMPLE], want)
             torch.testing.assert_close(collected[(keys.NEXT, *keys.LATENT_SAMPLE)], want)
             torch.testing.assert_close(collected[keys.TASK_ID], torch.full((T,), task_id))
+    finally:
+        trainer.close()
+
+
+def test_real_workers_act_on_the_online_posterior_of_the_label_encoder():
+    trainer = make_trainer(("R",), real_workers=2)  # real_latent="online"
+    try:
+        provider = trainer.collector.real_latent_provider
+        assert isinstance(provider, PolicyPosterior)
+        assert provider.encoder is trainer.label_encoder  # its weights reach the workers
+        trainer.pretrain()
+        metrics = trainer.train_iteration()
+        assert torch.isfinite(torch.tensor(list(metrics.values()))).all()
+        assert int(provider.task_round) == 1  # every iteration's round forgets the contexts
+        assert trainer.real_frames == 2 * len(trainer.tasks) * trainer.env_class.horizon
     finally:
         trainer.close()
 

@@ -39,6 +39,7 @@ from metadreamer_rl.algorithms.encoder_decoder import EncoderDecoderConfig, Enco
 from metadreamer_rl.algorithms.metadreamer_config import MetaDreamerConfig
 from metadreamer_rl.checkpoint import check_trainer_state
 from metadreamer_rl.collectors.mixed_source import MixedSourceCollector, Source
+from metadreamer_rl.collectors.worker_posterior import PolicyPosterior
 from metadreamer_rl.data import TaskReplay, collect_transitions
 from metadreamer_rl.data.collection import seeded_worker_env, split_tasks
 from metadreamer_rl.evaluation.adaptation import (
@@ -216,7 +217,9 @@ class MetaDreamerTrainer:
             ]
         provider = None
         if c.acts_on_online_posterior:
-            provider = OnlinePosterior(
+            # In workers the posterior runs with the policy, whose weights TorchRL syncs.
+            posterior = PolicyPosterior if c.real_workers > 1 else OnlinePosterior
+            provider = posterior(
                 self.label_encoder,
                 context_steps=self.model_config.context_length,
                 protocol=c.protocol,
@@ -386,7 +389,7 @@ class MetaDreamerTrainer:
             owner = torch.randint(len(real), (c.num_imaginary_tasks,), generator=self.generator)
             update["imaginary_starts"] = self._start_pool()[owner].repeat_interleave(rows, 0)
         provider = self.collector.real_latent_provider
-        if isinstance(provider, OnlinePosterior):
+        if isinstance(provider, OnlinePosterior | PolicyPosterior):
             provider.start_task()  # fresh contexts for every task
         self.collector.set_latents(**update)
         batch = self.collector.next()

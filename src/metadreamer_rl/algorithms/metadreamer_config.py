@@ -34,9 +34,8 @@ class MetaDreamerConfig(Config):
     real_workers: int = 1
     """Processes stepping the real tasks' envs (TorchRL's `MultiSyncCollector`), the tasks
     split between them; worth it where an env is slow to step (the highway-env reference,
-    MuJoCo). Above 1 the real episodes need fixed latents (the oracle, its blind twin, a
-    ``real_latent`` other than "online", or random exploration): the online posterior is an
-    env transform, in this process."""
+    MuJoCo). The online posterior then runs with each worker's policy copy
+    (`PolicyPosterior`)."""
     encoder_pretrain_steps: int = 1000
     """Encoder-decoder updates on the initial data."""
     encoder_steps_per_iteration: int = 50
@@ -174,12 +173,6 @@ class MetaDreamerConfig(Config):
             problems.append(
                 "protocol='explore_exploit' collects an exploration and an exploitation episode "
                 f"per task: episodes_per_iteration must be >= 2, got {self.episodes_per_iteration}"
-            )
-        if self.real_workers > 1 and self.acts_on_online_posterior:
-            problems.append(
-                f"real_workers={self.real_workers} steps the real envs in other processes, where "
-                "the online posterior (an env transform here) cannot follow: use real_workers=1 "
-                "or fixed latents (oracle, real_latent other than 'online', or random exploration)"
             )
         unknown = sorted(set(self.imaginary_kinds) - set(KINDS))
         if unknown or not self.imaginary_kinds:

@@ -12,6 +12,7 @@ import weakref
 from collections import OrderedDict
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from enum import IntEnum
+from functools import partial
 from types import MappingProxyType
 from typing import Any
 
@@ -25,6 +26,7 @@ from torchrl.envs.utils import ExplorationType
 
 from metadreamer_rl import keys
 from metadreamer_rl.collectors.real_workers import TaskLatents, make_real_worker_collector
+from metadreamer_rl.collectors.worker_posterior import PolicyPosterior, with_last_transition
 from metadreamer_rl.imagination.imagined_env import ImaginedMetaEnv
 from metadreamer_rl.modules.latent import LatentContext, checked_latents
 
@@ -82,8 +84,8 @@ class MixedSourceCollector(BaseCollector):
       the latent provider given as ``real_latent_provider`` (e.g. `OnlinePosterior`). Given a
       list of env factories instead, each is stepped in its own process (TorchRL's
       `MultiSyncCollector`, for envs that are slow to step), their rows one after another;
-      the latents then travel with the policy (`TaskLatents`), so they must be fixed per task:
-      no ``real_latent_provider``.
+      the latents then travel with the policy: fixed per task (`TaskLatents`), or the online
+      posterior on the policy's side (a `PolicyPosterior` as ``real_latent_provider``).
     - IR: ``imagined_real_env``, an `ImaginedMetaEnv` whose rows are the real tasks, each
       repeated ``r`` times (row ``i`` is task ``i // r``); the collector sets its latents to
       ``real_latents.repeat_interleave(r)``, so they always match R's.
@@ -103,7 +105,7 @@ class MixedSourceCollector(BaseCollector):
         real_latents: ``[N, Z]``, the latent of each real task (the IR env's latents; with a
             ``real_latent_provider``, the real env reads z from that instead).
         real_latent_provider: a latent transform for the real env in place of
-            `LatentContext(real_latents)`.
+            `LatentContext(real_latents)`; in worker processes, a `PolicyPosterior`.
         imagined_real_env: the IR env (batch a multiple of N), or None.
         imaginary_env: the I env, or None.
         frames_per_batch: frames of a source of ratio 1 per batch.
@@ -130,7 +132,7 @@ class MixedSourceCollector(BaseCollector):
         real_env: EnvBase | Sequence[Callable[[], EnvBase]],
         real_latents: torch.Tensor,
         *,
-        real_latent_provider: Transform | None = None,
+        real_latent_provider: Transform | PolicyPosterior | None = None,
         imagined_real_env: ImaginedMetaEnv | None = None,
         imaginary_env: ImaginedMetaEnv | None = None,
         frames_per_batch: int,
@@ -146,11 +148,13 @@ class MixedSourceCollector(BaseCollector):
         real_latents = checked_latents(real_latents, "real_latents")
         worker_rows, worker_ids = None, None
         if not isinstance(real_env, EnvBase):
-            if real_latent_provider is not None:
+            if real_latent_provider is not None and not isinstance(
+                real_latent_provider, PolicyPosterior
+            ):
                 raise ValueError(
-                    "real envs in worker processes act on fixed latents that travel with the "
-                    "policy: a real_latent_provider (an env transform) would not see the "
-                    "trainer's updates there"
+                    "real envs in worker processes act on latents that travel with the policy: "
+                    "a real_latent_provider there must be a PolicyPosterior (an env transform "
+                    "would not see the trainer's updates)"
                 )
             worker_rows, worker_ids = self._probe_worker_envs(real_env)
             real_rows = sum(worker_rows)
@@ -179,8 +183,10 @@ class MixedSourceCollector(BaseCollector):
             real = TransformedEnv(real_env, self.real_latent_provider)
         else:
             self.latent_context = TaskLatents(worker_ids, real_latents, latent_key=latent_key)
-            self.real_latent_provider = None
+            self.real_latent_provider = real_latent_provider
             self._real_base, real = None, None
+            if real_latent_provider is not None:  # its worker envs carry the last transition
+                real_env = [partial(with_last_transition, make) for make in real_env]
         envs: dict[Source, EnvBase | None] = {
             Source.REAL: real,
             Source.IMAGINED_REAL: imagined_real_env,
@@ -228,7 +234,7 @@ class MixedSourceCollector(BaseCollector):
                 self._collectors[label] = make_real_worker_collector(
                     real_env,
                     policy,
-                    self.latent_context,
+                    self.real_latent_provider or self.latent_context,
                     frames_per_row=frames // real_rows,
                     rows=worker_rows,
                     exploration_type=exploration_type,
@@ -406,8 +412,7 @@ class MixedSourceCollector(BaseCollector):
             )
             data.set(keys.SOURCE, tag)
             if label == Source.REAL.label and self.real_workers > 1:
-                # The policy wrote each row's latent for s; it is fixed per task: that of s'.
-                data.get(keys.NEXT).set(self.latent_key, data.get(self.latent_key).clone())
+                data = self._with_next_latents(data)
             # Each source's collector numbers its own trajectories from 0; interleaving the
             # numbers (id * sources + source) makes them unique across sources.
             ids = data.get(_TRAJ_IDS, None)
@@ -417,6 +422,16 @@ class MixedSourceCollector(BaseCollector):
         self._frames_collected += sum(data.numel() for data in out.values())
         devices = {data.device for data in out.values()}
         return TensorDict(out, batch_size=[], device=devices.pop() if len(devices) == 1 else None)
+
+    def _with_next_latents(self, data: TensorDictBase) -> TensorDictBase:
+        """A worker batch with the latents of s' (the policy wrote only those of s)."""
+        provider = self.real_latent_provider
+        if provider is None:  # fixed per task: that of s
+            data.get(keys.NEXT).set(self.latent_key, data.get(self.latent_key).clone())
+            return data
+        _, next_z = provider.relabel(data)
+        data.get(keys.NEXT).set(self.latent_key, next_z.to(data.device))
+        return data.exclude(keys.LAST_TRANSITION, (keys.NEXT, keys.LAST_TRANSITION))
 
     def stats(self, workers: str = "aggregate") -> dict[str, int | float | bool]:
         """`BaseCollector.stats`'s counters over all sources: frames, batches, totals.

@@ -2,7 +2,8 @@
 
 Each worker holds its own copy of the policy, which TorchRL keeps in step with the trainer's
 (`update_at_each_batch`). So what a worker's rows act on travels with the policy: a fixed
-latent per task as a buffer of `TaskLatents`, looked up by each row's ``"task_id"``.
+latent per task as a buffer of `TaskLatents`, looked up by each row's ``"task_id"``, or the
+online posterior's encoder inside a `PolicyPosterior` (`worker_posterior`).
 """
 
 from __future__ import annotations
@@ -83,7 +84,7 @@ class TaskLatents(TensorDictModuleBase):
 def make_real_worker_collector(
     env_factories: Sequence[Callable[[], EnvBase]],
     policy: TensorDictModuleBase,
-    task_latents: TaskLatents,
+    latents: TensorDictModuleBase,
     *,
     frames_per_row: int,
     rows: Sequence[int],
@@ -93,13 +94,14 @@ def make_real_worker_collector(
     """A `MultiSyncCollector` stepping one real env per worker, its rows one after another.
 
     Worker ``i`` steps ``env_factories[i]()`` (``rows[i]`` rows) for ``frames_per_row`` steps a
-    batch with ``task_latents`` then ``policy``, both synced from this process at every batch.
+    batch with ``latents`` (`TaskLatents`, or a `PolicyPosterior`) then ``policy``, both synced
+    from this process at every batch.
     As every TorchRL multi-process collector does, it lowers this process's torch threads by the
     number of workers (at least one is left) while it runs and raises them again on shutdown.
     """
     return MultiSyncCollector(
         list(env_factories),
-        TensorDictSequential(task_latents, policy),
+        TensorDictSequential(latents, policy),
         frames_per_batch=[n * frames_per_row for n in rows],
         total_frames=-1,
         exploration_type=exploration_type,
