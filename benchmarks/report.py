@@ -516,19 +516,30 @@ def real_workers_section(run: Run, benchmarks: list[dict]) -> list[str]:
         "One round is one iteration's real batch of `MixedSourceCollector` (an episode of every",
         "task under a SAC actor): in this process (`real_workers = 1`, the reference) or split",
         "over worker processes by TorchRL's `MultiSyncCollector`, whose per-batch syncing of the",
-        "actor and latents is in the round. Rates use the median round time.",
+        "actor and latents is in the round. The rows act on a fixed latent per task or on the",
+        "online posterior of a GRU encoder (the encoder-decoder defaults), which in workers runs",
+        "with the policy and is relabelled here for the next latents. Rates use the median",
+        "round time.",
         "",
-        "| family | tasks | horizon | workers | transitions/s | vs one process | rounds | spread |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| family | latents | tasks | horizon | workers | transitions/s | vs one process "
+        "| rounds | spread |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for family, reference, others in _family_references(run, REAL_WORKERS_GROUP, benchmarks):
-        for bench in [reference, *sorted(others, key=lambda b: b["extra_info"]["workers"])]:
-            info, rate = bench["extra_info"], _transition_rate(bench)
-            lines.append(
-                f"| {family} | {info['num_tasks']} | {info['horizon']} | {info['workers']} "
-                f"| {_fmt(rate)} | {rate / _transition_rate(reference):.2f}x "
-                f"| {bench['stats']['rounds']} | {_spread(bench)} |"
-            )
+    for family, family_benchmarks in _by_family(benchmarks).items():
+        by_latents: dict[str, list[dict]] = {}
+        for bench in family_benchmarks:
+            by_latents.setdefault(bench["extra_info"]["latents"], []).append(bench)
+        for latents, subjects in by_latents.items():
+            name = f"{REAL_WORKERS_GROUP} ({family}, {latents} latents)"
+            reference, others = _split_reference(run, name, subjects)
+            for bench in [reference, *sorted(others, key=lambda b: b["extra_info"]["workers"])]:
+                info, rate = bench["extra_info"], _transition_rate(bench)
+                lines.append(
+                    f"| {family} | {latents} | {info['num_tasks']} | {info['horizon']} "
+                    f"| {info['workers']} | {_fmt(rate)} "
+                    f"| {rate / _transition_rate(reference):.2f}x "
+                    f"| {bench['stats']['rounds']} | {_spread(bench)} |"
+                )
     return lines
 
 

@@ -14,6 +14,7 @@ TERMINATED = "terminated"
 TRUNCATED = "truncated"
 NEXT = "next"
 RESET = "_reset"
+IS_INIT = "is_init"  # set by TorchRL's InitTracker at an episode's first step
 
 # Bookkeeping carried by every meta-environment tensordict. These never reach the policy or the
 # encoder: they exist for metrics (ground truth) and for per-task replay sampling.

@@ -109,7 +109,7 @@ def test_workers_act_on_the_latents_of_the_in_process_posterior(runs):
     workers, here, _ = runs
     for batch, (worker, local) in enumerate(zip(workers, here, strict=True)):
         assert worker.shape == (N, STEPS)
-        assert bool((worker["is_init"][:, 1:].sum(1) == 1).all())  # an episode ended in it
+        assert bool((worker[keys.IS_INIT][:, 1:].sum(1) == 1).all())  # an episode ended in it
         for key in (keys.OBSERVATION, keys.ACTION, keys.LATENT_SAMPLE, NEXT_LATENT):
             torch.testing.assert_close(worker[key], local[key], msg=f"batch {batch}: {key}")
 
@@ -127,7 +127,7 @@ def test_the_latents_move_within_the_context_and_are_held_after_it(runs):
 def test_a_new_round_forgets_the_contexts_from_the_next_step(runs):
     *_, after_round = runs
     z = after_round[keys.LATENT_SAMPLE]
-    assert not bool(after_round["is_init"][:, 0].any())  # mid-episode: no reset
+    assert not bool(after_round[keys.IS_INIT][:, 0].any())  # mid-episode: no reset
     assert bool((z[:, 0] == 0).all())
 
 

@@ -337,7 +337,7 @@ class MetaDreamerTrainer:
         )
         # The replay's keys are the collector's: a key only these episodes carry would hold
         # uninitialised memory in the rows the collector writes.
-        data = data.exclude("is_init", (keys.NEXT, "is_init"))
+        data = data.exclude(keys.IS_INIT, (keys.NEXT, keys.IS_INIT))
         # The random policy acted on no z: the prior's, what an exploration episode acts on.
         latent_dim = self.collector.real_latents.shape[-1]
         self._label(data, torch.zeros(len(data), latent_dim, device=data.device))

@@ -26,7 +26,6 @@ from metadreamer_rl.modules.latent import LatentTracker, Protocol
 
 __all__ = ["LastTransition", "PolicyPosterior", "with_last_transition"]
 
-IS_INIT = "is_init"  # TorchRL's InitTracker key
 _NEXT_OBSERVATION = "next_observation"
 
 
@@ -132,7 +131,7 @@ class PolicyPosterior(TensorDictModuleBase):
         self.context_steps = context_steps
         self.protocol = protocol
         self.latent_key = latent_key
-        self.in_keys = [keys.LAST_TRANSITION, IS_INIT]
+        self.in_keys = [keys.LAST_TRANSITION, keys.IS_INIT]
         self.out_keys = [latent_key]
         self.register_buffer("task_round", torch.zeros((), dtype=torch.long))
         # The tracker of whoever runs this copy: the rows of a worker's env, or the relabelling.
@@ -161,7 +160,8 @@ class PolicyPosterior(TensorDictModuleBase):
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Adds the last transitions, starts the new episodes and writes each row's z."""
-        last, is_init = tensordict.get(keys.LAST_TRANSITION, None), tensordict.get(IS_INIT, None)
+        last = tensordict.get(keys.LAST_TRANSITION, None)
+        is_init = tensordict.get(keys.IS_INIT, None)
         if last is None or is_init is None or tensordict.batch_dims != 1:
             raise KeyError(
                 "PolicyPosterior needs a batch of rows [n] with 'last_transition' and 'is_init': "
@@ -186,7 +186,7 @@ class PolicyPosterior(TensorDictModuleBase):
         """
         N, T = data.batch_size
         tracker = self._tracker_for(N, data.device or "cpu")
-        is_init = data.get(IS_INIT).reshape(N, T)
+        is_init = data.get(keys.IS_INIT).reshape(N, T)
         transition = _transition(data.get((keys.NEXT, keys.LAST_TRANSITION)))
         z = torch.empty(N, T, self.encoder.latent_dim, device=tracker.latent.device)
         next_z = torch.empty_like(z)
