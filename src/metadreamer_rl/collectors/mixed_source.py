@@ -429,8 +429,7 @@ class MixedSourceCollector(BaseCollector):
         if provider is None:  # fixed per task: that of s
             data.get(keys.NEXT).set(self.latent_key, data.get(self.latent_key).clone())
             return data
-        _, next_z = provider.relabel(data)
-        data.get(keys.NEXT).set(self.latent_key, next_z.to(data.device))
+        data.get(keys.NEXT).set(self.latent_key, provider.next_latents(data).to(data.device))
         return data.exclude(keys.LAST_TRANSITION, (keys.NEXT, keys.LAST_TRANSITION))
 
     def stats(self, workers: str = "aggregate") -> dict[str, int | float | bool]:

@@ -5,8 +5,8 @@ cannot see the trainer's encoder, but its policy copy can: TorchRL syncs the pol
 before every batch. So there the posterior runs on the policy's side (`PolicyPosterior`, the
 encoder a submodule), fed by `LastTransition`, a transform on the worker's env that carries
 each row's last ``(s, a, r, s')`` into the next step's input. In this process the same
-module relabels the gathered batch step by step, as `OnlinePosterior` would have, which gives
-the ``next`` latents the workers cannot know.
+module runs over the gathered batch step by step, as `OnlinePosterior` would have, for the
+``next`` latents the workers cannot know (`next_latents`).
 """
 
 from __future__ import annotations
@@ -134,7 +134,7 @@ class PolicyPosterior(TensorDictModuleBase):
         self.in_keys = [keys.LAST_TRANSITION, keys.IS_INIT]
         self.out_keys = [latent_key]
         self.register_buffer("task_round", torch.zeros((), dtype=torch.long))
-        # The tracker of whoever runs this copy: the rows of a worker's env, or the relabelling.
+        # The tracker of whoever runs this copy: the rows of a worker's env, or `next_latents`.
         self._tracker: LatentTracker | None = None
         self._round = 0
 
@@ -177,25 +177,22 @@ class PolicyPosterior(TensorDictModuleBase):
         return tensordict
 
     @torch.no_grad()
-    def relabel(self, data: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        """``z, next_z`` ``[N, T, Z]`` of a gathered batch ``[N, T]``, as `OnlinePosterior` gives.
+    def next_latents(self, data: TensorDictBase) -> torch.Tensor:
+        """``[N, T, Z]``: the z after each transition of a gathered batch ``[N, T]``.
 
-        Runs this process's own tracker over the batch, carried from batch to batch as a
-        worker's is, so that the ``next`` latents the workers cannot know are those of the
-        in-process transform.
+        What `OnlinePosterior` writes under ``"next"`` and the workers cannot know: this
+        process's own tracker runs over the batch, carried from batch to batch as a worker's is.
         """
         N, T = data.batch_size
         tracker = self._tracker_for(N, data.device or "cpu")
         is_init = data.get(keys.IS_INIT).reshape(N, T)
         transition = _transition(data.get((keys.NEXT, keys.LAST_TRANSITION)))
-        z = torch.empty(N, T, self.encoder.latent_dim, device=tracker.latent.device)
-        next_z = torch.empty_like(z)
+        next_z = torch.empty(N, T, self.encoder.latent_dim, device=tracker.latent.device)
         for t in range(T):
             tracker.start_episode(is_init[:, t])
-            z[:, t] = tracker.latent
             tracker.observe(*(x[:, t] for x in transition))
             next_z[:, t] = tracker.latent
-        return z, next_z
+        return next_z
 
 
 def _transition(last: TensorDictBase) -> tuple[torch.Tensor, ...]:
