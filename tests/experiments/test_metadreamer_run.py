@@ -6,6 +6,7 @@ import csv
 import dataclasses
 import json
 import math
+import re
 import shutil
 
 import pytest
@@ -14,7 +15,7 @@ from torchrl.checkpoint import Checkpoint
 
 from metadreamer_rl.algorithms import EncoderDecoderConfig, MetaDreamerTrainer
 from metadreamer_rl.checkpoint import CHECKPOINT_FILE, CheckpointError, RunCheckpoint
-from metadreamer_rl.experiments import MetaDreamerRunConfig, run_metadreamer
+from metadreamer_rl.experiments import MetaDreamerRunConfig, comparison, run_metadreamer
 from metadreamer_rl.experiments import metadreamer as experiment
 from metadreamer_rl.experiments.metadreamer import (
     CHECKPOINT_KIND,
@@ -26,7 +27,9 @@ from metadreamer_rl.experiments.metadreamer import (
     held_out_splits,
     random_policy_result,
 )
+from metadreamer_rl.experiments.run_dirs import check_run_dirs
 from metadreamer_rl.families import CartPoleEnv, Navigation2DEnv, get_family
+from metadreamer_rl.reports.runs import run_or_reuse
 
 TINY_LOOP = {
     "iterations": 2,
@@ -423,6 +426,77 @@ class TestResume:
             _run(_config(**overrides), run_dir)
         assert json.loads((run_dir / "config.json").read_text()) == config.to_dict()
         assert (run_dir / "metrics.json").is_file()
+
+
+class TestRunDirs:
+    """A batch of runs checks every run directory before it starts any run."""
+
+    def test_this_configs_runs_and_empty_directories_pass(self, finished, tmp_path):
+        config, finished_dir, _ = finished
+        unfinished = tmp_path / "unfinished"
+        shutil.copytree(finished_dir, unfinished)
+        (unfinished / "metrics.json").unlink()
+        runs = [(config, finished_dir), (config, unfinished), (config, tmp_path / "empty")]
+        check_run_dirs(runs)
+
+    @pytest.mark.parametrize("state", ["finished", "unfinished"])
+    def test_a_checkpoint_under_another_default_is_named_as_the_run_would_refuse_it(
+        self, finished, tmp_path, monkeypatch, state
+    ):
+        config, finished_dir, _ = finished
+        run_dir = tmp_path / config.run_name()
+        shutil.copytree(finished_dir, run_dir)
+        if state == "unfinished":  # only the checkpoint tells the defaults it was trained with
+            (run_dir / "metrics.json").unlink()
+            (run_dir / "resolved_config.json").unlink()
+        unchanged = experiment.EncoderDecoderConfig.from_dict
+
+        def new_default(data):
+            return dataclasses.replace(unchanged(data), grad_clip=123.0)
+
+        monkeypatch.setattr(experiment.EncoderDecoderConfig, "from_dict", new_default)
+        with pytest.raises(
+            CheckpointError, match=r"model_config\.grad_clip \(.+ -> 123\.0\)"
+        ) as error:
+            check_run_dirs([(config, run_dir)])
+        assert str(run_dir) in str(error.value)
+        with pytest.raises(CheckpointError, match="grad_clip"):  # what the check brings forward
+            _run(config, run_dir)
+
+    def test_a_checkpoint_of_another_run_config_is_named(self, finished):
+        _, finished_dir, _ = finished
+        with pytest.raises(CheckpointError, match=r"config\.json differs in seed \(0 -> 1\)"):
+            check_run_dirs([(_config(seed=1), finished_dir)])
+
+    def test_a_report_section_runs_nothing_while_a_directory_is_stale(self, finished, tmp_path):
+        # The stale directory is the last job: unchecked, the first would run before the
+        # refusal, which a long report meets hours in.
+        _, finished_dir, _ = finished
+        other = _config(seed=1)
+        stale = tmp_path / "stale"
+        shutil.copytree(finished_dir, stale)
+        jobs = [(other.to_dict(), str(tmp_path / "fresh")), (other.to_dict(), str(stale))]
+        ran = []
+        with pytest.raises(CheckpointError, match=re.escape(str(stale))):
+            run_or_reuse(MetaDreamerRunConfig, jobs, ran.append, 1)
+        assert ran == []
+
+    def test_a_comparison_runs_nothing_while_a_directory_is_stale(
+        self, finished, tmp_path, monkeypatch
+    ):
+        _, finished_dir, _ = finished
+        stale = comparison.ComparisonRun("MetaDreamer-R8I8", "navigation2d", 0, tmp_path)
+        shutil.copytree(finished_dir, stale.run_dir)  # the tiny run's, not this config's
+        ran = []
+        monkeypatch.setattr(comparison, "_run_job", ran.append)
+        with pytest.raises(CheckpointError, match=r"config\.json differs"):
+            comparison.run_comparison(
+                ["navigation2d"],
+                methods=["PEARL-R8", "MetaDreamer-R8I8"],
+                seeds=[0],
+                runs_dir=tmp_path,
+            )
+        assert ran == []
 
 
 class TestVariants:

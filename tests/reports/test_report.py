@@ -22,6 +22,7 @@ from metadreamer_rl.families.highway_merge import outcomes
 from metadreamer_rl.families.highway_merge.analysis import PROFILES_FILE
 from metadreamer_rl.reports import METRICS, cli, main, render_markdown, store
 from metadreamer_rl.reports import policy as policy_section
+from metadreamer_rl.reports import runs as report_runs
 from metadreamer_rl.reports import table1 as table1_section
 from metadreamer_rl.reports.paper import ABLATIONS
 
@@ -264,7 +265,7 @@ class TestTable1Command:
             ran.append((config_dict["variant"], config_dict["seed"]))
             return {"disentanglement_score": 1.0}
 
-        monkeypatch.setattr(table1_section, "finished", finished)
+        monkeypatch.setattr(report_runs, "finished", finished)
         args = argparse.Namespace(
             families=["highway_merge_v0", "highway_merge_v1"],
             seeds=2,

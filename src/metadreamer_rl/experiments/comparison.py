@@ -30,6 +30,7 @@ from metadreamer_rl.experiments.baselines import (
 )
 from metadreamer_rl.experiments.jobs import map_jobs
 from metadreamer_rl.experiments.metadreamer import MetaDreamerRunConfig, run_metadreamer
+from metadreamer_rl.experiments.run_dirs import check_run_dirs
 from metadreamer_rl.experiments.runner import read_learning_curve
 from metadreamer_rl.experiments.variants import VARIANTS
 from metadreamer_rl.plotting import save_figure
@@ -206,6 +207,7 @@ def run_comparison(
     if not fractions:
         raise ValueError("fractions must hold at least one threshold fraction")
     runs = comparison_runs(families, methods, seeds, runs_dir, overrides)
+    check_run_dirs((run.config, run.run_dir) for run in runs)  # before any work
     todo = [run.job() for run in runs]
     metrics = map_jobs(_run_job, todo, jobs, engine=engine, address=address)
     baselines = [name for name in BASELINES if name in methods]

@@ -26,7 +26,7 @@ from metadreamer_rl.data import TaskReplay, collect_transitions
 from metadreamer_rl.evaluation.metrics import evaluate_encoder_decoder
 from metadreamer_rl.experiments.family_hooks import family_analysis, family_run_defaults
 from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
-from metadreamer_rl.experiments.runner import RESOLVED_CONFIG_FILE
+from metadreamer_rl.experiments.run_dirs import RESOLVED_CONFIG_FILE
 from metadreamer_rl.experiments.variants import own_variant
 from metadreamer_rl.families import get_env_class
 from metadreamer_rl.imagination import active_dimensions

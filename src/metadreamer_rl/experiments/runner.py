@@ -14,7 +14,7 @@ from __future__ import annotations
 import csv
 import json
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -25,10 +25,11 @@ from torchrl.envs.utils import RandomPolicy
 
 from metadreamer_rl.algorithms.loop import Every, train_until
 from metadreamer_rl.algorithms.trainer import MetaTrainer
-from metadreamer_rl.checkpoint import CHECKPOINT_FILE, RunCheckpoint, saved_trainer_state
+from metadreamer_rl.checkpoint import CHECKPOINT_FILE, RunCheckpoint
 from metadreamer_rl.config import Config
 from metadreamer_rl.evaluation.adaptation import AdaptationResult, evaluate_fixed_latents
 from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
+from metadreamer_rl.experiments.run_dirs import RESOLVED_CONFIG_FILE, finished_metrics
 from metadreamer_rl.families import make_meta_env
 from metadreamer_rl.plotting import plot_learning_curves, save_figure
 from metadreamer_rl.tasks import TaskSet, TaskSplits
@@ -58,9 +59,6 @@ CURVE_FIELDS = (
 )
 """Columns of ``learning_curve.csv`` (the latent-quality ones are empty for trainers without
 a ``latent_quality(tasks, adapted, seed=)`` method; see `evaluation.latent_quality`)."""
-
-RESOLVED_CONFIG_FILE = "resolved_config.json"
-"""Where a finished run records its trainer's configs with every default filled in."""
 
 
 @dataclass
@@ -114,50 +112,6 @@ class RunSpec:
     resolved_fields: tuple[str, ...] = ()
     """Fields of ``config`` whose every effect ``resolved`` holds (the run config's
     ``resolved_fields``): compared through ``resolved``, not as written."""
-
-
-def _as_json(value: Any) -> Any:
-    return json.loads(json.dumps(value))  # tuples as lists, as a JSON file holds them
-
-
-def _without(config: dict[str, Any], fields: Sequence[str]) -> dict[str, Any]:
-    return {k: v for k, v in config.items() if k not in fields}
-
-
-def finished_metrics(
-    run_dir: str | Path,
-    config: dict[str, Any],
-    resolved: dict[str, Any],
-    resolved_fields: Sequence[str] = (),
-) -> dict[str, Any] | None:
-    """The metrics of a finished run of exactly this config, defaults included, else None.
-
-    ``config.json`` holds only the fields a run sets, so it cannot tell a run trained before a
-    library default changed. A run is finished only if its ``metrics.json`` exists, its
-    ``config.json`` equals ``config`` and its trainer's resolved configs equal ``resolved``:
-    those recorded in ``resolved_config.json``, or for runs older than that file, those in
-    its checkpoint (of either format). Otherwise the run is trained on, and its checkpoint
-    refuses to load when only a default differs, so stale results are never reused silently.
-    ``resolved_fields`` (e.g. ``model``) are left out of the ``config.json`` comparison:
-    ``resolved`` holds all they set, so a default moved from a run layer into a config
-    dataclass keeps a finished run finished.
-    """
-    run_dir = Path(run_dir)
-    done, saved = run_dir / "metrics.json", run_dir / "config.json"
-    if not (done.exists() and saved.exists()):
-        return None
-    if _without(json.loads(saved.read_text()), resolved_fields) != _without(
-        config, resolved_fields
-    ):
-        return None
-    recorded = run_dir / RESOLVED_CONFIG_FILE
-    if recorded.exists():
-        matches = json.loads(recorded.read_text()) == _as_json(resolved)
-    else:
-        trainer = saved_trainer_state(run_dir)
-        saved_configs = None if trainer is None else {k: trainer.get(k) for k in resolved}
-        matches = saved_configs is not None and _as_json(saved_configs) == _as_json(resolved)
-    return json.loads(done.read_text()) if matches else None
 
 
 def random_policy_result(tasks: TaskSet, *, seed: int, device: torch.device) -> AdaptationResult:

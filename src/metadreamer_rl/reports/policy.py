@@ -13,7 +13,7 @@ from metadreamer_rl.experiments.runner import read_learning_curve
 from metadreamer_rl.plotting import plot_learning_curves, save_figure
 from metadreamer_rl.reports import store
 from metadreamer_rl.reports.cells import number, table_row
-from metadreamer_rl.reports.runs import Job, finished, run_job, run_or_reuse
+from metadreamer_rl.reports.runs import Job, run_job, run_or_reuse
 from metadreamer_rl.reports.store import policy_run_name
 
 __all__ = [
@@ -72,9 +72,13 @@ def run_policy(
                 config = MetaDreamerRunConfig.for_family(family, variant=variant, seed=seed)
                 run_dir = Path(args.runs) / "policy" / config.run_name()
                 jobs.append((config.to_dict(), str(run_dir)))
-    done = [finished(MetaDreamerRunConfig, job) for job in jobs]
     results = run_or_reuse(
-        jobs, done, _run_policy_one, args.jobs, engine=args.engine, address=args.ray_address
+        MetaDreamerRunConfig,
+        jobs,
+        _run_policy_one,
+        args.jobs,
+        engine=args.engine,
+        address=args.ray_address,
     )
     records, configs, curves = [], {}, {}
     for (config_dict, run_dir), metrics in zip(jobs, results, strict=True):

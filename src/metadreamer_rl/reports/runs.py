@@ -8,7 +8,7 @@ from typing import Any
 import torch
 
 from metadreamer_rl.experiments.jobs import map_jobs
-from metadreamer_rl.experiments.runner import finished_metrics
+from metadreamer_rl.experiments.run_dirs import check_run_dirs, finished_metrics
 
 __all__ = ["Job", "finished", "run_job", "run_or_reuse"]
 
@@ -33,18 +33,21 @@ def run_job(config_class, run, job: Job) -> dict[str, Any]:
 
 
 def run_or_reuse(
+    config_class,
     jobs: list[Job],
-    done: list[dict[str, Any] | None],
     worker: Callable[[Job], dict[str, Any]],
     num_workers: int,
     *,
     engine: str = "process",
     address: str | None = None,
 ) -> list[dict[str, Any]]:
-    """Every job's metrics: ``done``'s where a job has finished, ``worker``'s for the rest.
+    """Every job's metrics: a finished run's where there is one, ``worker``'s for the rest.
 
-    The rest run ``num_workers`` at a time on ``engine`` (`map_jobs`).
+    The rest run ``num_workers`` at a time on ``engine`` (`map_jobs`), once every one of their
+    directories is known to hold no checkpoint of another config (`check_run_dirs`).
     """
+    done = [finished(config_class, job) for job in jobs]
     todo = [job for job, result in zip(jobs, done, strict=True) if result is None]
+    check_run_dirs((config_class.from_dict(config), run_dir) for config, run_dir in todo)
     fresh = iter(map_jobs(worker, todo, num_workers, engine=engine, address=address))
     return [result if result is not None else next(fresh) for result in done]

@@ -29,7 +29,7 @@ from metadreamer_rl.reports.paper import (
     PAPER_TABLE1,
     PROFILES_FAMILY,
 )
-from metadreamer_rl.reports.runs import Job, finished, run_job, run_or_reuse
+from metadreamer_rl.reports.runs import Job, run_job, run_or_reuse
 
 __all__ = [
     "FIGURE_VARIANTS",
@@ -83,9 +83,13 @@ def run_table1(args: argparse.Namespace) -> tuple[list[dict], dict[str, dict]]:
                 run_dir = Path(args.runs) / config.run_name()
                 jobs.append((config.to_dict(), str(run_dir)))
                 tables.append("table1" if variant == "metadreamer" else "ablation")
-    done = [finished(EncoderDecoderRunConfig, job) for job in jobs]
     results = run_or_reuse(
-        jobs, done, _run_one, args.jobs, engine=args.engine, address=args.ray_address
+        EncoderDecoderRunConfig,
+        jobs,
+        _run_one,
+        args.jobs,
+        engine=args.engine,
+        address=args.ray_address,
     )
     records, configs = [], {}
     for (config_dict, run_dir), table, metrics in zip(jobs, tables, results, strict=True):
