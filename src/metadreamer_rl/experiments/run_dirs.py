@@ -64,14 +64,21 @@ def finished_metrics(
         config, resolved_fields
     ):
         return None
+    saved_resolved = _saved_resolved(run_dir, resolved)
+    matches = saved_resolved is not None and saved_resolved == _as_json(resolved)
+    return json.loads(done.read_text()) if matches else None
+
+
+def _saved_resolved(run_dir: Path, resolved: Mapping[str, Any]) -> Any:
+    """The resolved configs a run was trained with, as JSON; None where nothing says.
+
+    From ``resolved_config.json`` (a finished run), else from its checkpoint's trainer.
+    """
     recorded = run_dir / RESOLVED_CONFIG_FILE
     if recorded.exists():
-        matches = json.loads(recorded.read_text()) == _as_json(resolved)
-    else:
-        trainer = saved_trainer_state(run_dir)
-        saved_configs = None if trainer is None else {k: trainer.get(k) for k in resolved}
-        matches = saved_configs is not None and _as_json(saved_configs) == _as_json(resolved)
-    return json.loads(done.read_text()) if matches else None
+        return json.loads(recorded.read_text())
+    trainer = saved_trainer_state(run_dir)
+    return None if trainer is None else _as_json({k: trainer.get(k) for k in resolved})
 
 
 def _differing(saved: Mapping[str, Any], now: Mapping[str, Any], prefix: str = "") -> list[str]:
@@ -97,12 +104,11 @@ def stale_run(
     None for a directory without a checkpoint (the run starts afresh), a finished run of this
     config, and a checkpoint that cannot be read (the run says why when it tries to load it).
     Otherwise the names of the fields that differ: in ``config.json``, which is written only
-    once a checkpoint is known to fit, or in the checkpoint trainer's resolved configs.
+    once a checkpoint is known to fit, or in the resolved configs the run was trained with
+    (those `finished_metrics` compares).
     """
     run_dir = Path(run_dir)
     if not (run_dir / CHECKPOINT_FILE).exists():
-        return None
-    if finished_metrics(run_dir, config, resolved, resolved_fields) is not None:
         return None
     saved = run_dir / "config.json"
     if saved.exists():
@@ -110,10 +116,10 @@ def stale_run(
         changes = _differing(written, _as_json(_without(config, resolved_fields)))
         if changes:
             return f"config.json differs in {', '.join(changes)}"
-    trainer = saved_trainer_state(run_dir)
-    if trainer is None:
+    saved_resolved = _saved_resolved(run_dir, resolved)
+    if saved_resolved is None:
         return None
-    changes = _differing(_as_json({k: trainer.get(k) for k in resolved}), _as_json(resolved))
+    changes = _differing(saved_resolved, _as_json(resolved))
     return f"its trainer's configs differ in {', '.join(changes)}" if changes else None
 
 
