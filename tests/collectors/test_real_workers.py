@@ -22,9 +22,9 @@ from metadreamer_rl.collectors import (
     TaskLatents,
 )
 from metadreamer_rl.data.collection import seeded_worker_env, split_tasks
-from metadreamer_rl.families import Navigation2DEnv
+from metadreamer_rl.families import CartPoleEnv, Navigation2DEnv
 from metadreamer_rl.modules import make_context_encoder
-from metadreamer_rl.modules.actor_critic import make_sac_agent
+from metadreamer_rl.modules.actor_critic import make_discrete_sac_agent, make_sac_agent
 
 torch.set_num_threads(1)
 
@@ -127,6 +127,43 @@ def test_state_dict_holds_counters_and_resumed_workers_collect(worker_run):
     assert bool((resumed[keys.STEP_COUNT][:, 0] == 0).all())
 
 
+def test_a_resume_reseeds_the_workers_from_the_runs_own_saved_generator():
+    # CartPole: its start states are random (Navigation-2D's are the origin).
+    tasks = CartPoleEnv.family.sample_uniform(N, seed=3)
+    factories = [
+        partial(seeded_worker_env, part, 1, i, "cpu")
+        for i, part in enumerate(split_tasks(tasks, 2))
+    ]
+    torch.manual_seed(5)
+    actor, _ = make_discrete_sac_agent(CartPoleEnv, latent_dim=Z, hidden_dim=8)
+    before = torch.get_rng_state()
+    collector = MixedSourceCollector(
+        actor,
+        factories,
+        _latents(),
+        frames_per_batch=N * STEPS,
+        exploration_type=ExplorationType.DETERMINISTIC,
+    )
+    try:
+        # Probing the factories here left this process's stream alone.
+        torch.testing.assert_close(torch.get_rng_state(), before)
+        # Seeded from torch's seed (5), whatever the factories seed in their workers.
+        state = collector.state_dict()
+        torch.testing.assert_close(
+            state["generators"]["R"], torch.Generator().manual_seed(5).get_state()
+        )
+        # Another run (torch seeded with 1) checkpointed at the same frame count.
+        other = {**state, "generators": {"R": torch.Generator().manual_seed(1).get_state()}}
+        starts = []
+        for saved in (state, state, other):
+            collector.load_state_dict(saved)
+            starts.append(collector.next()["R"][keys.OBSERVATION][:, 0])
+    finally:
+        collector.shutdown()
+    torch.testing.assert_close(starts[0], starts[1])  # the same checkpoint, the same resume
+    assert not torch.allclose(starts[0], starts[2])  # another run's resume is its own
+
+
 def test_worker_collector_is_torchrls_multisync():
     actor, _ = make_sac_agent(Navigation2DEnv, latent_dim=Z, hidden_dim=8)
     collector = MixedSourceCollector(actor, _factories(), _latents(), frames_per_batch=N * 2)
@@ -143,8 +180,8 @@ import torch
 from functools import partial
 from metadreamer_rl.collectors import MixedSourceCollector
 from metadreamer_rl.data.collection import seeded_worker_env, split_tasks
-from metadreamer_rl.families import Navigation2DEnv
-from metadreamer_rl.modules.actor_critic import make_sac_agent
+from metadreamer_rl.families import CartPoleEnv, Navigation2DEnv
+from metadreamer_rl.modules.actor_critic import make_discrete_sac_agent, make_sac_agent
 
 if __name__ == "__main__":
     tasks = Navigation2DEnv.family.sample_uniform(4, seed=0)

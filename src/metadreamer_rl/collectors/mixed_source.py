@@ -185,6 +185,11 @@ class MixedSourceCollector(BaseCollector):
             self.latent_context = TaskLatents(worker_ids, real_latents, latent_key=latent_key)
             self.real_latent_provider = real_latent_provider
             self._real_base, real = None, None
+            # Worker envs' generators live in their processes, out of a checkpoint's reach; a
+            # resume reseeds them from this one, which is saved (see `load_state_dict`). Its
+            # seed is torch's (that of the last `torch.manual_seed`): a run's own, drawn without
+            # moving the global stream.
+            self._worker_seeds = torch.Generator().manual_seed(torch.initial_seed())
             if real_latent_provider is not None:  # its worker envs carry the last transition
                 real_env = [partial(with_last_transition, make) for make in real_env]
         envs: dict[Source, EnvBase | None] = {
@@ -262,13 +267,18 @@ class MixedSourceCollector(BaseCollector):
     def _probe_worker_envs(
         factories: Sequence[Callable[[], EnvBase]],
     ) -> tuple[list[int], torch.Tensor]:
-        """Rows and task ids of the envs the factories make (each built once, here)."""
+        """Rows and task ids of the envs the factories make (each built once, here).
+
+        In a fork of torch's RNG: a factory may seed torch for its worker (`seeded_worker_env`
+        does), which must not reseed this process.
+        """
         factories = list(factories)
         if not factories or not all(callable(f) for f in factories):
             raise TypeError("real_env must be an EnvBase or a non-empty list of env factories")
         rows, ids = [], []
         for factory in factories:
-            env = factory()
+            with torch.random.fork_rng(devices=[]):
+                env = factory()
             try:
                 if len(env.batch_size) != 1:
                     raise ValueError(
@@ -490,6 +500,8 @@ class MixedSourceCollector(BaseCollector):
         # Envs of this library expose the generator their start states come from; others are
         # seeded through set_seed only.
         generators = {source.label: getattr(env, "generator", None) for source, env in envs.items()}
+        if self.real_workers > 1:
+            generators[Source.REAL.label] = self._worker_seeds
         return {label: g for label, g in generators.items() if isinstance(g, torch.Generator)}
 
     def state_dict(self) -> OrderedDict:
@@ -549,9 +561,11 @@ class MixedSourceCollector(BaseCollector):
             if label in generators:
                 generators[label].set_state(gen_state)
         if self.real_workers > 1:
-            # Worker envs' generators live in their processes and are not saved: seeding them
-            # from the frame count keeps a resumed run reproducible, though not the unpaused one.
-            self._collectors[Source.REAL.label].set_seed(self._frames_collected)
+            # Seeded from the restored generator: a resume is reproducible and each run's own
+            # (the worker envs' own generator states are not saved, so it is not the unpaused
+            # run's continuation).
+            seed = int(torch.randint(2**31, (), generator=self._worker_seeds))
+            self._collectors[Source.REAL.label].set_seed(seed)
         if reset:
             self.reset()
 
