@@ -37,10 +37,10 @@ def _latents(scale: float = 1.0) -> torch.Tensor:
     return scale * torch.arange(N * Z, dtype=torch.float32).reshape(N, Z)
 
 
-def _factories(seed: int = 0) -> list:
+def _factories(seed: int = 0, tasks=TASKS) -> list:
     return [
         partial(seeded_worker_env, part, 1, seed + i, "cpu")
-        for i, part in enumerate(split_tasks(TASKS, 2))
+        for i, part in enumerate(split_tasks(tasks, 2))
     ]
 
 
@@ -129,11 +129,7 @@ def test_state_dict_holds_counters_and_resumed_workers_collect(worker_run):
 
 def test_a_resume_reseeds_the_workers_from_the_runs_own_saved_generator():
     # CartPole: its start states are random (Navigation-2D's are the origin).
-    tasks = CartPoleEnv.family.sample_uniform(N, seed=3)
-    factories = [
-        partial(seeded_worker_env, part, 1, i, "cpu")
-        for i, part in enumerate(split_tasks(tasks, 2))
-    ]
+    factories = _factories(tasks=CartPoleEnv.family.sample_uniform(N, seed=3))
     torch.manual_seed(5)
     actor, _ = make_discrete_sac_agent(CartPoleEnv, latent_dim=Z, hidden_dim=8)
     before = torch.get_rng_state()
@@ -180,8 +176,8 @@ import torch
 from functools import partial
 from metadreamer_rl.collectors import MixedSourceCollector
 from metadreamer_rl.data.collection import seeded_worker_env, split_tasks
-from metadreamer_rl.families import CartPoleEnv, Navigation2DEnv
-from metadreamer_rl.modules.actor_critic import make_discrete_sac_agent, make_sac_agent
+from metadreamer_rl.families import Navigation2DEnv
+from metadreamer_rl.modules.actor_critic import make_sac_agent
 
 if __name__ == "__main__":
     tasks = Navigation2DEnv.family.sample_uniform(4, seed=0)
