@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import pytest
 import torch
@@ -235,6 +236,33 @@ class TestSampleUniform:
 
 
 class TestMakeSplits:
+    @pytest.mark.parametrize(
+        ("arguments", "message"),
+        [
+            ({"num_train": 0}, "num_train must be a positive integer (1 or more), got 0"),
+            ({"num_train": 2.5}, "num_train must be a positive integer (1 or more), got 2.5"),
+            (
+                {"train_grid": [4, 2], "num_interpolation": -1},
+                "num_interpolation must be a non-negative integer (0 or more), got -1",
+            ),
+            (
+                {"train_grid": [4, 2], "num_extrapolation": -1},
+                "num_extrapolation must be a non-negative integer (0 or more), got -1",
+            ),
+        ],
+    )
+    def test_a_bad_count_is_named_with_what_is_allowed(self, arguments, message):
+        with pytest.raises(ValueError, match=re.escape(message)):
+            make_splits(NAVIGATION2D, **arguments)
+
+    def test_empty_held_out_sets_are_allowed(self):
+        splits = make_splits(NAVIGATION2D, num_train=1, num_interpolation=0, num_extrapolation=0)
+        assert (len(splits.train), len(splits.interpolation), len(splits.extrapolation)) == (
+            1,
+            0,
+            0,
+        )
+
     @pytest.mark.parametrize("family", FAMILIES, ids=FAMILY_IDS)
     @pytest.mark.parametrize("config", SPLIT_CONFIGS)
     @pytest.mark.parametrize("seed", [0, 7])
@@ -390,6 +418,23 @@ class TestMakeSplits:
 
 
 class TestTaskSet:
+    @pytest.mark.parametrize(
+        ("factors", "message"),
+        [
+            (
+                [[9.8, "heavy"]],
+                "cartpole: factor 'force_mag' must be a number, got 'heavy' (row 0)",
+            ),
+            ([[9.8, 10.0], [None, 10.0]], "factor 'gravity' must be a number, got None (row 1)"),
+            ([["9.8", "10"]], "factor 'gravity' must be a number, got '9.8' (row 0)"),
+            ([9.8, "x"], "factors must be numbers, got 'x' at index [1]"),
+        ],
+    )
+    def test_a_factor_that_is_not_a_number_is_named(self, factors, message):
+        # A string once failed inside torch: "too many dimensions 'str'".
+        with pytest.raises(ValueError, match=re.escape(message)):
+            TaskSet(CARTPOLE, factors)
+
     def test_default_and_custom_ids(self):
         factors = NAVIGATION2D.grid([2, 2]).factors
         assert torch.equal(TaskSet(NAVIGATION2D, factors).task_ids, torch.arange(4))

@@ -15,6 +15,7 @@
 
 defaults:
   - methods: [PEARL-R8, PEARL-R16, MetaDreamer-R8IR8, MetaDreamer-R8I8, MetaDreamer-R16I8, MAML-R8]
+  - compare_overrides   # the typed keys of `overrides` below, each null: the library's default
   - _self_
 
 families: [navigation2d]    # navigation2d | cartpole
@@ -30,10 +31,10 @@ torch_threads: 1
 runs_dir: runs/compare      # the runs (policy/ for MetaDreamer, baselines/ for PEARL and MAML)
 output_dir: outputs/compare # {family}__comparison.{json,md,png}
 
-overrides:                  # per-method run-config fields; empty = the library's defaults
-  metadreamer: {}           # e.g. {loop: {iterations: 10}} (MetaDreamerRunConfig)
-  pearl: {}                 # e.g. {algo: {iterations: 10}} (BaselineRunConfig, PEARLConfig)
-  maml: {}                  # e.g. {algo: {iterations: 10}} (BaselineRunConfig, MAMLConfig)
+# overrides: per-method run-config fields, every one null (the library's default) unless set:
+#   overrides.metadreamer.loop.iterations=10   (MetaDreamerRunConfig: loop, model, ...)
+#   overrides.pearl.algo.iterations=10         (BaselineRunConfig, algo: PEARLConfig)
+#   overrides.maml.algo.iterations=10          (BaselineRunConfig, algo: MAMLConfig)
 
 hydra:
   run:

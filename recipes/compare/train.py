@@ -13,7 +13,11 @@ from omegaconf import DictConfig, OmegaConf
 
 from metadreamer_rl.evaluation.comparison import render_data_efficiency
 from metadreamer_rl.experiments.comparison import comparison_runs, run_comparison, save_comparison
-from metadreamer_rl.experiments.hydra_configs import COMPARE_RECIPE, register_recipe_configs
+from metadreamer_rl.experiments.hydra_configs import (
+    COMPARE_RECIPE,
+    register_recipe_configs,
+    set_fields,
+)
 from metadreamer_rl.experiments.jobs import check_engine
 
 register_recipe_configs(COMPARE_RECIPE)  # the group of methods, before hydra composes
@@ -31,7 +35,7 @@ def comparison_arguments(cfg: DictConfig) -> dict:
         "jobs": int(cfg.jobs),
         "fractions": [float(cfg.threshold_fraction)],
         "reference": cfg.reference,
-        "overrides": OmegaConf.to_container(cfg.overrides, resolve=True),
+        "overrides": set_fields(OmegaConf.to_container(cfg.overrides, resolve=True)),
         "engine": cfg.engine,
         "address": cfg.ray_address,
     }

@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 from collections.abc import Mapping
 from dataclasses import asdict, fields
 from typing import Any, ClassVar, TypeVar
 
-__all__ = ["Config", "check_positive_int", "from_checked_dict"]
+__all__ = ["Config", "check_count", "check_positive_int", "from_checked_dict"]
 
 T = TypeVar("T")
 C = TypeVar("C", bound="Config")
@@ -103,10 +104,22 @@ class Config:
         return values
 
 
+def check_count(name: str, value: Any, *, minimum: int = 1) -> int:
+    """``value`` as an int, unless it is no integer >= ``minimum`` (a bool is none).
+
+    Raises ValueError naming ``name`` as the caller's user wrote it, the value given and what
+    is allowed, e.g. ``num_train must be a positive integer (1 or more), got 0``.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        kinds = {0: "a non-negative integer", 1: "a positive integer"}
+        allowed = kinds.get(minimum, "an integer")
+        raise ValueError(f"{name} must be {allowed} ({minimum} or more), got {value!r}")
+    return int(value)
+
+
 def check_positive_int(name: str, value: Any) -> None:
-    """Raises ValueError naming ``name`` unless ``value`` is an int >= 1 (a bool is not)."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    """Raises ValueError naming ``name`` unless ``value`` is an int >= 1 (see `check_count`)."""
+    check_count(name, value)
 
 
 def _int_need(value: Any) -> str | None:

@@ -1,3 +1,4 @@
+# Over 400 lines: the task model (factors, families and their validation, task sets, splits).
 """Task families: named generative factors, task sets, and the meta-train / test splits.
 
 A task is a point in the space of generative factors (for Navigation-2D, the goal position). A
@@ -8,13 +9,15 @@ and the interpolation and extrapolation test sets, deterministically from a seed
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+import numbers
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import torch
 
 from metadreamer_rl import registry
+from metadreamer_rl.config import check_count
 
 __all__ = [
     "GenerativeFactor",
@@ -123,7 +126,7 @@ class TaskFamily:
                 or a value outside the factor's range (outside its physical range when
                 ``allow_extrapolation`` is set).
         """
-        factors = torch.as_tensor(factors, dtype=torch.float32)
+        factors = self._as_numbers(factors)
         K = self.num_factors
         if factors.ndim != 2 or factors.shape[-1] != K:
             raise ValueError(
@@ -164,6 +167,28 @@ class TaskFamily:
                 )
         return factors
 
+    def _as_numbers(self, factors: Any) -> torch.Tensor:
+        """``factors`` as a float32 tensor; a ValueError names an entry that is not a number."""
+        try:
+            return torch.as_tensor(factors, dtype=torch.float32)
+        except (TypeError, ValueError, RuntimeError) as error:
+            found = _first_non_number(factors.tolist() if hasattr(factors, "tolist") else factors)
+            if found is None:  # numbers all, in a ragged nesting
+                raise ValueError(
+                    f"{self.name}: factors must be a [B, {self.num_factors}] array of numbers "
+                    f"(columns {self.factor_names}): {error}"
+                ) from error
+            where, value = found
+            if len(where) == 2 and where[1] < self.num_factors:
+                row, column = where
+                raise ValueError(
+                    f"{self.name}: factor {self.factor_names[column]!r} must be a number, got "
+                    f"{value!r} (row {row})"
+                ) from error
+            raise ValueError(
+                f"{self.name}: factors must be numbers, got {value!r} at index {list(where)}"
+            ) from error
+
     def sample_uniform(self, num_tasks: int, *, seed: int, split: str = "train") -> TaskSet:
         """Draws ``num_tasks`` tasks uniformly over the factor ranges."""
         generator = torch.Generator().manual_seed(seed)
@@ -191,6 +216,17 @@ class TaskFamily:
         ]
         mesh = torch.meshgrid(*axes, indexing="ij")
         return TaskSet(self, torch.stack([m.reshape(-1) for m in mesh], dim=-1), split=split)
+
+
+def _first_non_number(values: Any, where: tuple[int, ...] = ()) -> tuple[tuple, Any] | None:
+    """The index and value of the first entry of nested sequences that is not a real number."""
+    if isinstance(values, (str, bytes)) or not isinstance(values, Iterable):
+        return None if isinstance(values, numbers.Real) else (where, values)
+    for index, value in enumerate(values):
+        found = _first_non_number(value, (*where, index))
+        if found is not None:
+            return found
+    return None
 
 
 @dataclass(frozen=True)
@@ -337,6 +373,10 @@ def make_splits(
     """
     if (train_grid is None) == (num_train is None):
         raise ValueError("give exactly one of train_grid (I_k per factor) or num_train")
+    if num_train is not None:
+        check_count("num_train", num_train)
+    check_count("num_interpolation", num_interpolation, minimum=0)
+    check_count("num_extrapolation", num_extrapolation, minimum=0)
     if not extrapolation_margin > 0.05:
         raise ValueError(f"extrapolation_margin must exceed 0.05, got {extrapolation_margin}")
     generator = torch.Generator().manual_seed(seed)

@@ -90,6 +90,14 @@ class TestEncoderDecoderTrainer:
         batch = trainer.sample_batch(replay)
         assert sorted(batch[keys.TASK_ID][:, 0, 0].tolist()) == replay.task_ids
 
+    def test_train_on_an_empty_replay_is_named_before_any_update(self):
+        # Once "TypeError: 'NoneType' object is not subscriptable", from the first update.
+        trainer = _trainer()
+        empty = TaskReplay(capacity_per_task=100, context_length=6)
+        with pytest.raises(ValueError, match="train's replay holds no transitions; fill it"):
+            trainer.train(empty, 5, progress=False)
+        assert trainer.iteration == 0
+
     def test_sample_batch_checks_context_length(self):
         trainer = _trainer(context_length=6)
         with pytest.raises(ValueError, match="replay windows have length 5"):

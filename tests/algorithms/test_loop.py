@@ -66,5 +66,7 @@ def test_returns_the_last_iterations_metrics_or_empty_when_none_ran():
 
 @pytest.mark.parametrize("interval", [0, -2])
 def test_a_non_positive_interval_is_named(interval):
-    with pytest.raises(ValueError, match=rf"interval must be a positive integer, got {interval}"):
+    with pytest.raises(
+        ValueError, match=rf"interval must be a positive integer \(1 or more\), got {interval}"
+    ):
         Every(interval, lambda *_: None)

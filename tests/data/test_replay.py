@@ -335,6 +335,46 @@ class TestTaskReplay:
         windows = replay.sample_context(3)[RUNNING]
         assert torch.equal(windows, torch.arange(2, 8).expand(1, 3, 6))
 
+    def test_an_empty_replay_is_named_by_every_sampler(self):
+        # sample_context and sample_per_task once failed with "'NoneType' object is not
+        # subscriptable".
+        replay = TaskReplay(capacity_per_task=20, context_length=6)
+        empty = "the replay holds no transitions; extend it before sampling"
+        for sample in (
+            lambda: replay.sample_context(2),
+            lambda: replay.sample(4),
+            lambda: replay.sample_per_task(4, task_ids=None),
+        ):
+            with pytest.raises(ValueError, match=empty):
+                sample()
+        with pytest.raises(ValueError, match=r"tasks \[3\] hold no transitions"):
+            replay.sample_per_task(4, task_ids=[3])
+        replay.extend(_stream(0, 0, 10))
+        replay.clear(0)  # a replay whose every task was cleared is empty again
+        with pytest.raises(ValueError, match=empty):
+            replay.sample_context(2)
+
+    def test_an_empty_task_list_is_named(self):
+        replay = TaskReplay(capacity_per_task=20, context_length=6)
+        replay.extend(_stream(0, 0, 10))
+        with pytest.raises(ValueError, match="task_ids is empty; name at least one task"):
+            replay.sample_per_task(4, task_ids=[])
+
+    @pytest.mark.parametrize(
+        ("sample", "name"),
+        [
+            (lambda replay, n: replay.sample_context(n), "windows_per_task"),
+            (lambda replay, n: replay.sample(n), "batch_size"),
+            (lambda replay, n: replay.sample_per_task(n, task_ids=[0]), "batch_size"),
+        ],
+    )
+    @pytest.mark.parametrize("count", [0, -1])
+    def test_a_bad_sample_size_is_named(self, sample, name, count):
+        replay = TaskReplay(capacity_per_task=20, context_length=6)
+        replay.extend(_stream(0, 0, 10))
+        with pytest.raises(ValueError, match=rf"{name} must be a positive integer \(1 or more\)"):
+            sample(replay, count)
+
     def test_too_few_transitions_raises(self):
         replay = TaskReplay(capacity_per_task=20, context_length=6)
         replay.extend(_stream(0, 0, 10))
@@ -403,11 +443,6 @@ class TestTaskReplay:
         replay.extend(_stream(0, 0, 0))
         assert len(replay) == 0
         assert replay.task_ids == []
-
-    def test_sample_from_empty_replay_raises(self):
-        replay = TaskReplay(capacity_per_task=10, context_length=2)
-        with pytest.raises(ValueError, match="empty"):
-            replay.sample(4)
 
 
 def test_state_dict_round_trip_restores_every_task():

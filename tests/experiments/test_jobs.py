@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -25,9 +26,40 @@ def test_results_come_in_the_order_of_the_jobs(workers):
     assert map_jobs(_square, [3, 1, 2], workers) == [9, 1, 4]
 
 
-def test_bad_worker_count_is_named():
-    with pytest.raises(ValueError, match="workers"):
-        map_jobs(_square, [1], 0)
+@pytest.mark.parametrize("workers", [0, -1, 2.5, "2", True])
+def test_bad_worker_count_is_named_with_what_is_allowed(workers):
+    # 2.5 and "2" once failed inside the pool ("'float' object cannot be interpreted as an
+    # integer", "'<' not supported between instances of 'str' and 'int'").
+    expected = rf"workers must be a positive integer \(1 or more\), got {re.escape(repr(workers))}"
+    with pytest.raises(ValueError, match=expected):
+        map_jobs(_square, [1], workers)
+
+
+def _script(tmp_path, body: str) -> subprocess.CompletedProcess:
+    """Runs ``body`` as a script that imports TorchRL first (which sets "spawn")."""
+    path = tmp_path / "caller.py"
+    path.write_text(
+        "import torchrl  # noqa: F401\nfrom metadreamer_rl.experiments.jobs import map_jobs\n"
+        + textwrap.dedent(body)
+    )
+    return subprocess.run([sys.executable, str(path)], capture_output=True, text=True, cwd=tmp_path)
+
+
+def test_a_script_without_a_main_guard_is_refused_before_any_worker_starts(tmp_path):
+    result = _script(tmp_path, 'print("work done at import")\nmap_jobs(abs, [-1, -2], 2)\n')
+    assert result.returncode != 0
+    assert "work done at import" in result.stdout
+    assert result.stdout.count("work done at import") == 1  # no worker re-ran the script
+    assert "no 'if __name__ == \"__main__\":' guard" in result.stderr
+    assert str(tmp_path / "caller.py") in result.stderr
+
+
+def test_a_guarded_script_runs_its_workers(tmp_path):
+    result = _script(
+        tmp_path, 'if __name__ == "__main__":\n    print(map_jobs(abs, [-1, -2], 2))\n'
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[1, 2]"
 
 
 def _alive(pid: int) -> bool:

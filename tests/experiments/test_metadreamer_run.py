@@ -409,21 +409,36 @@ class TestResume:
             _run(config, tmp_path)
 
     @pytest.mark.parametrize(
-        ("overrides", "match"),
+        ("overrides", "changes"),
         [
-            # The trainer names a changed loop or model field, the run its own fields.
-            ({"loop": {"iterations": 3}}, r"another config .*'iterations': \(2, 3\)"),
-            ({"variant": "R16"}, r"fields \['variant'\] differ"),
-            ({"eval_every": 2}, r"fields \['eval_every'\] differ"),
+            # The run's own fields as config.json holds them, loop and model fields as its
+            # trainer was configured, all at once.
+            ({"loop": {"iterations": 3}}, ["config.iterations (2 -> 3)"]),
+            ({"variant": "R16"}, ["variant ('R8' -> 'R16')"]),
+            ({"eval_every": 2}, ["eval_every (1 -> 2)"]),
+            (
+                {"eval_every": 2, "loop": {"iterations": 3}, "model": {"beta": 7.0}},
+                ["eval_every (1 -> 2)", "config.iterations (2 -> 3)", "model_config.beta ("],
+            ),
         ],
-        ids=["loop_iterations", "variant", "eval_every"],
+        ids=["loop_iterations", "variant", "eval_every", "run_loop_and_model_fields"],
     )
-    def test_a_changed_config_raises_naming_the_field(self, finished, tmp_path, overrides, match):
+    def test_a_changed_config_raises_naming_every_field(
+        self, finished, tmp_path, overrides, changes
+    ):
+        # A changed eval_every once hid the loop and model fields that differed too.
         config, finished_dir, _ = finished
         run_dir = tmp_path / config.run_name()
         shutil.copytree(finished_dir, run_dir)
-        with pytest.raises(CheckpointError, match=match):
-            _run(_config(**overrides), run_dir)
+        changed = _config(**{k: v for k, v in overrides.items() if k != "model"})
+        if "model" in overrides:
+            changed = dataclasses.replace(changed, model={**changed.model, **overrides["model"]})
+        with pytest.raises(
+            CheckpointError, match="was written by a run with another config"
+        ) as error:
+            _run(changed, run_dir)
+        for change in changes:
+            assert change in str(error.value)
         assert json.loads((run_dir / "config.json").read_text()) == config.to_dict()
         assert (run_dir / "metrics.json").is_file()
 

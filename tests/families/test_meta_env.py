@@ -22,6 +22,7 @@ from metadreamer_rl.families import (
     get_env_class,
     get_family,
     make_meta_env,
+    register_family,
 )
 from metadreamer_rl.families.cartpole import CARTPOLE
 from metadreamer_rl.families.navigation2d import NAVIGATION2D
@@ -211,6 +212,24 @@ class TestHorizon:
         )
         assert td.shape == (3, 100)
         assert td[keys.NEXT, keys.TRUNCATED][:, -1].all()
+
+    @pytest.mark.parametrize("max_steps", [0, -1, 2.5])
+    def test_a_rollout_of_no_steps_is_named(self, max_steps):
+        # Once "list_of_tensordicts cannot be empty", from inside TorchRL.
+        env = _make_env(Navigation2DEnv, {}, 2)
+        message = rf"max_steps must be a positive integer \(1 or more\), got {max_steps}"
+        with pytest.raises(ValueError, match=message):
+            env.rollout(max_steps)
+
+    @pytest.mark.parametrize("horizon", [-1, 0, 2.5])
+    def test_a_subclass_with_a_bad_horizon_is_refused_by_name(self, horizon):
+        # horizon = -1 once ran, truncating every episode at step 1.
+        bad = type("BadHorizonEnv", (Navigation2DEnv,), {"horizon": horizon})
+        message = rf"BadHorizonEnv.horizon must be a positive integer \(1 or more\), got {horizon}"
+        with pytest.raises(ValueError, match=message):
+            bad(NAVIGATION2D.grid([2, 1]))
+        with pytest.raises(ValueError, match=message):
+            register_family(bad)
 
 
 class TestPartialReset:

@@ -160,6 +160,15 @@ class TestCartPoleGym:
         env = gymnasium.make(CARTPOLE_ID, allow_extrapolation=True, **kwargs)
         assert env.reset(seed=0)[1][name] == pytest.approx(kwargs[name])
 
+    @pytest.mark.parametrize(
+        ("kwargs", "name"), [({"gravity": "heavy"}, "gravity"), ({"force_mag": "10"}, "force_mag")]
+    )
+    def test_a_factor_given_as_a_string_is_named(self, kwargs, name):
+        # Once "ValueError: too many dimensions 'str'", from inside torch.
+        value = kwargs[name]
+        with pytest.raises(ValueError, match=rf"factor '{name}' must be a number, got '{value}'"):
+            gymnasium.make(CARTPOLE_ID, **kwargs)
+
     @pytest.mark.parametrize("action", [2, -1, 0.5, "left"])
     def test_bad_action_raises(self, action):
         env = gymnasium.make(CARTPOLE_ID).unwrapped

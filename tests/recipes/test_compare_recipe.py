@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
-from hydra.errors import MissingConfigException
+from hydra.errors import ConfigCompositionException, MissingConfigException
 from recipe_helpers import compose_recipe, load_recipe
 
-from metadreamer_rl.experiments.comparison import method_names, parse_method
+from metadreamer_rl.experiments import comparison
+from metadreamer_rl.experiments.comparison import comparison_runs, method_names, parse_method
 
 REPO = Path(__file__).resolve().parents[2]
 RECIPE = REPO / "recipes" / "compare"
@@ -22,21 +24,21 @@ METHODS = "methods=[PEARL-R8,MetaDreamer-R8I8,MAML-R8]"
 TINY = [
     METHODS,
     "seeds=[0]",
-    "+overrides.metadreamer.logger=none",
-    "+overrides.metadreamer.loop={iterations:2,encoder_pretrain_steps:3,"
+    "overrides.metadreamer.logger=none",
+    "overrides.metadreamer.loop={iterations:2,encoder_pretrain_steps:3,"
     "encoder_steps_per_iteration:2,policy_updates_per_iteration:2,batch_size:16,hidden_dim:16,"
     "initial_episodes:1,posterior_windows:2,imagined_rollouts_per_task:2,"
     "num_imaginary_tasks:2,imagination_horizon:5,active_kl_threshold:0.0,"
     "interpolation_tolerance:0.0}",
-    "+overrides.metadreamer.model={latent_dim:2,encoder_hidden_dim:16,decoder_hidden_dim:16,"
+    "overrides.metadreamer.model={latent_dim:2,encoder_hidden_dim:16,decoder_hidden_dim:16,"
     "context_length:8,windows_per_task:2,min_context_length:2}",
-    "+overrides.pearl.logger=none",
-    "+overrides.pearl.algo={iterations:2,hidden_dim:16,num_layers:1,encoder_hidden_dim:16,"
+    "overrides.pearl.logger=none",
+    "overrides.pearl.algo={iterations:2,hidden_dim:16,num_layers:1,encoder_hidden_dim:16,"
     "encoder_num_layers:1,meta_batch:4,batch_size_per_task:4,embedding_batch_size:8,"
     "initial_episodes:1,tasks_per_iteration:2,prior_episodes:1,extra_posterior_episodes:0,"
     "train_steps_per_iteration:2,eval_context_steps:10}",
-    "+overrides.maml.logger=none",
-    "+overrides.maml.algo={iterations:2,meta_batch_size:2,trajectories_per_task:2,hidden_dim:8}",
+    "overrides.maml.logger=none",
+    "overrides.maml.algo={iterations:2,meta_batch_size:2,trajectories_per_task:2,hidden_dim:8}",
 ]
 
 
@@ -96,12 +98,53 @@ class TestArguments:
         listed = next(line for line in result.stdout.splitlines() if line.startswith("methods:"))
         assert sorted(listed.removeprefix("methods:").strip().split(", ")) == sorted(method_names())
 
+    def test_the_documented_override_examples_work_as_written(self):
+        # "overrides.pearl.algo.iterations=10" once needed a leading "+" ("Key 'algo' is not
+        # in struct"). The examples are read from config.yaml's own comments.
+        config = (RECIPE / "config.yaml").read_text()
+        examples = re.findall(r"python recipes/compare/train.py (overrides\.\S+)", config)
+        examples += re.findall(r"^#\s+(overrides\.\S+)", config, flags=re.MULTILINE)
+        assert len(examples) == 4
+        module = load_recipe(RECIPE)
+        for example in examples:
+            path, value = example.split("=")
+            method, *fields = path.removeprefix("overrides.").split(".")
+            expected = json.loads(value)
+            for name in reversed(fields):
+                expected = {name: expected}
+            arguments = module.comparison_arguments(compose_recipe(RECIPE, example))
+            overrides = arguments["overrides"][method]
+            assert {k: v for k, v in overrides.items() if v} == expected, example
+
+    def test_unset_overrides_leave_the_library_defaults(self):
+        arguments = load_recipe(RECIPE).comparison_arguments(compose_recipe(RECIPE))
+        runs = comparison_runs(["navigation2d"], ["PEARL-R8", "MetaDreamer-R8I8"], [0], "runs")
+        configs = [run.config.to_dict() for run in runs]
+        with_overrides = comparison_runs(
+            ["navigation2d"], ["PEARL-R8", "MetaDreamer-R8I8"], [0], "runs", arguments["overrides"]
+        )
+        assert [run.config.to_dict() for run in with_overrides] == configs
+
+    def test_zero_jobs_and_no_seeds_are_named_before_any_run(self, monkeypatch):
+        # Once "workers must be at least 1, got 0" and a ZeroDivisionError.
+        module = load_recipe(RECIPE)
+        ran = []
+        monkeypatch.setattr(comparison, "map_jobs", lambda *a, **k: ran.append(a))
+        cfg = compose_recipe(RECIPE, "jobs=0")
+        with pytest.raises(
+            ValueError, match=r"jobs must be a positive integer \(1 or more\), got 0"
+        ):
+            comparison.run_comparison(list(cfg.families), **module.comparison_arguments(cfg))
+        with pytest.raises(ValueError, match=r"seeds must name at least one, got \[\]"):
+            module.comparison_arguments(compose_recipe(RECIPE, "seeds=[]"))
+        assert ran == []
+
     def test_a_bad_field_or_reference_fails_before_any_run(self):
         module = load_recipe(RECIPE)
-        with pytest.raises(ValueError, match="learning_rate"):
-            module.comparison_arguments(
-                compose_recipe(RECIPE, "+overrides.pearl.algo={learning_rate:0.1}")
-            )
+        # The overrides are typed keys: a field PEARLConfig lacks is refused as hydra composes.
+        with pytest.raises(ConfigCompositionException) as error:
+            compose_recipe(RECIPE, "overrides.pearl.algo={learning_rate:0.1}")
+        assert "'learning_rate' not in 'PEARLAlgoFields'" in str(error.value.__cause__)
         with pytest.raises(ValueError, match="reference"):
             module.comparison_arguments(compose_recipe(RECIPE, "methods=[MAML-R8]"))
 

@@ -175,6 +175,45 @@ ARGV = ["table1", "--families", "navigation2d", "--seeds", "1", "--steps", "10"]
 ARGV += ["--no-ablations", "--jobs", "1"]
 
 
+class TestRefusedArguments:
+    """Counts below 1 are refused by argparse, naming the option, before any run or write."""
+
+    @pytest.mark.parametrize(
+        ("argv", "option", "value"),
+        [
+            (["table1", "--seeds", "0"], "--seeds", "0"),
+            (["table1", "--seeds", "-2"], "--seeds", "-2"),
+            (["table1", "--jobs", "0"], "--jobs", "0"),
+            (["table1", "--steps", "0"], "--steps", "0"),
+            (["policy", "--seeds", "0"], "--seeds", "0"),
+            (["policy", "--jobs", "0"], "--jobs", "0"),
+            (["compare", "--seeds", "0"], "--seeds", "0"),
+            (["compare", "--jobs", "0"], "--jobs", "0"),
+            (["compare", "--jobs", "two"], "--jobs", "two"),
+            (["outcomes", "--starts", "0"], "--starts", "0"),
+            (["outcomes", "--information-starts", "0"], "--information-starts", "0"),
+        ],
+    )
+    def test_a_count_below_one_is_named(self, tmp_path, monkeypatch, capsys, argv, option, value):
+        # `table1 --seeds 0` once exited 0 and wrote empty docs/results.md and .json.
+        monkeypatch.chdir(tmp_path)
+        with pytest.raises(SystemExit) as stop:
+            main(argv)
+        assert stop.value.code == 2
+        expected = f"argument {option}: must be a positive integer (1 or more), got '{value}'"
+        assert expected in capsys.readouterr().err
+        assert not (tmp_path / "docs").exists()
+
+    def test_a_command_that_produced_nothing_writes_nothing(self, tmp_path, monkeypatch, capsys):
+        monkeypatch.chdir(tmp_path)
+        monkeypatch.setattr(cli, "run_table1", lambda args: ([], {}))
+        with pytest.raises(SystemExit) as stop:
+            main(ARGV)
+        assert stop.value.code == 2
+        assert "table1 produced no results; docs/ was left as it was" in capsys.readouterr().err
+        assert not (tmp_path / "docs").exists()
+
+
 class TestTable1Command:
     def test_writes_results_and_reuses_finished_runs(self, tmp_path, monkeypatch, capfd):
         monkeypatch.chdir(tmp_path)

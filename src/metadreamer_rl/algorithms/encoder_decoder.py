@@ -275,6 +275,11 @@ class EncoderDecoderTrainer:
         (`train_until`: logging, checkpoints; ``Every(1, f)`` after every update). Returns the
         last update's metrics.
         """
+        if len(replay) == 0:  # before the progress bar starts
+            raise ValueError(
+                "train's replay holds no transitions; fill it first, e.g. "
+                "replay.extend(collect_transitions(tasks, ...))"
+            )
         self.replay = replay
         return train_until(
             self.train_iteration,

@@ -17,6 +17,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from metadreamer_rl import keys
+from metadreamer_rl.config import check_count
 
 __all__ = ["TaskReplay"]
 
@@ -99,9 +100,16 @@ class TaskReplay:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Rows and sizes of ``task_ids`` (default: every task with data, sorted).
 
-        Raises ``ValueError`` naming the tasks with fewer than ``at_least`` transitions.
+        Raises ``ValueError`` on an empty replay or task list, and naming the tasks with fewer
+        than ``at_least`` transitions.
         """
-        ids = torch.tensor(self.task_ids if task_ids is None else list(task_ids), dtype=torch.long)
+        if task_ids is None:
+            task_ids = self.task_ids
+            if not task_ids:
+                raise ValueError("the replay holds no transitions; extend it before sampling")
+        ids = torch.tensor(list(task_ids), dtype=torch.long)
+        if len(ids) == 0:
+            raise ValueError("task_ids is empty; name at least one task to sample from")
         slots, known = self._slots(ids)
         sizes = torch.zeros_like(ids)
         sizes[known] = self._sizes()[slots[known]]
@@ -192,6 +200,7 @@ class TaskReplay:
         A window starts uniformly among the positions that leave L transitions after it in
         the task's stream (global torch generator).
         """
+        check_count("windows_per_task", windows_per_task)
         L = self.context_length
         slots, sizes = self._rows(
             task_ids,
@@ -215,9 +224,10 @@ class TaskReplay:
 
     def sample(self, batch_size: int, task_ids: Sequence[int] | None = None) -> TensorDictBase:
         """``batch_size`` transitions drawn uniformly over the chosen tasks' transitions."""
+        check_count("batch_size", batch_size)
         slots, sizes = self._rows(task_ids)
         if sizes.sum() == 0:
-            raise ValueError("the replay is empty")
+            raise ValueError(f"tasks {task_ids} hold no transitions; collect before sampling")
         # One draw over all stored transitions: a task is chosen in proportion to its size.
         flat = torch.randint(int(sizes.sum()), (batch_size,))
         ends = torch.cumsum(sizes, 0)
@@ -237,6 +247,7 @@ class TaskReplay:
         Unlike `sample_context`'s windows, the draws are independent, which is what a
         permutation-invariant encoder's context (PEARL) and a per-task RL batch need.
         """
+        check_count("batch_size", batch_size)
         slots, sizes = self._rows(
             task_ids, at_least=1, problem="hold no transitions; collect before sampling"
         )

@@ -18,6 +18,7 @@ from typing import Any
 
 import torch
 
+from metadreamer_rl.config import check_count
 from metadreamer_rl.evaluation.comparison import (
     data_efficiency,
     plot_comparison,
@@ -161,6 +162,9 @@ def comparison_runs(
     overrides: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> list[ComparisonRun]:
     """Every run of the comparison, configs validated before any work."""
+    for name, values in (("families", families), ("methods", methods), ("seeds", seeds)):
+        if not list(values):
+            raise ValueError(f"{name} must name at least one, got {list(values)}")
     return [
         ComparisonRun(name, family, seed, runs_dir, overrides)
         for family in families
@@ -206,6 +210,7 @@ def run_comparison(
     """
     if not fractions:
         raise ValueError("fractions must hold at least one threshold fraction")
+    check_count("jobs", jobs)
     runs = comparison_runs(families, methods, seeds, runs_dir, overrides)
     check_run_dirs((run.config, run.run_dir) for run in runs)  # before any work
     todo = [run.job() for run in runs]

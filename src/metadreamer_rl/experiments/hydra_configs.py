@@ -26,13 +26,20 @@ from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
 
-from metadreamer_rl.algorithms import EncoderDecoderConfig, MetaDreamerConfig
+from metadreamer_rl.algorithms import (
+    EncoderDecoderConfig,
+    MAMLConfig,
+    MetaDreamerConfig,
+    PEARLConfig,
+)
 from metadreamer_rl.experiments import encoder_decoder, variants
+from metadreamer_rl.experiments.baselines import BaselineRunConfig
 from metadreamer_rl.experiments.comparison import method_names, parse_method
 from metadreamer_rl.experiments.encoder_decoder import EncoderDecoderRunConfig
 from metadreamer_rl.experiments.metadreamer import MetaDreamerRunConfig
 
 __all__ = [
+    "COMPARE_OVERRIDES",
     "COMPARE_RECIPE",
     "ENCODER_DECODER_RECIPE",
     "METADREAMER_RECIPE",
@@ -40,11 +47,14 @@ __all__ = [
     "VARIANT_GROUP",
     "nullable_fields",
     "register_recipe_configs",
+    "set_fields",
 ]
 
 ENCODER_DECODER_RECIPE = "encoder_decoder_recipe"
 METADREAMER_RECIPE = "metadreamer_recipe"
 COMPARE_RECIPE = "compare_recipe"
+COMPARE_OVERRIDES = "compare_overrides"
+"""The compare recipe's schema of per-method run-config fields (its ``overrides``)."""
 _RECIPES = (ENCODER_DECODER_RECIPE, METADREAMER_RECIPE, COMPARE_RECIPE)
 _SCALARS = (bool, int, float, str)
 VARIANT_GROUP = "variant"
@@ -58,16 +68,26 @@ _TOP_LEVEL = {"family", "variant", "seed", "device", "logger", "data", "ablation
 _VARIANT_OWNED = {"sources", "oracle", "blind"}
 
 
-def nullable_fields(config_class: type, name: str, *, exclude: set[str] = frozenset()) -> type:
+def nullable_fields(
+    config_class: type,
+    name: str,
+    *,
+    exclude: set[str] = frozenset(),
+    groups: dict[str, type] | None = None,
+) -> type:
     """A dataclass with ``config_class``'s fields (but ``exclude``), each None by default.
 
     Scalar fields keep their type (Hydra checks an override against it); the others (tuples,
-    dicts) are ``Any``.
+    dicts) are ``Any``. ``groups``: fields that are nested schemas (e.g. a run's ``loop``).
     """
     hints = typing.get_type_hints(config_class)
-    members = []
+    groups = groups or {}
+    members = [
+        (group, schema, dataclasses.field(default_factory=schema))
+        for group, schema in groups.items()
+    ]
     for config_field in dataclasses.fields(config_class):
-        if config_field.name in exclude:
+        if config_field.name in exclude or config_field.name in groups:
             continue
         kind = hints[config_field.name]
         members.append(
@@ -117,6 +137,45 @@ def _store_methods(store: ConfigStore) -> None:
         )
 
 
+def _store_compare_overrides(store: ConfigStore, loop: type, model: type) -> None:
+    """The compare recipe's ``overrides``: every run-config field of each method, None.
+
+    Typed keys, so that ``overrides.pearl.algo.iterations=10`` is set as written (an untyped
+    ``{}`` needs a leading ``+``) and a misspelt field is refused as the recipe composes.
+    """
+    per_run = {"family", "variant", "seed", "method", "data"}  # what the comparison sets
+    baseline = {
+        method: nullable_fields(
+            BaselineRunConfig,
+            f"{method.upper()}RunFields",
+            exclude=per_run,
+            groups={"algo": nullable_fields(config_class, f"{method.upper()}AlgoFields")},
+        )
+        for method, config_class in (("pearl", PEARLConfig), ("maml", MAMLConfig))
+    }
+    metadreamer = nullable_fields(
+        MetaDreamerRunConfig,
+        "MetaDreamerComparisonFields",
+        exclude=per_run,
+        groups={"loop": loop, "model": model},
+    )
+    schema = dataclasses.make_dataclass(
+        "ComparisonOverrides",
+        [
+            (method, fields, dataclasses.field(default_factory=fields))
+            for method, fields in {"metadreamer": metadreamer, **baseline}.items()
+        ],
+    )
+    store.store(name=COMPARE_OVERRIDES, node=schema, package="overrides")
+
+
+def set_fields(values: Any) -> Any:
+    """A composed config's values without the fields left None (nested dicts included)."""
+    if not isinstance(values, dict):
+        return values
+    return {k: set_fields(v) for k, v in values.items() if v is not None}
+
+
 def register_recipe_configs(recipe: str, store: ConfigStore | None = None) -> None:
     """Stores the config groups of ``recipe``, the recipe being composed.
 
@@ -129,8 +188,11 @@ def register_recipe_configs(recipe: str, store: ConfigStore | None = None) -> No
     if recipe not in _RECIPES:
         raise ValueError(f"recipe must be one of {_RECIPES}, got {recipe!r}")
     store = store or ConfigStore.instance()
+    loop = nullable_fields(MetaDreamerConfig, "MetaDreamerLoopFields", exclude=_VARIANT_OWNED)
+    model = nullable_fields(EncoderDecoderConfig, "EncoderDecoderModelFields")
     if recipe == COMPARE_RECIPE:
         _store_methods(store)
+        _store_compare_overrides(store, loop, model)
         return
     encoder_decoder_run = nullable_fields(
         EncoderDecoderRunConfig, "EncoderDecoderRunFields", exclude=_TOP_LEVEL | {"model"}
@@ -138,8 +200,6 @@ def register_recipe_configs(recipe: str, store: ConfigStore | None = None) -> No
     metadreamer_run = nullable_fields(
         MetaDreamerRunConfig, "MetaDreamerRunFields", exclude=_TOP_LEVEL | {"loop", "model"}
     )
-    loop = nullable_fields(MetaDreamerConfig, "MetaDreamerLoopFields", exclude=_VARIANT_OWNED)
-    model = nullable_fields(EncoderDecoderConfig, "EncoderDecoderModelFields")
     store.store(
         name=ENCODER_DECODER_RECIPE,
         node=_recipe(

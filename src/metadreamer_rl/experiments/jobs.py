@@ -12,13 +12,17 @@ cluster (every node needs the project installed, and the run directories on a sh
 
 from __future__ import annotations
 
+import ast
 import ctypes
+import multiprocessing
 import os
 import signal
 import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
+
+from metadreamer_rl.config import check_count
 
 __all__ = ["ENGINES", "check_engine", "map_jobs"]
 
@@ -63,11 +67,14 @@ def map_jobs(
     With the process engine one worker runs them in this process; more, or Ray, need
     ``function`` and the jobs to pickle. Results come in the order of ``jobs``. ``address``:
     a running Ray cluster's (then the cluster's CPUs set how many run at once).
+
+    Worker processes start by "spawn" once TorchRL is imported (it sets that start method),
+    and a spawned worker re-runs the calling script: a script that calls this with more than
+    one worker must keep its work under ``if __name__ == "__main__":``. One without the guard
+    is refused (RuntimeError) before any worker starts.
     """
-    if workers < 1:
-        raise ValueError(f"workers must be at least 1, got {workers}")
-    if cpus_per_job < 1:
-        raise ValueError(f"cpus_per_job must be at least 1, got {cpus_per_job}")
+    check_count("workers", workers)
+    check_count("cpus_per_job", cpus_per_job)
     check_engine(engine, address)
     if not jobs:
         return []
@@ -75,10 +82,70 @@ def map_jobs(
         return _ray_map(function, jobs, workers, address, cpus_per_job)
     if workers == 1:
         return [function(job) for job in jobs]
+    _check_main_guard(workers)
     with ProcessPoolExecutor(
         max_workers=workers, initializer=_die_with_parent, initargs=(os.getpid(),)
     ) as pool:
         return list(pool.map(function, jobs))
+
+
+def _check_main_guard(workers: int) -> None:
+    """Refuses to start workers that would re-run an unguarded ``__main__`` script."""
+    method = multiprocessing.get_start_method(allow_none=True)
+    if (method or multiprocessing.get_all_start_methods()[0]) == "fork":
+        return  # forked workers do not import the script
+    script = _unguarded_main_script()
+    if script is not None:
+        raise RuntimeError(
+            f"map_jobs with workers={workers} starts processes by {method!r}, and each would "
+            f"run {script} again: its top-level code has no 'if __name__ == \"__main__\":' "
+            "guard. Put the script's work under that guard, or use one worker"
+        )
+
+
+def _unguarded_main_script() -> str | None:
+    """The ``__main__`` script a spawned worker would re-run unguarded, else None.
+
+    As `multiprocessing.spawn` does it: a module run with ``-m`` is re-imported by name
+    unless it is a package's ``__main__``; a script by its path, as ``"__mp_main__"``. It is
+    unguarded when it has top-level calls but no ``if __name__ == "__main__":``.
+    """
+    main = sys.modules.get("__main__")
+    spec = getattr(main, "__spec__", None)
+    if (
+        spec is not None
+        and spec.name
+        and (spec.name == "__main__" or spec.name.endswith(".__main__"))
+    ):
+        return None
+    path = getattr(main, "__file__", None)
+    if path is None or not os.path.exists(path):
+        return None  # an interactive session or python -c: nothing to re-run
+    with open(path, encoding="utf-8") as source:
+        try:
+            body = ast.parse(source.read()).body
+        except SyntaxError:
+            return None
+    if any(_is_main_guard(statement) for statement in body):
+        return None
+    definitions = (ast.Import, ast.ImportFrom, ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)
+    work = [
+        statement
+        for statement in body
+        if not isinstance(statement, definitions)
+        and any(isinstance(node, ast.Call) for node in ast.walk(statement))
+    ]
+    return path if work else None
+
+
+def _is_main_guard(statement: ast.stmt) -> bool:
+    """Whether ``statement`` is ``if __name__ == "__main__":`` (either side of the ``==``)."""
+    if not isinstance(statement, ast.If) or not isinstance(statement.test, ast.Compare):
+        return False
+    sides = [statement.test.left, *statement.test.comparators]
+    names = any(isinstance(side, ast.Name) and side.id == "__name__" for side in sides)
+    main = any(isinstance(side, ast.Constant) and side.value == "__main__" for side in sides)
+    return names and main
 
 
 def _apply(function: Callable[[Any], Any], job: Any) -> Any:

@@ -78,7 +78,9 @@ def _saved_resolved(run_dir: Path, resolved: Mapping[str, Any]) -> Any:
     if recorded.exists():
         return json.loads(recorded.read_text())
     trainer = saved_trainer_state(run_dir)
-    return None if trainer is None else _as_json({k: trainer.get(k) for k in resolved})
+    if trainer is None or not set(resolved) <= set(trainer):  # no trainer of this kind
+        return None
+    return _as_json({k: trainer[k] for k in resolved})
 
 
 def _differing(saved: Mapping[str, Any], now: Mapping[str, Any], prefix: str = "") -> list[str]:
@@ -103,24 +105,26 @@ def stale_run(
 
     None for a directory without a checkpoint (the run starts afresh), a finished run of this
     config, and a checkpoint that cannot be read (the run says why when it tries to load it).
-    Otherwise the names of the fields that differ: in ``config.json``, which is written only
-    once a checkpoint is known to fit, or in the resolved configs the run was trained with
+    Otherwise the names of every field that differs: in ``config.json``, which is written only
+    once a checkpoint is known to fit, and in the resolved configs the run was trained with
     (those `finished_metrics` compares).
     """
     run_dir = Path(run_dir)
     if not (run_dir / CHECKPOINT_FILE).exists():
         return None
+    reasons = []
     saved = run_dir / "config.json"
     if saved.exists():
         written = _without(json.loads(saved.read_text()), resolved_fields)
         changes = _differing(written, _as_json(_without(config, resolved_fields)))
         if changes:
-            return f"config.json differs in {', '.join(changes)}"
+            reasons.append(f"config.json differs in {', '.join(changes)}")
     saved_resolved = _saved_resolved(run_dir, resolved)
-    if saved_resolved is None:
-        return None
-    changes = _differing(saved_resolved, _as_json(resolved))
-    return f"its trainer's configs differ in {', '.join(changes)}" if changes else None
+    if saved_resolved is not None:
+        changes = _differing(saved_resolved, _as_json(resolved))
+        if changes:
+            reasons.append(f"its trainer's configs differ in {', '.join(changes)}")
+    return "; ".join(reasons) or None
 
 
 def check_run_dirs(runs: Iterable[tuple[Any, str | Path]]) -> None:

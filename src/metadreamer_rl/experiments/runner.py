@@ -25,11 +25,11 @@ from torchrl.envs.utils import RandomPolicy
 
 from metadreamer_rl.algorithms.loop import Every, train_until
 from metadreamer_rl.algorithms.trainer import MetaTrainer
-from metadreamer_rl.checkpoint import CHECKPOINT_FILE, RunCheckpoint
+from metadreamer_rl.checkpoint import CHECKPOINT_FILE, CheckpointError, RunCheckpoint
 from metadreamer_rl.config import Config
 from metadreamer_rl.evaluation.adaptation import AdaptationResult, evaluate_fixed_latents
 from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
-from metadreamer_rl.experiments.run_dirs import RESOLVED_CONFIG_FILE, finished_metrics
+from metadreamer_rl.experiments.run_dirs import RESOLVED_CONFIG_FILE, finished_metrics, stale_run
 from metadreamer_rl.families import make_meta_env
 from metadreamer_rl.plotting import plot_learning_curves, save_figure
 from metadreamer_rl.tasks import TaskSet, TaskSplits
@@ -234,6 +234,14 @@ def run_meta_training(
             print(f"{spec.name} is finished; metrics in {run_dir / 'metrics.json'}")
         return finished
 
+    # Every differing field at once, the run's and its trainer's, before a trainer is built:
+    # the checkpoint's own check names the first kind only.
+    stale = stale_run(run_dir, spec.config, spec.resolved, spec.resolved_fields)
+    if stale is not None:
+        raise CheckpointError(
+            f"{run_dir / CHECKPOINT_FILE} was written by a run with another config: {stale}; "
+            "use another run directory or delete the checkpoint"
+        )
     run_dir.mkdir(parents=True, exist_ok=True)
     trainer = make_trainer()
     try:

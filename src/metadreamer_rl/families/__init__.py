@@ -50,6 +50,7 @@ def register_family(env_class: type[MetaEnv], *, replace: bool = False) -> type[
     family = getattr(env_class, "family", None)
     if not isinstance(family, TaskFamily):
         raise TypeError(f"{env_class.__name__}.family must be a TaskFamily, got {family!r}")
+    env_class.check_class()
     registry.add_env_class(family.name, env_class, replace=replace)
     return env_class
 

@@ -1,3 +1,4 @@
+# Over 400 lines: MetaEnv is one class, the family contract and the bookkeeping done once.
 """The batched meta-environment base class and the family contract.
 
 `MetaEnv` is a TorchRL `EnvBase` with batch size ``[B]`` in which every row is its own task
@@ -18,6 +19,7 @@ from torchrl.data import Bounded, Categorical, Composite, OneHot, TensorSpec, Un
 from torchrl.envs import EnvBase
 
 from metadreamer_rl import keys
+from metadreamer_rl.config import check_count
 from metadreamer_rl.tasks import TaskFamily, TaskSet
 
 __all__ = ["MetaEnv", "PhysicsPrior", "checked_action"]
@@ -95,6 +97,7 @@ class MetaEnv(EnvBase, abc.ABC):
         device: torch.device | str | None = None,
         seed: int | None = None,
     ) -> None:
+        self.check_class()
         factors, ids, allow = self._unpack_tasks(tasks, task_ids, allow_extrapolation)
         if len(factors) == 0:
             raise ValueError(f"{type(self).__name__} needs at least one task, got none")
@@ -109,6 +112,22 @@ class MetaEnv(EnvBase, abc.ABC):
         self._generator = torch.Generator(device=self.device)
         self._make_specs()
         self.set_seed(seed)
+
+    @classmethod
+    def check_class(cls) -> None:
+        """Refuses a subclass whose sizes are no positive integers, naming the attribute.
+
+        (A horizon of -1 once let `rollout` run and truncate every episode at step 1.)
+        """
+        for name in ("state_dim", "action_dim", "horizon"):
+            if not hasattr(cls, name):
+                raise TypeError(f"{cls.__name__} must set the class attribute {name}")
+            check_count(f"{cls.__name__}.{name}", getattr(cls, name))
+
+    def rollout(self, max_steps: int, *args: Any, **kwargs: Any) -> TensorDictBase:
+        """TorchRL's `EnvBase.rollout`, with ``max_steps`` refused by name below 1."""
+        check_count("max_steps", max_steps)
+        return super().rollout(max_steps, *args, **kwargs)
 
     # ---- the family-specific part -------------------------------------------------------------
     @abc.abstractmethod

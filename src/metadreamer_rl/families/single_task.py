@@ -64,11 +64,8 @@ class SingleTaskGymEnv(gymnasium.Env):
         *,
         allow_extrapolation: bool = False,
     ) -> None:
-        tasks = TaskSet(
-            env_class.family,
-            torch.tensor([list(factors)], dtype=torch.float32),
-            allow_extrapolation=allow_extrapolation,
-        )
+        # A plain nested list: the family's validation names a factor that holds no number.
+        tasks = TaskSet(env_class.family, [list(factors)], allow_extrapolation=allow_extrapolation)
         self._env = env_class(tasks, seed=0)
         self.observation_space = _to_gym_space(self._env.observation_spec[keys.OBSERVATION])
         self.action_space = _to_gym_space(self._env.action_spec)

@@ -33,15 +33,17 @@ def parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     table1 = sub.add_parser("table1", help="encoder-decoder metrics (Table 1) and ablations")
     table1.add_argument("--families", nargs="+", default=["navigation2d", "cartpole"])
-    table1.add_argument("--seeds", type=int, default=3)
+    table1.add_argument("--seeds", type=_positive_int, default=3)
     table1.add_argument("--no-ablations", dest="ablations", action="store_false")
-    table1.add_argument("--steps", type=int, default=None, help="override num_steps")
-    table1.add_argument("--jobs", type=int, default=2, help="runs in parallel (one per core)")
+    table1.add_argument("--steps", type=_positive_int, default=None, help="override num_steps")
+    table1.add_argument(
+        "--jobs", type=_positive_int, default=2, help="runs in parallel (one per core)"
+    )
     _engine_arguments(table1)
     table1.add_argument("--runs", default="runs/report", help="folder of the run directories")
     policy = sub.add_parser("policy", help="MetaDreamer's meta-policy per data variant")
     policy.add_argument("--families", nargs="+", default=["navigation2d", "cartpole"])
-    policy.add_argument("--seeds", type=int, default=3)
+    policy.add_argument("--seeds", type=_positive_int, default=3)
     policy.add_argument(
         "--variants",
         nargs="+",
@@ -49,14 +51,16 @@ def parser() -> argparse.ArgumentParser:
         default=None,
         help="variants of every family (default: POLICY_VARIANTS of each)",
     )
-    policy.add_argument("--jobs", type=int, default=2, help="runs in parallel (one per core)")
+    policy.add_argument(
+        "--jobs", type=_positive_int, default=2, help="runs in parallel (one per core)"
+    )
     _engine_arguments(policy)
     policy.add_argument(
         "--runs", default="runs/report", help="folder of the run directories (under policy/)"
     )
     compare = sub.add_parser("compare", help="data efficiency of MetaDreamer, PEARL and MAML")
     compare.add_argument("--families", nargs="+", default=["navigation2d", "cartpole"])
-    compare.add_argument("--seeds", type=int, default=3)
+    compare.add_argument("--seeds", type=_positive_int, default=3)
     compare.add_argument(
         "--methods",
         nargs="+",
@@ -72,7 +76,9 @@ def parser() -> argparse.ArgumentParser:
         default=[0.8],
         help="threshold fractions, one table each (the first is the main one)",
     )
-    compare.add_argument("--jobs", type=int, default=2, help="runs in parallel (one per core)")
+    compare.add_argument(
+        "--jobs", type=_positive_int, default=2, help="runs in parallel (one per core)"
+    )
     _engine_arguments(compare)
     compare.add_argument(
         "--runs", default="runs/report", help="folder of the run directories (policy/, baselines/)"
@@ -87,14 +93,27 @@ def parser() -> argparse.ArgumentParser:
     )
     outcomes = sub.add_parser("outcomes", help="Highway-Merging: scripted merges per factor value")
     outcomes.add_argument("--families", nargs="+", default=["highway_merge_v0", "highway_merge_v1"])
-    outcomes.add_argument("--starts", type=int, default=512, help="start states per table row")
+    outcomes.add_argument(
+        "--starts", type=_positive_int, default=512, help="start states per table row"
+    )
     outcomes.add_argument(
         "--information-starts",
-        type=int,
+        type=_positive_int,
         default=64,
         help="start states per task of the value-of-information grid",
     )
     return parser
+
+
+def _positive_int(text: str) -> int:
+    """An argparse type; argparse names the option ("argument --seeds: must be ...")."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer (1 or more), got {text!r}")
+    return value
 
 
 def _engine_arguments(subcommand: argparse.ArgumentParser) -> None:
@@ -125,10 +144,11 @@ def main(argv: list[str] | None = None) -> None:
     command = f"{store.COMMAND_PREFIX} " + " ".join(argv if argv is not None else sys.argv[1:])
 
     records, configs, curves, ran, families = [], {}, {}, set(), list(args.families)
+    tables, comparison = {}, {}
     if args.command == "table1":
         records, configs = run_table1(args)
-        tables, ran_families = {r["table"] for r in records}, {r["family"] for r in records}
-        ran = {(table, family, None) for table in tables for family in ran_families}
+        ran_tables, ran_families = {r["table"] for r in records}, {r["family"] for r in records}
+        ran = {(table, family, None) for table in ran_tables for family in ran_families}
     elif args.command == "policy":
         records, configs, curves = run_policy(args)
         ran = {store.replace_key(r) for r in records}
@@ -151,6 +171,8 @@ def main(argv: list[str] | None = None) -> None:
         )
         configs = {k: v for result in comparison.values() for k, v in result["configs"].items()}
 
+    if not (records or tables or comparison):
+        command_parser.exit(2, f"{args.command} produced no results; docs/ was left as it was\n")
     results = store.load_results()  # after the runs, which take hours: keeps what others wrote
     store.merge_results(
         results,
