@@ -19,6 +19,7 @@ from metadreamer_rl.experiments.hydra_configs import (
     set_fields,
 )
 from metadreamer_rl.experiments.jobs import check_engine
+from metadreamer_rl.experiments.runner import exit_on_interrupt
 
 register_recipe_configs(COMPARE_RECIPE)  # the group of methods, before hydra composes
 
@@ -65,4 +66,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with exit_on_interrupt():  # Ctrl-C: a one-line stop message, rerun to resume
+        main()

@@ -15,6 +15,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from metadreamer_rl.experiments import EncoderDecoderRunConfig, run_encoder_decoder
 from metadreamer_rl.experiments.hydra_configs import ENCODER_DECODER_RECIPE, register_recipe_configs
+from metadreamer_rl.experiments.runner import exit_on_interrupt
 
 register_recipe_configs(
     ENCODER_DECODER_RECIPE
@@ -45,4 +46,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with exit_on_interrupt():  # Ctrl-C: a one-line stop message, rerun to resume
+        main()

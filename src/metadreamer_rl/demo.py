@@ -28,6 +28,7 @@ from metadreamer_rl.experiments.metadreamer import (
     load_trainer,
     run_metadreamer,
 )
+from metadreamer_rl.experiments.runner import exit_on_interrupt
 from metadreamer_rl.families import make_meta_env
 from metadreamer_rl.families.navigation2d import NAVIGATION2D
 from metadreamer_rl.plotting import plot_navigation_layout, save_figure
@@ -119,4 +120,5 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with exit_on_interrupt():
+        main()

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import os
+import signal
+
 import pytest
 import torch
 from tensordict import TensorDict
 
-from metadreamer_rl.algorithms.loop import Every, train_until
+from metadreamer_rl.algorithms.loop import Every, TrainingStopped, train_until
 
 
 class Counter:
@@ -70,3 +73,71 @@ def test_a_non_positive_interval_is_named(interval):
         ValueError, match=rf"interval must be a positive integer \(1 or more\), got {interval}"
     ):
         Every(interval, lambda *_: None)
+
+
+class TestCtrlC:
+    """Ctrl-C stops the loop between iterations, after its on_stop hooks (a checkpoint)."""
+
+    @pytest.fixture(autouse=True)
+    def default_handler(self, monkeypatch):
+        # As in a terminal; a test runner's worker may start with its own handler.
+        previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+        yield
+        signal.signal(signal.SIGINT, previous)
+
+    @staticmethod
+    def _interrupted_at(trainer: Counter, iteration: int, presses: int = 1):
+        def advance() -> TensorDict:
+            if trainer.iteration + 1 == iteration:
+                for _ in range(presses):
+                    os.kill(os.getpid(), signal.SIGINT)  # mid-iteration, as a user would
+            return trainer.train_iteration()
+
+        return advance
+
+    def test_the_iteration_finishes_the_stop_hooks_run_and_the_stop_is_named(self):
+        trainer, calls = Counter(), []
+        hooks = [
+            Every(5, lambda p, m: calls.append(("checkpoint", p)), on_stop=True),
+            Every(5, lambda p, m: calls.append(("curve", p))),
+        ]
+        advance = self._interrupted_at(trainer, 3)
+        with pytest.raises(TrainingStopped) as stop:
+            train_until(advance, lambda: trainer.iteration, 10, hooks=hooks, progress=False)
+        assert trainer.iteration == 3  # no iteration after the press, none cut short
+        assert calls == [("checkpoint", 3)]  # the checkpoint, not an off-schedule curve point
+        message = "training stopped at iteration 3 of 10; its checkpoint is saved: rerun to resume"
+        assert str(stop.value) == message
+        assert isinstance(stop.value, KeyboardInterrupt)
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+
+    def test_a_resumed_loop_runs_to_the_end(self):
+        trainer = Counter()
+        with pytest.raises(TrainingStopped):
+            train_until(
+                self._interrupted_at(trainer, 2), lambda: trainer.iteration, 4, progress=False
+            )
+        train_until(trainer.train_iteration, lambda: trainer.iteration, 4, progress=False)
+        assert trainer.iteration == 4
+
+    def test_a_second_press_interrupts_at_once(self):
+        trainer = Counter()
+        advance = self._interrupted_at(trainer, 2, presses=2)
+        with pytest.raises(KeyboardInterrupt) as stop:
+            train_until(advance, lambda: trainer.iteration, 4, progress=False)
+        assert not isinstance(stop.value, TrainingStopped)
+        assert trainer.iteration == 1  # iteration 2 never ran
+
+    def test_a_nested_loop_leaves_the_stop_to_the_outer_one(self):
+        outer, inner = Counter(), Counter()
+
+        def advance() -> TensorDict:
+            if outer.iteration == 1:
+                os.kill(os.getpid(), signal.SIGINT)
+            target = inner.iteration + 3
+            train_until(inner.train_iteration, lambda: inner.iteration, target, progress=False)
+            return outer.train_iteration()
+
+        with pytest.raises(TrainingStopped, match="iteration 2 of 5"):
+            train_until(advance, lambda: outer.iteration, 5, progress=False)
+        assert inner.iteration == 6  # the inner loop of iteration 2 ran whole

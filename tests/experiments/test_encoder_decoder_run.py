@@ -198,8 +198,9 @@ class TestResume:
             assert torch.equal(resumed["networks"][name], tensor), name
         assert torch.equal(resumed["generator"], expected["generator"])
         assert _without_timing(metrics) == _without_timing(finished_metrics)
-        # the logger resumed too: every step is logged, the ones after the checkpoint again
-        assert _logged_steps(run_dir, config, "loss") == [5, 10, 15, 15, 20]
+        # The logger resumed too, its files rewound to the checkpoint: each step once (the
+        # step logged after the checkpoint, 15, was once logged twice).
+        assert _logged_steps(run_dir, config, "loss") == [5, 10, 15, 20]
 
     def test_rerunning_a_finished_run_trains_no_further(self, finished, tmp_path, capsys):
         config, finished_dir, finished_metrics = finished

@@ -62,6 +62,30 @@ def test_a_guarded_script_runs_its_workers(tmp_path):
     assert result.stdout.strip() == "[1, 2]"
 
 
+def _fail_first_then_mark(job: tuple[str, int]) -> int:
+    folder, index = job
+    if index == 0:
+        raise RuntimeError("job 0 failed")
+    time.sleep(3)
+    open(os.path.join(folder, f"{index}.ran"), "w").close()
+    return index
+
+
+def test_a_failing_job_cancels_the_jobs_not_yet_started(tmp_path):
+    # The pool used to start every remaining job before the failure surfaced.
+    jobs = [(str(tmp_path), index) for index in range(10)]
+    with pytest.raises(RuntimeError, match="job 0 failed"):
+        map_jobs(_fail_first_then_mark, jobs, 2)
+    assert len(list(tmp_path.glob("*.ran"))) < 9
+
+
+def test_the_progress_bar_counts_finished_jobs(capsys):
+    assert map_jobs(_square, [1, 2, 3], 1, progress=True, desc="runs") == [1, 4, 9]
+    err = capsys.readouterr().err
+    assert "runs: 100%" in err
+    assert "3/3" in err
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)

@@ -6,14 +6,17 @@ import csv
 import dataclasses
 import json
 import math
+import os
 import re
 import shutil
+import signal
 
 import pytest
 import torch
 from torchrl.checkpoint import Checkpoint
 
 from metadreamer_rl.algorithms import EncoderDecoderConfig, MetaDreamerTrainer
+from metadreamer_rl.algorithms.loop import TrainingStopped
 from metadreamer_rl.checkpoint import CHECKPOINT_FILE, CheckpointError, RunCheckpoint
 from metadreamer_rl.experiments import MetaDreamerRunConfig, comparison, run_metadreamer
 from metadreamer_rl.experiments import metadreamer as experiment
@@ -295,6 +298,34 @@ class TestResume:
         assert closed == [1]  # at the interruption, its workers with it
         _run(config, tmp_path / "run")
         assert closed == [1, config.loop_config().iterations]
+
+    def test_ctrl_c_stops_after_the_iteration_with_a_checkpoint_and_the_rerun_resumes(
+        self, tmp_path, monkeypatch, capsys
+    ):
+        # Once "RuntimeError: Converting a tensordict to boolean value is not permitted", from
+        # a KeyboardInterrupt inside a SAC update, and the iterations since the last
+        # checkpoint lost.
+        previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal
+        config = _config(loop={"iterations": 3}, checkpoint_every=5, logger="csv")
+        original, calls = MetaDreamerTrainer.train_iteration, []
+
+        def train_iteration(self):
+            calls.append(None)
+            if len(calls) == 2:
+                os.kill(os.getpid(), signal.SIGINT)
+            return original(self)
+
+        try:
+            with monkeypatch.context() as patch:
+                patch.setattr(MetaDreamerTrainer, "train_iteration", train_iteration)
+                with pytest.raises(TrainingStopped, match="stopped at iteration 2 of 3; its ch"):
+                    _run(config, tmp_path)
+        finally:
+            signal.signal(signal.SIGINT, previous)
+        assert _checkpoint(tmp_path, config)["trainer"]["iteration"] == 2
+        _run(config, tmp_path, progress=True)
+        assert "resuming navigation2d__R8__0 from iteration 2" in capsys.readouterr().out
+        assert _logged_steps(tmp_path, config, "train/real_loss_qvalue") == [1, 2, 3]
 
     def test_the_logger_resumes_its_files(self, finished, tmp_path, monkeypatch):
         config = finished[0]

@@ -214,7 +214,7 @@ def run_comparison(
     runs = comparison_runs(families, methods, seeds, runs_dir, overrides)
     check_run_dirs((run.config, run.run_dir) for run in runs)  # before any work
     todo = [run.job() for run in runs]
-    metrics = map_jobs(_run_job, todo, jobs, engine=engine, address=address)
+    metrics = map_jobs(_run_job, todo, jobs, engine=engine, address=address, progress=True)
     baselines = [name for name in BASELINES if name in methods]
     out: dict[str, dict[str, Any]] = {}
     for family in families:

@@ -252,7 +252,9 @@ def run_encoder_decoder(
         progress=progress,
         hooks=[
             Every(config.log_every, log, at_end=False),
-            Every(config.checkpoint_every, lambda *_: save_checkpoint(), at_end=False),
+            Every(
+                config.checkpoint_every, lambda *_: save_checkpoint(), at_end=False, on_stop=True
+            ),
         ],
     )
     save_checkpoint()  # the end, also where the last interval is partial

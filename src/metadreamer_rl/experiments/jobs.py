@@ -19,8 +19,10 @@ import os
 import signal
 import sys
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
+
+from tqdm.auto import tqdm
 
 from metadreamer_rl.config import check_count
 
@@ -61,12 +63,18 @@ def map_jobs(
     engine: str = "process",
     address: str | None = None,
     cpus_per_job: int = 1,
+    progress: bool = False,
+    desc: str = "runs",
 ) -> list[Any]:
     """``[function(job) for job in jobs]``, run by ``workers`` at a time on ``engine``.
 
     With the process engine one worker runs them in this process; more, or Ray, need
     ``function`` and the jobs to pickle. Results come in the order of ``jobs``. ``address``:
-    a running Ray cluster's (then the cluster's CPUs set how many run at once).
+    a running Ray cluster's (then the cluster's CPUs set how many run at once). ``progress``:
+    a bar of finished jobs, ``desc`` its label.
+
+    A failing job, or Ctrl-C, cancels the jobs not yet started; those running finish first
+    (a run stops at its next iteration and saves its checkpoint, see `train_until`).
 
     Worker processes start by "spawn" once TorchRL is imported (it sets that start method),
     and a spawned worker re-runs the calling script: a script that calls this with more than
@@ -78,15 +86,34 @@ def map_jobs(
     check_engine(engine, address)
     if not jobs:
         return []
-    if engine == "ray":
-        return _ray_map(function, jobs, workers, address, cpus_per_job)
-    if workers == 1:
-        return [function(job) for job in jobs]
-    _check_main_guard(workers)
+    if engine == "process" and workers > 1:
+        _check_main_guard(workers)
+    with tqdm(total=len(jobs), desc=desc, unit="run", disable=not progress) as bar:
+        if engine == "ray":
+            return _ray_map(function, jobs, workers, address, cpus_per_job, bar)
+        if workers == 1:
+            results = []
+            for job in jobs:
+                results.append(function(job))
+                bar.update(1)
+            return results
+        return _pool_map(function, jobs, workers, bar)
+
+
+def _pool_map(function: Callable[[Any], Any], jobs: Sequence[Any], workers: int, bar: tqdm) -> list:
     with ProcessPoolExecutor(
         max_workers=workers, initializer=_die_with_parent, initargs=(os.getpid(),)
     ) as pool:
-        return list(pool.map(function, jobs))
+        futures = [pool.submit(function, job) for job in jobs]
+        try:
+            for future in as_completed(futures):
+                future.result()  # the first failure to happen, at once
+                bar.update(1)
+        except BaseException:
+            # Without this the pool would start every job not yet begun before exiting.
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        return [future.result() for future in futures]
 
 
 def _check_main_guard(workers: int) -> None:
@@ -159,6 +186,7 @@ def _ray_map(
     workers: int,
     address: str | None,
     cpus_per_job: int,
+    bar: tqdm,
 ) -> list[Any]:
     import ray
 
@@ -168,7 +196,13 @@ def _ray_map(
         ray.init(address=address, num_cpus=cpus, include_dashboard=False)
     try:
         task = ray.remote(num_cpus=cpus_per_job)(_apply)
-        return ray.get([task.remote(function, job) for job in jobs])
+        refs = [task.remote(function, job) for job in jobs]
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending)
+            ray.get(done)  # a failure at once
+            bar.update(len(done))
+        return ray.get(refs)
     finally:
         if started:
             ray.shutdown()

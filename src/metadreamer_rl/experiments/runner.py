@@ -11,10 +11,12 @@ extrapolation tasks. A finished run returns its metrics without training (see
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
+import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -39,6 +41,7 @@ __all__ = [
     "MetaTrainer",
     "RunSettings",
     "RunSpec",
+    "exit_on_interrupt",
     "finished_metrics",
     "held_out_metrics",
     "random_policy_result",
@@ -211,6 +214,21 @@ def _plot_curve(curve: list[dict[str, Any]], name: str, run_dir: Path) -> None:
     save_figure(fig, run_dir / "learning_curve.png")
 
 
+@contextlib.contextmanager
+def exit_on_interrupt() -> Iterator[None]:
+    """For a command's entry point: Ctrl-C ends it with a one-line message and exit code 130.
+
+    A loop that Ctrl-C stopped between iterations says where (`TrainingStopped`); rerunning
+    the command resumes every run from its checkpoint.
+    """
+    try:
+        yield
+    except KeyboardInterrupt as stop:
+        why = str(stop) or "interrupted; runs resume from their last checkpoints when rerun"
+        print(f"\nstopped: {why}", file=sys.stderr, flush=True)
+        raise SystemExit(130) from None
+
+
 def run_meta_training(
     make_trainer: Callable[[], MetaTrainer],
     spec: RunSpec,
@@ -318,7 +336,7 @@ def _train_and_evaluate(
         hooks=[
             Every(1, log),
             Every(spec.eval_every, lambda *_: add_curve_row()),
-            Every(spec.checkpoint_every, lambda *_: save_checkpoint()),
+            Every(spec.checkpoint_every, lambda *_: save_checkpoint(), on_stop=True),
         ],
         progress=progress,
         desc=spec.name,

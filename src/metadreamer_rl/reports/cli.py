@@ -155,7 +155,10 @@ def main(argv: list[str] | None = None) -> None:
         families = sorted({r["family"] for r in records})
     elif args.command == "outcomes":
         tables = outcome_tables(
-            args.families, starts=args.starts, information_starts=args.information_starts
+            args.families,
+            starts=args.starts,
+            information_starts=args.information_starts,
+            progress=True,
         )
     else:
         comparison = run_comparison(

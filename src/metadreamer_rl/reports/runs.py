@@ -49,5 +49,7 @@ def run_or_reuse(
     done = [finished(config_class, job) for job in jobs]
     todo = [job for job, result in zip(jobs, done, strict=True) if result is None]
     check_run_dirs((config_class.from_dict(config), run_dir) for config, run_dir in todo)
-    fresh = iter(map_jobs(worker, todo, num_workers, engine=engine, address=address))
+    if len(todo) < len(jobs):
+        print(f"{len(jobs) - len(todo)} of {len(jobs)} runs are finished and reused", flush=True)
+    fresh = iter(map_jobs(worker, todo, num_workers, engine=engine, address=address, progress=True))
     return [result if result is not None else next(fresh) for result in done]

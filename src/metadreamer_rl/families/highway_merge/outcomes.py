@@ -15,6 +15,7 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict
+from tqdm.auto import tqdm
 
 from metadreamer_rl import keys
 from metadreamer_rl.families.highway_merge import state as sim
@@ -195,32 +196,40 @@ def outcome_tables(
     information_starts: int = 64,
     rules: Sequence[MergeRule] | None = None,
     seed: int = 0,
+    progress: bool = False,
 ) -> dict[str, dict[str, Any]]:
     """`merge_outcomes` of every script of `SCRIPTS`, per Highway-Merging family name.
 
     Returns, per family, ``factor_names``, ``starts``, ``rows`` (each row names its script)
     and ``information`` (`information_table` of ``rules`` from ``information_starts`` starts
-    per task).
+    per task). ``progress``: a bar over the families' tables (scripts, then information).
     """
     classes = {cls.family.name: cls for cls in (HighwayMergeV0Env, HighwayMergeV1Env)}
     unknown = sorted(set(families) - set(classes))
     if unknown:
         raise ValueError(f"outcome tables are for {sorted(classes)}; got {unknown}")
-    return {
-        family: {
+    bar = tqdm(total=len(families) * (len(SCRIPTS) + 1), desc="outcomes", disable=not progress)
+    tables = {}
+    for family in families:
+        rows = []
+        for name, script in SCRIPTS.items():
+            bar.set_postfix_str(f"{family}: {name}")
+            outcomes = merge_outcomes(classes[family], starts=starts, seed=seed, script=script)
+            rows += [{"script": name, **row} for row in outcomes]
+            bar.update(1)
+        bar.set_postfix_str(f"{family}: value of information")
+        information = information_table(
+            classes[family], rules=rules, starts=information_starts, seed=seed
+        )
+        bar.update(1)
+        tables[family] = {
             "factor_names": list(classes[family].family.factor_names),
             "starts": starts,
-            "rows": [
-                {"script": name, **row}
-                for name, script in SCRIPTS.items()
-                for row in merge_outcomes(classes[family], starts=starts, seed=seed, script=script)
-            ],
-            "information": information_table(
-                classes[family], rules=rules, starts=information_starts, seed=seed
-            ),
+            "rows": rows,
+            "information": information,
         }
-        for family in families
-    }
+    bar.close()
+    return tables
 
 
 def render_outcomes(tables: dict[str, dict[str, Any]], command: str) -> list[str]:
