@@ -42,3 +42,10 @@ hydra:
   output_subdir: null
   job:
     chdir: false
+  help:
+    # --help ends with what every null under overrides takes, per method, on the first family.
+    footer: |
+      == The defaults: what each null under overrides takes, per method, on ${families[0]} ==
+      ${recipe_defaults:compare_recipe,${families},${methods}}
+      Powered by Hydra (https://hydra.cc)
+      Use --hydra-help to view Hydra specific help

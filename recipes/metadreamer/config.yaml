@@ -30,3 +30,10 @@ hydra:
   output_subdir: null
   job:
     chdir: false
+  help:
+    # --help ends with what every null above stands for, for the chosen family and variant.
+    footer: |
+      == The defaults: what each null above takes for family=${family}, variant=${variant} ==
+      ${recipe_defaults:metadreamer_recipe,${family},${variant},${data}}
+      Powered by Hydra (https://hydra.cc)
+      Use --hydra-help to view Hydra specific help

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import importlib.util
+import subprocess
+import sys
 from pathlib import Path
 from types import ModuleType
 
+import yaml
 from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig
 
@@ -45,3 +48,20 @@ def compose_own_variant(recipe: Path, folder: Path, name: str, definition: str) 
         f"# @package _global_\nvariant: {name}\n{definition}\n"
     )
     return compose_recipe(recipe, f"hydra.searchpath=[file://{folder}]", f"variant={name}")
+
+
+def help_sections(recipe: Path, *overrides: str) -> tuple[dict, dict, str]:
+    """``train.py --help``'s config and its defaults section, each parsed, and the header
+    line of the defaults (the recipe run as a user runs it, in a subprocess)."""
+    result = subprocess.run(
+        [sys.executable, str(recipe / "train.py"), *overrides, "--help"],
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert result.returncode == 0, result.stderr
+    config = result.stdout.split("Override anything in the config (foo.bar=value)\n")[1]
+    config, defaults = config.split("== The defaults: ")
+    header, defaults = defaults.split("\n", 1)
+    defaults = defaults.split("Powered by Hydra")[0]
+    return yaml.safe_load(config), yaml.safe_load(defaults), header

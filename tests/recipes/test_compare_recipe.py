@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 from hydra.errors import ConfigCompositionException, MissingConfigException
-from recipe_helpers import compose_recipe, load_recipe
+from recipe_helpers import compose_recipe, help_sections, load_recipe
 
 from metadreamer_rl.experiments import comparison
 from metadreamer_rl.experiments.comparison import comparison_runs, method_names, parse_method
@@ -85,6 +85,15 @@ class TestArguments:
             compose_recipe(RECIPE, "methods=[SAC-R8]")
         with pytest.raises(ValueError, match="selects no method"):
             load_recipe(RECIPE).comparison_arguments(compose_recipe(RECIPE, "methods=[]"))
+
+    def test_help_shows_each_methods_real_defaults(self):
+        config, defaults, header = help_sections(RECIPE, "methods=[PEARL-R8,MetaDreamer-R8I8]")
+        assert header.startswith("what each null under overrides takes, per method, on navi")
+        assert set(defaults) == {"PEARL-R8", "MetaDreamer-R8I8"}
+        assert set(defaults["PEARL-R8"]["algo"]) == set(config["overrides"]["pearl"]["algo"])
+        assert defaults["PEARL-R8"]["algo"]["reward_scale"] == 100.0  # Navigation-2D's own
+        assert defaults["MetaDreamer-R8I8"]["model"]["alpha_imagined"] == 200.0  # its own too
+        assert defaults["MetaDreamer-R8I8"]["logger"] == "csv"
 
     def test_help_lists_the_methods(self):
         result = subprocess.run(

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
-from recipe_helpers import compose_own_variant, compose_recipe, load_recipe
+from recipe_helpers import compose_own_variant, compose_recipe, help_sections, load_recipe
 
 from metadreamer_rl.algorithms import EncoderDecoderConfig
 from metadreamer_rl.experiments import VARIANTS, EncoderDecoderRunConfig
@@ -179,6 +179,18 @@ class TestRunConfig:
             recipe.run_config(compose_recipe(RECIPE, "variant=no_intra")).model_config().alpha_intra
             == 0
         )
+
+
+class TestHelp:
+    def test_help_shows_the_familys_real_defaults_for_every_null(self):
+        # --help once showed only nulls; CartPole's own defaults (its defaults.py) as numbers.
+        config, defaults, header = help_sections(RECIPE, "family=cartpole")
+        assert header.startswith("what each null above takes for family=cartpole")
+        assert set(defaults["model"]) == set(config["model"])
+        assert set(defaults["run"]) == set(config["run"])
+        assert defaults["model"]["alpha_transition"] == 1e4  # the family's
+        assert defaults["model"]["alpha_inter"] == 1.0  # the family's
+        assert defaults["run"]["num_steps"] == 3000  # the library's
 
 
 class TestVariantGroup:

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
-from recipe_helpers import compose_own_variant, compose_recipe, load_recipe
+from recipe_helpers import compose_own_variant, compose_recipe, help_sections, load_recipe
 
 from metadreamer_rl.algorithms import EncoderDecoderConfig, MetaDreamerConfig
 from metadreamer_rl.experiments import MetaDreamerRunConfig
@@ -102,6 +102,28 @@ class TestRunConfig:
     def test_an_override_of_a_missing_key_is_refused_by_hydra(self):
         with pytest.raises(ConfigCompositionException, match="bogus"):
             compose_recipe(RECIPE, "loop.bogus=1")
+
+
+class TestHelp:
+    @staticmethod
+    def _null_leaves(section: dict) -> set[str]:
+        return {f"{group}.{name}" for group in ("run", "loop", "model") for name in section[group]}
+
+    def test_help_shows_the_familys_real_defaults_for_every_null(self):
+        # --help once showed only nulls. Navigation-2D's own defaults (its defaults.py), the
+        # variant's and the library's, stated here as numbers rather than read from the code.
+        config, defaults, header = help_sections(RECIPE, "family=navigation2d", "variant=R8I8x")
+        assert header.startswith("what each null above takes for family=navigation2d")
+        assert self._null_leaves(defaults) == self._null_leaves(config)
+        assert all(value is None for group in ("loop", "model") for value in config[group].values())
+        assert defaults["loop"]["encoder_pretrain_steps"] == 4000  # the family's
+        assert defaults["loop"]["label_encoder_tau"] == 0.2  # the family's
+        assert defaults["model"]["alpha_imagined"] == 200.0  # the family's
+        assert defaults["loop"]["protocol"] == "explore_exploit"  # the x variant's
+        assert defaults["loop"]["gamma"] == 0.95  # the library's
+        _, cartpole, _ = help_sections(RECIPE, "family=cartpole")
+        assert cartpole["loop"]["encoder_pretrain_steps"] == 1000  # the library's
+        assert cartpole["model"]["alpha_imagined"] != 200.0
 
 
 class TestVariantGroup:

@@ -210,11 +210,22 @@ class TestRefusedArguments:
         with pytest.raises(SystemExit) as stop:
             main(ARGV)
         assert stop.value.code == 2
-        assert "table1 produced no results; docs/ was left as it was" in capsys.readouterr().err
+        assert "table1 produced no results; docs was left as it was" in capsys.readouterr().err
         assert not (tmp_path / "docs").exists()
 
 
 class TestTable1Command:
+    def test_out_writes_everything_into_that_folder(self, tmp_path, monkeypatch):
+        # reports used to write ./docs/results.* whatever the caller wanted.
+        monkeypatch.chdir(tmp_path)
+        out = tmp_path / "study" / "results"
+        main([*ARGV, "--runs", str(tmp_path / "runs"), "--out", str(out)])
+        assert not (tmp_path / "docs").exists()
+        assert json.loads((out / "results.json").read_text())["records"]
+        assert f"Generated from `{out / 'results.json'}`" in (out / "results.md").read_text()
+        assert list((out / "figures").glob("navigation2d__metadreamer__*.png"))
+        assert Path("docs") / "results.json" == store.RESULTS_JSON  # restored after the command
+
     def test_writes_results_and_reuses_finished_runs(self, tmp_path, monkeypatch, capfd):
         monkeypatch.chdir(tmp_path)
         argv = [*ARGV, "--runs", str(tmp_path / "runs")]

@@ -22,9 +22,11 @@ from __future__ import annotations
 
 import dataclasses
 import typing
+from dataclasses import asdict
 from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from metadreamer_rl.algorithms import (
     EncoderDecoderConfig,
@@ -34,7 +36,7 @@ from metadreamer_rl.algorithms import (
 )
 from metadreamer_rl.experiments import encoder_decoder, variants
 from metadreamer_rl.experiments.baselines import BaselineRunConfig
-from metadreamer_rl.experiments.comparison import method_names, parse_method
+from metadreamer_rl.experiments.comparison import comparison_runs, method_names, parse_method
 from metadreamer_rl.experiments.encoder_decoder import EncoderDecoderRunConfig
 from metadreamer_rl.experiments.metadreamer import MetaDreamerRunConfig
 
@@ -46,6 +48,7 @@ __all__ = [
     "METHOD_GROUP",
     "VARIANT_GROUP",
     "nullable_fields",
+    "recipe_defaults",
     "register_recipe_configs",
     "set_fields",
 ]
@@ -66,6 +69,8 @@ METHOD_GROUP = "methods"
 _TOP_LEVEL = {"family", "variant", "seed", "device", "logger", "data", "ablation"}
 # MetaDreamer loop fields its data variant sets (see VARIANTS).
 _VARIANT_OWNED = {"sources", "oracle", "blind"}
+# Run-config fields the compare recipe sets per run rather than through its overrides.
+_PER_RUN = {"family", "variant", "seed", "method", "data"}
 
 
 def nullable_fields(
@@ -143,12 +148,11 @@ def _store_compare_overrides(store: ConfigStore, loop: type, model: type) -> Non
     Typed keys, so that ``overrides.pearl.algo.iterations=10`` is set as written (an untyped
     ``{}`` needs a leading ``+``) and a misspelt field is refused as the recipe composes.
     """
-    per_run = {"family", "variant", "seed", "method", "data"}  # what the comparison sets
     baseline = {
         method: nullable_fields(
             BaselineRunConfig,
             f"{method.upper()}RunFields",
-            exclude=per_run,
+            exclude=_PER_RUN,
             groups={"algo": nullable_fields(config_class, f"{method.upper()}AlgoFields")},
         )
         for method, config_class in (("pearl", PEARLConfig), ("maml", MAMLConfig))
@@ -156,7 +160,7 @@ def _store_compare_overrides(store: ConfigStore, loop: type, model: type) -> Non
     metadreamer = nullable_fields(
         MetaDreamerRunConfig,
         "MetaDreamerComparisonFields",
-        exclude=per_run,
+        exclude=_PER_RUN,
         groups={"loop": loop, "model": model},
     )
     schema = dataclasses.make_dataclass(
@@ -167,6 +171,61 @@ def _store_compare_overrides(store: ConfigStore, loop: type, model: type) -> Non
         ],
     )
     store.store(name=COMPARE_OVERRIDES, node=schema, package="overrides")
+
+
+def recipe_defaults(recipe: str, *arguments: Any) -> str:
+    """YAML of the values a recipe's null fields take: the ``recipe_defaults`` resolver.
+
+    Its ``--help`` footer calls it: the config dataclasses' defaults with the family's
+    ``run_defaults`` and the variant's settings applied, as the run would resolve them. The
+    single-run recipes pass ``family, variant`` and the variant's ``data`` / ``ablation``
+    node; the compare recipe its ``families`` and ``methods`` (shown for the first family).
+    """
+    arguments = [
+        OmegaConf.to_container(a) if isinstance(a, (DictConfig, ListConfig)) else a
+        for a in arguments
+    ]
+    try:
+        if recipe == COMPARE_RECIPE:
+            families, methods = arguments
+            runs = comparison_runs(families[:1], list(methods), [0], "runs")
+            shown = {run.name: _resolved(run.config, flat=True) for run in runs}
+        elif recipe == METADREAMER_RECIPE:
+            family, variant, data = arguments
+            config = MetaDreamerRunConfig.for_family(family, variant=variant, data=data)
+            shown = _resolved(config)
+        else:
+            family, variant, ablation = arguments
+            config = EncoderDecoderRunConfig.for_family(family, variant=variant, ablation=ablation)
+            shown = _resolved(config)
+    except (ValueError, KeyError) as error:
+        return f"(no defaults for {arguments}: {error})"
+    return OmegaConf.to_yaml(shown)
+
+
+def _resolved(config: Any, *, flat: bool = False) -> dict[str, Any]:
+    """A run config's settable fields with every default filled in, grouped as in a recipe.
+
+    ``flat``: the run's own fields beside the groups, as the compare recipe's overrides hold
+    them.
+    """
+    if isinstance(config, MetaDreamerRunConfig):
+        loop = asdict(config.loop_config())
+        groups = {
+            "loop": {k: v for k, v in loop.items() if k not in _VARIANT_OWNED},
+            "model": asdict(config.model_config()),
+        }
+    elif isinstance(config, BaselineRunConfig):
+        groups = {"algo": asdict(config.algo_config())}
+    else:
+        groups = {"model": asdict(config.model_config())}
+    fixed = _PER_RUN if flat else _TOP_LEVEL
+    run = {
+        f.name: getattr(config, f.name)
+        for f in dataclasses.fields(config)
+        if f.name not in fixed and f.name not in groups
+    }
+    return {**run, **groups} if flat else {"run": run, **groups}
 
 
 def set_fields(values: Any) -> Any:
@@ -188,6 +247,7 @@ def register_recipe_configs(recipe: str, store: ConfigStore | None = None) -> No
     if recipe not in _RECIPES:
         raise ValueError(f"recipe must be one of {_RECIPES}, got {recipe!r}")
     store = store or ConfigStore.instance()
+    OmegaConf.register_new_resolver("recipe_defaults", recipe_defaults, replace=True)
     loop = nullable_fields(MetaDreamerConfig, "MetaDreamerLoopFields", exclude=_VARIANT_OWNED)
     model = nullable_fields(EncoderDecoderConfig, "EncoderDecoderModelFields")
     if recipe == COMPARE_RECIPE:

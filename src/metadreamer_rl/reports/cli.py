@@ -102,6 +102,13 @@ def parser() -> argparse.ArgumentParser:
         default=64,
         help="start states per task of the value-of-information grid",
     )
+    for subcommand in (table1, policy, compare, outcomes):
+        subcommand.add_argument(
+            "--out",
+            default=str(store.DOCS),
+            help="folder of results.md, results.json and figures/, kept across commands "
+            "(default: docs)",
+        )
     return parser
 
 
@@ -142,7 +149,12 @@ def main(argv: list[str] | None = None) -> None:
     except (ValueError, ImportError) as error:
         command_parser.error(str(error))
     command = f"{store.COMMAND_PREFIX} " + " ".join(argv if argv is not None else sys.argv[1:])
+    with store.output_dir(args.out):
+        _run_and_write(command_parser, args, command)
 
+
+def _run_and_write(command_parser: argparse.ArgumentParser, args, command: str) -> None:
+    """Runs the subcommand's runs, merges their results into the store and writes it."""
     records, configs, curves, ran, families = [], {}, {}, set(), list(args.families)
     tables, comparison = {}, {}
     if args.command == "table1":
@@ -175,7 +187,9 @@ def main(argv: list[str] | None = None) -> None:
         configs = {k: v for result in comparison.values() for k, v in result["configs"].items()}
 
     if not (records or tables or comparison):
-        command_parser.exit(2, f"{args.command} produced no results; docs/ was left as it was\n")
+        command_parser.exit(
+            2, f"{args.command} produced no results; {store.DOCS} was left as it was\n"
+        )
     results = store.load_results()  # after the runs, which take hours: keeps what others wrote
     store.merge_results(
         results,
@@ -193,7 +207,7 @@ def main(argv: list[str] | None = None) -> None:
         for family, result in comparison.items():
             kept = {k: v for k, v in result.items() if k != "configs"}
             results["comparison"][family] = {**kept, "command": command}
-    store.DOCS.mkdir(exist_ok=True)
+    store.DOCS.mkdir(parents=True, exist_ok=True)
     store.RESULTS_JSON.write_text(json.dumps(results, indent=1))
     if args.command == "policy":
         write_policy_figures(results["records"], results["curves"])

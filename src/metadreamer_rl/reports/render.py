@@ -23,7 +23,7 @@ def render_markdown(
 
     Nothing else goes into it but the names of the figures in docs/figures.
     """
-    lines = ["# Results", "", "Generated from `docs/results.json`; do not edit by hand.", ""]
+    lines = ["# Results", "", f"Generated from `{store.RESULTS_JSON}`; do not edit by hand.", ""]
     lines += table1_lines(records, commands, configs or {})
     if any(r["table"] == "policy" for r in records):
         lines += policy_lines(records, commands, configs or {}, curves or {})

@@ -11,7 +11,9 @@ the families it ran; policy: the variants of the families it ran) and keeps ever
 
 from __future__ import annotations
 
+import contextlib
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +25,7 @@ __all__ = [
     "RESULTS_MD",
     "load_results",
     "merge_results",
+    "output_dir",
     "policy_run_name",
     "record",
     "replace_key",
@@ -32,6 +35,25 @@ DOCS = Path("docs")
 RESULTS_JSON = DOCS / "results.json"
 RESULTS_MD = DOCS / "results.md"
 FIGURES = DOCS / "figures"
+
+
+@contextlib.contextmanager
+def output_dir(path: str | Path) -> Iterator[Path]:
+    """Points `DOCS`, `RESULTS_JSON`, `RESULTS_MD` and `FIGURES` at ``path`` while it lasts.
+
+    For ``reports --out DIR``: every writer and renderer reads these names when it runs, so a
+    command's whole output goes to ``path`` without each of them taking the folder.
+    """
+    global DOCS, RESULTS_JSON, RESULTS_MD, FIGURES
+    saved = DOCS, RESULTS_JSON, RESULTS_MD, FIGURES
+    DOCS = Path(path)
+    RESULTS_JSON, RESULTS_MD, FIGURES = DOCS / "results.json", DOCS / "results.md", DOCS / "figures"
+    try:
+        yield DOCS
+    finally:
+        DOCS, RESULTS_JSON, RESULTS_MD, FIGURES = saved
+
+
 COMMAND_PREFIX = "python -m metadreamer_rl.reports"
 """How every recorded command starts."""
 # The same code ran under this name before the reports package existed: a recorded command
