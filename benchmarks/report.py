@@ -56,6 +56,10 @@ ROLLOUT_GROUP = "rollout_overhead"
 # test_real_workers.py).
 REAL_WORKERS_GROUP = "real_workers"
 
+# An iteration's policy phase (labelling and SAC updates) at the largest replay against the
+# smallest (benchmarks/test_relabel_cost.py): at most this ratio.
+RELABEL_GROUP, RELABEL_TARGET_RATIO = "relabel_cost", 1.2
+
 # One z-conditioned SAC update may take at most this multiple of the plain TorchRL update.
 SAC_UPDATE_TARGET_RATIO = 1.25
 
@@ -543,6 +547,50 @@ def real_workers_section(run: Run, benchmarks: list[dict]) -> list[str]:
     return lines
 
 
+def relabel_cost_section(run: Run, benchmarks: list[dict]) -> list[str]:
+    """An iteration's labelling at growing replay sizes, beside its SAC updates."""
+    updates, labellings = _split_reference(run, RELABEL_GROUP, benchmarks)
+    info = updates["extra_info"]
+    update_s = _median_s(updates)
+    lines = [
+        "Labelling is `prepare_policy_data` of a default Walker-2D R8I8 trainer: drawing the",
+        "iteration's real batches and labelling them with the label encoder's online z, with",
+        "the replay holding the given number of real transitions, copies of the trainer's",
+        'random episodes as they are ("falling", about 20 steps each) or counted as 1000-step',
+        'episodes ("upright"). The policy phase is labelling plus the iteration\'s SAC updates',
+        f"({info['updates']} x {info['batch_size']}: {update_s:.2f} s, median of "
+        f"{updates['stats']['rounds']} rounds, spread {_spread(updates)}), which the",
+        "replay's size does not touch; each kind's smallest replay is its reference.",
+        "",
+        "| episodes | stored transitions | labelling | policy phase | vs reference | rounds "
+        "| spread |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    by_kind: dict[str, list[dict]] = {}
+    for bench in sorted(labellings, key=lambda b: b["extra_info"]["stored"]):
+        by_kind.setdefault(bench["extra_info"]["episodes"], []).append(bench)
+    verdicts = []
+    for kind, subjects in by_kind.items():
+        smallest = update_s + _median_s(subjects[0])
+        ratio = 1.0
+        for bench in subjects:
+            phase = update_s + _median_s(bench)
+            ratio = phase / smallest
+            lines.append(
+                f"| {kind} | {bench['extra_info']['stored']:,} | {_median_s(bench):.2f} s "
+                f"| {phase:.2f} s | {ratio:.2f}x | {bench['stats']['rounds']} "
+                f"| {_spread(bench)} |"
+            )
+        verdict = "PASS" if ratio <= RELABEL_TARGET_RATIO else "FAIL"
+        verdicts.append(f"{kind} episodes {verdict} (measured {ratio:.2f}x)")
+    lines += [
+        "",
+        f"**Target:** the policy phase at the largest replay within {RELABEL_TARGET_RATIO}x of "
+        f"that at the smallest, measured in the same run: **{'; '.join(verdicts)}**.",
+    ]
+    return lines
+
+
 def generic_section(run: Run, benchmarks: list[dict]) -> list[str]:
     """Fallback for a group without its own section: round times and rates."""
     lines = [
@@ -604,6 +652,12 @@ SECTIONS: dict[str, Section] = {
         pytest_command=".venv/bin/pytest benchmarks/test_replay_speed.py --torch-threads 1 "
         "--benchmark-json docs/benchmarks/replay_sampling.json",
         write=replay_sampling_section,
+    ),
+    RELABEL_GROUP: Section(
+        title="Labels at sample time: an iteration's policy phase against the replay's size",
+        pytest_command=".venv/bin/pytest benchmarks/test_relabel_cost.py --torch-threads 1 "
+        "--benchmark-json docs/benchmarks/relabel_cost.json",
+        write=relabel_cost_section,
     ),
     REAL_WORKERS_GROUP: Section(
         title="Real episodes in worker processes",

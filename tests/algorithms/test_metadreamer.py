@@ -20,6 +20,7 @@ from metadreamer_rl.data import collect_transitions
 from metadreamer_rl.families.cartpole import CARTPOLE
 from metadreamer_rl.families.highway_merge import HIGHWAY_MERGE_V0
 from metadreamer_rl.families.navigation2d import NAVIGATION2D
+from metadreamer_rl.modules.relabel import online_labelled
 
 TINY_LOOP = {
     "iterations": 3,
@@ -179,14 +180,19 @@ class TestPolicyUpdate:
     def test_online_latent_is_the_meta_test_posterior_of_the_episode_so_far(self):
         trainer = make_trainer(("R",))
         trainer.pretrain()
-        trainer.collect()  # a second episode per task, so that the table spans episodes
-        table = trainer.online_posteriors()
-        assert len(table) == len(trainer.replay)
+        trainer.collect()  # a second episode per task, so that the labels span episodes
         L = TINY_MODEL.context_length
         encoder = trainer.encoder_decoder.encoder
         task = trainer.tasks.task_ids[1].item()
         stream = trainer.replay.transitions(task)
-        rows = table[table[keys.TASK_ID] == task]
+        rows = online_labelled(
+            trainer.label_encoder,
+            trainer.replay,
+            *trainer.replay.task_positions(task),
+            context_steps=L,
+            episodes_per_pass=1,  # one episode a pass: the passes join as one would give
+        )
+        assert (rows[keys.OBSERVATION] == stream[keys.OBSERVATION]).all()
         for episode_start in (0, trainer.env_class.horizon):
             episode = stream[episode_start : episode_start + L]
             with torch.no_grad():
@@ -212,8 +218,12 @@ class TestLatentPath:
         trainer.collect()
         task = trainer.tasks.task_ids[0].item()
         collected = trainer.replay.transitions(task)[trainer.env_class.horizon :]
-        table = trainer.online_posteriors()
-        relabelled = table[table[keys.TASK_ID] == task][trainer.env_class.horizon :]
+        relabelled = online_labelled(
+            trainer.label_encoder,
+            trainer.replay,
+            *trainer.replay.task_positions(task),
+            context_steps=TINY_MODEL.context_length,
+        )[trainer.env_class.horizon :]
         torch.testing.assert_close(collected[keys.LATENT_SAMPLE], relabelled[keys.LATENT_SAMPLE])
         assert bool(collected[keys.LATENT_SAMPLE][5].abs().sum() > 0)
 

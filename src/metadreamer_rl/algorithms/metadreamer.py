@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import copy
 import warnings
+from collections.abc import Iterator
 from dataclasses import asdict
 from functools import partial
 from typing import Any, ClassVar
@@ -61,12 +62,9 @@ from metadreamer_rl.modules.actor_critic import (
     make_sac_agent,
     make_sac_loss,
 )
-from metadreamer_rl.modules.latent import (
-    OnlinePosterior,
-    episode_latents,
-    explored_latents,
-)
+from metadreamer_rl.modules.latent import OnlinePosterior, explored_latents
 from metadreamer_rl.modules.latent import normalised_factors as _normalised
+from metadreamer_rl.modules.relabel import online_labelled, sample_labelable
 from metadreamer_rl.tasks import TaskSet
 
 __all__ = ["MetaDreamerConfig", "MetaDreamerTrainer", "normalised_factors"]
@@ -177,7 +175,7 @@ class MetaDreamerTrainer:
         self._row_of[ids] = torch.arange(len(ids), device=self.device)
         self.generator = torch.Generator().manual_seed(seed)
         self._posteriors: tuple[torch.Tensor, torch.Tensor] | None = None
-        self._online_table: TensorDictBase | None = None
+        self._online_batches: Iterator[TensorDictBase] | None = None
         self.last_real_return = float("nan")
         self.pretrained = False
         self.iteration = 0
@@ -417,60 +415,31 @@ class MetaDreamerTrainer:
         out = self.objective.loss(batch)
         return sum(out[k] for k in _SAC_TERMS), out
 
-    @torch.no_grad()
-    def online_posteriors(self) -> TensorDictBase:
-        """Every real transition with z as the online protocol gives it: ``[n]``.
-
-        The label encoder's `episode_latents` over the first L tuples of every stored episode
-        (L the context length: z is held after them), so the labels are what collection under
-        the online protocol would have given with these weights.
-        """
-        L = self.model_config.context_length
-        parts, windows, episode_of = [], [], []
-        rows = episodes = 0  # offsets into the concatenation of every task's part
-        for task_id in self.tasks.task_ids.tolist():
-            data = self.replay.transitions(task_id)
-            steps = data.get(keys.STEP_COUNT).reshape(-1)
-            start = torch.arange(len(steps), device=steps.device) - steps
-            keep = start >= 0  # an episode whose beginning the circular buffer dropped: skip
-            data, steps, start = data[keep], steps[keep], start[keep] - int((~keep).sum())
-            starts = torch.unique(start)
-            # First L tuples of each episode; the encoder is causal, so tuples of a following
-            # episode (CartPole's short ones) never reach an earlier step's posterior.
-            window = (starts[:, None] + torch.arange(L, device=starts.device)).clamp(
-                max=len(steps) - 1
-            )
-            windows.append(rows + window)
-            episode_of.append(episodes + torch.searchsorted(starts, start))
-            parts.append(data)
-            rows, episodes = rows + len(steps), episodes + len(starts)
-        # Every task's episodes in one encoder pass: L steps of one batch, not of N batches.
-        data = torch.cat(parts)
-        z, next_z = episode_latents(self.label_encoder, data[torch.cat(windows)], context_steps=L)
-        episode = torch.cat(episode_of)
-        steps = data.get(keys.STEP_COUNT).reshape(-1)
-        step = steps.clamp(max=L - 1)
-        held = steps >= L
-        data.set(
-            keys.LATENT_SAMPLE, torch.where(held[:, None], next_z[episode, -1], z[episode, step])
-        )
-        data.set((keys.NEXT, *keys.LATENT_SAMPLE), next_z[episode, step])
-        return data
-
     def prepare_policy_data(self) -> None:
-        """Computes the real transitions' latents for the next policy updates."""
+        """Draws or labels what the next policy updates need of the real transitions.
+
+        Under the online protocol with relabelling: this iteration's real batches, drawn now
+        and labelled with the label encoder's online z (`online_labelled`), so that labelling
+        costs what the batches hold, not what the replay does.
+        """
         c = self.config
-        self._posteriors, self._online_table = None, None
+        self._posteriors, self._online_batches = None, None
         if not self.online_latents:
             self._posteriors = self.task_posteriors()
         elif c.relabel and c.protocol == "online":
-            self._online_table = self.online_posteriors()
+            drawn = c.policy_updates_per_iteration * c.batch_size
+            labelled = online_labelled(
+                self.label_encoder,
+                self.replay,
+                *sample_labelable(self.replay, drawn),
+                context_steps=self.model_config.context_length,
+            )
+            self._online_batches = iter(labelled.split(c.batch_size))
 
     def _real_batch(self) -> TensorDictBase:
         c = self.config
-        if self._online_table is not None:
-            index = torch.randint(len(self._online_table), (c.batch_size,))
-            return self._online_table[index]
+        if self._online_batches is not None:
+            return next(self._online_batches)
         real = self.replay.sample(c.batch_size)
         if self._posteriors is None:
             return real  # the z each transition's behaviour acted on, stored by collection

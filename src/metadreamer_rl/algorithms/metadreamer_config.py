@@ -68,8 +68,9 @@ class MetaDreamerConfig(Config):
     (the z the policy then acts on in that task) instead of the prior z, which every task's
     random episodes share."""
     relabel: bool = True
-    """With ``real_latent="online"`` and the online protocol, relabel stored episodes with the
-    label encoder before each round of policy updates (False: keep the z they acted on)."""
+    """With ``real_latent="online"`` and the online protocol, label the real transitions of
+    each round of policy updates with the label encoder's online z, when the round's batches
+    are drawn (False: keep the z they acted on)."""
     label_encoder_tau: float = 1.0
     """Polyak rate, per iteration, of the label encoder toward the trained encoder. The label
     encoder gives every z the policy sees (collection, labels, imagination's task latents,

@@ -189,8 +189,41 @@ class TaskReplay:
 
     # -- reading -------------------------------------------------------------------------
 
-    def _gather(self, slots: torch.Tensor, positions: torch.Tensor) -> TensorDictBase:
-        return self._data[slots.expand_as(positions), positions].to(self.device)
+    def gather(
+        self, rows: torch.Tensor, positions: torch.Tensor, entries: Sequence | None = None
+    ) -> TensorDictBase:
+        """The stored transitions at ``rows`` and ``positions``, broadcast together.
+
+        As `sample_positions` gives them; only ``entries`` where given.
+        """
+        data = self._data if entries is None else self._data.select(*entries)
+        return data[rows.expand_as(positions), positions].to(self.device)
+
+    def episode_starts(self, rows: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
+        """Where each transition's episode begins, counted from its task's oldest transition.
+
+        Negative where the circular buffer has dropped the episode's first transitions.
+        """
+        steps = self.gather(rows, positions, [keys.STEP_COUNT]).get(keys.STEP_COUNT)
+        offsets = (positions - self._oldest(rows)) % self.capacity_per_task
+        return offsets - steps.reshape(offsets.shape).to(offsets.device)
+
+    def episode_prefixes(
+        self,
+        rows: torch.Tensor,
+        starts: torch.Tensor,
+        length: int,
+        entries: Sequence | None = None,
+    ) -> TensorDictBase:
+        """The ``length`` transitions from each ``starts`` (`episode_starts`) on: ``[E, length]``.
+
+        A prefix that would run past its task's newest transition repeats that one (the
+        encoders are causal: no step of an episode reads the padding).
+        """
+        last = (self._sizes()[rows] - 1)[:, None]
+        offsets = (starts[:, None] + torch.arange(length)).clamp(max=last)
+        positions = (self._oldest(rows)[:, None] + offsets) % self.capacity_per_task
+        return self.gather(rows[:, None], positions, entries)
 
     def sample_context(
         self, windows_per_task: int, task_ids: Sequence[int] | None = None
@@ -211,19 +244,29 @@ class TaskReplay:
         starts = torch.rand(len(slots), windows_per_task) * (sizes - L + 1)[:, None]
         offsets = starts.long()[..., None] + torch.arange(L)
         positions = (self._oldest(slots)[:, None, None] + offsets) % self.capacity_per_task
-        return self._gather(slots[:, None, None], positions)
+        return self.gather(slots[:, None, None], positions)
 
     def transitions(self, task_id: int) -> TensorDictBase:
         """Every stored transition of ``task_id``, oldest first (a copy), ``[n]``."""
+        return self.gather(*self.task_positions(task_id))
+
+    def task_positions(self, task_id: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Rows and buffer positions of every stored transition of ``task_id``, oldest first."""
         n = self.num_transitions(task_id)
         if n == 0:
             raise KeyError(f"no transitions stored for task {task_id}")
         slot = self._slots(torch.tensor([task_id]))[0]
         positions = (self._oldest(slot) + torch.arange(n)) % self.capacity_per_task
-        return self._gather(slot, positions)
+        return slot.expand(n), positions
 
     def sample(self, batch_size: int, task_ids: Sequence[int] | None = None) -> TensorDictBase:
         """``batch_size`` transitions drawn uniformly over the chosen tasks' transitions."""
+        return self.gather(*self.sample_positions(batch_size, task_ids))
+
+    def sample_positions(
+        self, batch_size: int, task_ids: Sequence[int] | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Rows and buffer positions of `sample`'s draws, for `gather` and `episode_starts`."""
         check_count("batch_size", batch_size)
         slots, sizes = self._rows(task_ids)
         if sizes.sum() == 0:
@@ -232,8 +275,7 @@ class TaskReplay:
         flat = torch.randint(int(sizes.sum()), (batch_size,))
         ends = torch.cumsum(sizes, 0)
         task = torch.searchsorted(ends, flat, right=True)
-        within = flat - (ends - sizes)[task]
-        return self._gather(slots[task], within)
+        return slots[task], flat - (ends - sizes)[task]
 
     def sample_per_task(
         self,
@@ -252,7 +294,7 @@ class TaskReplay:
             task_ids, at_least=1, problem="hold no transitions; collect before sampling"
         )
         draws = torch.rand(len(slots), batch_size, generator=generator)
-        return self._gather(slots[:, None], (draws * sizes[:, None]).long())
+        return self.gather(slots[:, None], (draws * sizes[:, None]).long())
 
     # -- checkpoints ---------------------------------------------------------------------
 
