@@ -60,8 +60,9 @@ REAL_WORKERS_GROUP = "real_workers"
 # smallest (benchmarks/test_relabel_cost.py): at most this ratio.
 RELABEL_GROUP, RELABEL_TARGET_RATIO = "relabel_cost", 1.2
 
-# One z-conditioned SAC update may take at most this multiple of the plain TorchRL update.
-SAC_UPDATE_TARGET_RATIO = 1.25
+# One z-conditioned SAC update may take at most this multiple of the plain TorchRL update, and
+# this one of a hand-written plain-torch update of the same networks.
+SAC_UPDATE_TARGET_RATIO, SAC_HAND_WRITTEN_TARGET_RATIO = 1.25, 1.3
 
 # CPUs this busy (as a fraction) just before or after the run mean other processes competed.
 BUSY_FRACTION = 0.2
@@ -352,16 +353,18 @@ def sac_update_section(run: Run, benchmarks: list[dict]) -> list[str]:
         "with `make_sac_loss`, reading `observation` and `(latent, sample)`; the plain reference",
         "is a `ProbabilisticActor` and `ValueOperator` built directly on `torchrl.modules.MLP`",
         "with a plain `SACLoss` / `DiscreteSACLoss`, reading one `observation` that already holds",
-        "the latent. Both have the same widths, parameter counts and loss settings. Times are",
-        "median round times.",
+        "the latent. The hand-written update is the same networks in plain torch, CleanRL's",
+        "way: no tensordict or wrappers, one Adam per loss (`HandWrittenSAC`). All have the same",
+        "widths, parameter counts and loss settings. Times are median round times.",
         "",
         "| family | action space | agent | loss | actor / Q params | B | update time | updates/s "
         "| vs plain | rounds | spread |",
         "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    verdicts = []
+    verdicts, hand_verdicts = [], []
     for family, family_benchmarks in _by_family(benchmarks).items():
         plain, others = _split_reference(run, f"{SAC_GROUP} ({family})", family_benchmarks)
+        agents = {b["extra_info"]["agent"]: b for b in family_benchmarks}
         for bench in [plain, *others]:
             info = bench["extra_info"]
             ratio = _median_s(bench) / _median_s(plain)
@@ -371,16 +374,27 @@ def sac_update_section(run: Run, benchmarks: list[dict]) -> list[str]:
                 f"| {_ms(_median_s(bench))} | {_fmt(1 / _median_s(bench))} | {ratio:.2f}x "
                 f"| {bench['stats']['rounds']} | {_spread(bench)} |"
             )
-            if bench is not plain:
+            if info["agent"] == "z-conditioned":
                 verdict = "PASS" if ratio <= SAC_UPDATE_TARGET_RATIO else "FAIL"
                 verdicts.append(f"{info['action_space']} ({family}) **{verdict}** ({ratio:.2f}x)")
-    return [
-        *lines,
-        "",
+        if "z-conditioned" in agents and "hand-written" in agents:
+            ratio = _median_s(agents["z-conditioned"]) / _median_s(agents["hand-written"])
+            verdict = "PASS" if ratio <= SAC_HAND_WRITTEN_TARGET_RATIO else "FAIL"
+            action_space = agents["z-conditioned"]["extra_info"]["action_space"]
+            hand_verdicts.append(f"{action_space} ({family}) **{verdict}** ({ratio:.2f}x)")
+    targets = [
         "**Target:** one z-conditioned SAC update takes at most "
         f"{SAC_UPDATE_TARGET_RATIO:.2f}x the time of the plain TorchRL update with the same "
         f"networks and batch, measured in the same run: {'; '.join(verdicts)}.",
     ]
+    if hand_verdicts:
+        targets += [
+            "",
+            "**Target:** one z-conditioned SAC update takes at most "
+            f"{SAC_HAND_WRITTEN_TARGET_RATIO:.2f}x the time of the hand-written update of the "
+            f"same networks and batch, measured in the same run: {'; '.join(hand_verdicts)}.",
+        ]
+    return [*lines, "", *targets]
 
 
 def baseline_budget_section(run: Run, benchmarks: list[dict]) -> list[str]:

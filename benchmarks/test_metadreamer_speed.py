@@ -1,11 +1,13 @@
 """Speed benchmarks of MetaDreamer's parts, each next to its reference measured in the same run.
 
 * ``imagination_throughput``: `ImaginedMetaEnv` steps against the real batched env of the family.
-* ``sac_update``: one update of the z-conditioned SAC agent against a plain TorchRL SAC agent.
+* ``sac_update``: one update of the z-conditioned SAC agent against a plain TorchRL SAC agent
+  and a hand-written plain-torch update of the same networks (`HandWrittenSAC`).
 """
 
 from __future__ import annotations
 
+import copy
 import functools
 
 import pytest
@@ -208,7 +210,116 @@ def _num_params(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 
 
-@pytest.mark.parametrize("agent", ["z-conditioned", "plain"])
+def _hand_mlp(in_features: int, out_features: int) -> nn.Sequential:
+    layers, width = [], in_features
+    for _ in range(NUM_LAYERS):
+        layers += [nn.Linear(width, HIDDEN_DIM), nn.ReLU()]
+        width = HIDDEN_DIM
+    return nn.Sequential(*layers, nn.Linear(width, out_features))
+
+
+class HandWrittenSAC:
+    """The limit: a CleanRL-style SAC update in plain torch (no tensordict, no wrappers).
+
+    The same networks (actor, twin Q-nets and their targets, a learned temperature) and loss
+    settings as the TorchRL agents; one Adam per loss, as CleanRL steps them.
+    """
+
+    def __init__(self, env_cls: type[MetaEnv], spec: TensorSpec, discrete: bool) -> None:
+        S, A = env_cls.state_dim + LATENT_DIM, env_cls.action_dim
+        self.discrete = discrete
+        self.actor = _hand_mlp(S, A if discrete else 2 * A)
+        q_in, q_out = (S, A) if discrete else (S + A, 1)
+        self.qvalues = nn.ModuleList([_hand_mlp(q_in, q_out) for _ in range(2)])
+        self.targets = copy.deepcopy(self.qvalues).requires_grad_(False)
+        self.log_alpha = torch.zeros(1, requires_grad=True)  # alpha_init 1
+        self.target_entropy = -float(A)
+        if not discrete:
+            self.low, self.high = spec.space.low, spec.space.high
+        self.q_optimizer = torch.optim.Adam(self.qvalues.parameters(), lr=LR)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=LR)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=LR)
+
+    def parameters(self):
+        return [*self.actor.parameters(), *self.qvalues.parameters(), self.log_alpha]
+
+    def _policy(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A reparameterised tanh-Gaussian action in the action box and its log-probability."""
+        loc, raw_scale = self.actor(observation).chunk(2, -1)
+        scale = nn.functional.softplus(raw_scale) + 1e-4
+        noise = loc + scale * torch.randn_like(loc)
+        squashed = torch.tanh(noise)
+        log_prob = torch.distributions.Normal(loc, scale).log_prob(noise)
+        log_prob = (log_prob - torch.log1p(-squashed.square() + 1e-6)).sum(-1, keepdim=True)
+        action = self.low + (squashed + 1) * (self.high - self.low) / 2
+        return action, log_prob
+
+    def _q(self, nets, observation, action=None) -> list[torch.Tensor]:
+        inputs = observation if action is None else torch.cat([observation, action], -1)
+        return [net(inputs) for net in nets]
+
+    def update(self, batch: dict[str, torch.Tensor]) -> None:
+        """One CleanRL-style step of the critics, the actor and the temperature."""
+        s, a, r, s2, done = batch["s"], batch["a"], batch["r"], batch["s2"], batch["done"]
+        alpha = self.log_alpha.exp().detach()
+        with torch.no_grad():
+            if self.discrete:
+                logits = self.actor(s2)
+                probs, logp = logits.softmax(-1), logits.log_softmax(-1)
+                q_next = torch.min(*self._q(self.targets, s2)) - alpha * logp
+                next_value = (probs * q_next).sum(-1, keepdim=True)
+            else:
+                a2, logp2 = self._policy(s2)
+                next_value = torch.min(*self._q(self.targets, s2, a2)) - alpha * logp2
+            target = r + GAMMA * (1 - done) * next_value
+        if self.discrete:
+            taken = a.argmax(-1, keepdim=True)
+            q_taken = [q.gather(-1, taken) for q in self._q(self.qvalues, s)]
+        else:
+            q_taken = self._q(self.qvalues, s, a)
+        q_loss = sum(nn.functional.mse_loss(q, target) for q in q_taken)
+        self.q_optimizer.zero_grad()
+        q_loss.backward()
+        self.q_optimizer.step()
+
+        if self.discrete:
+            logits = self.actor(s)
+            probs, logp = logits.softmax(-1), logits.log_softmax(-1)
+            with torch.no_grad():
+                q_now = torch.min(*self._q(self.qvalues, s))
+            actor_loss = (probs * (alpha * logp - q_now)).sum(-1).mean()
+            entropy_gap = (probs * (logp + self.target_entropy)).sum(-1).detach()
+        else:
+            action, logp = self._policy(s)
+            actor_loss = (alpha * logp - torch.min(*self._q(self.qvalues, s, action))).mean()
+            entropy_gap = (logp + self.target_entropy).detach()
+        self.actor_optimizer.zero_grad()
+        actor_loss.backward()
+        self.actor_optimizer.step()
+
+        alpha_loss = -(self.log_alpha * entropy_gap).mean()
+        self.alpha_optimizer.zero_grad()
+        alpha_loss.backward()
+        self.alpha_optimizer.step()
+        with torch.no_grad():
+            for target_param, param in zip(
+                self.targets.parameters(), self.qvalues.parameters(), strict=True
+            ):
+                target_param.lerp_(param, TAU)
+
+
+def _hand_batch(batch) -> dict[str, torch.Tensor]:
+    """The plain agent's batch (latent inside the observation) as plain tensors."""
+    return {
+        "s": batch[keys.OBSERVATION],
+        "a": batch[keys.ACTION].float(),
+        "r": batch[keys.NEXT, keys.REWARD],
+        "s2": batch[keys.NEXT, keys.OBSERVATION],
+        "done": batch[keys.NEXT, keys.TERMINATED].float(),
+    }
+
+
+@pytest.mark.parametrize("agent", ["z-conditioned", "plain", "hand-written"])
 @pytest.mark.parametrize("env_cls", FAMILIES)
 def test_sac_update(benchmark, env_cls: type[MetaEnv], agent: str) -> None:
     discrete = env_cls is CartPoleEnv
@@ -218,6 +329,9 @@ def test_sac_update(benchmark, env_cls: type[MetaEnv], agent: str) -> None:
         env_cls, latent_dim=LATENT_DIM, hidden_dim=HIDDEN_DIM, num_layers=NUM_LAYERS
     )
     spec = z_actor.spec[keys.ACTION]
+    if agent == "hand-written":
+        _hand_written_benchmark(benchmark, env_cls, spec, discrete, z_actor, z_qvalue)
+        return
     if agent == "z-conditioned":
         actor, qvalue = z_actor, z_qvalue
         loss, updater = make_sac_loss(
@@ -232,19 +346,7 @@ def test_sac_update(benchmark, env_cls: type[MetaEnv], agent: str) -> None:
     batch = _transitions(env_cls, spec, latent_in_observation=agent == "plain")
     optimizer = torch.optim.Adam(loss.parameters(), lr=LR)
 
-    benchmark.group = SAC_GROUP
-    benchmark.extra_info.update(
-        family=env_cls.family.name,
-        action_space="discrete" if discrete else "continuous",
-        agent=agent,
-        loss=type(loss).__name__,
-        batch_size=BATCH_SIZE,
-        hidden_dim=HIDDEN_DIM,
-        num_layers=NUM_LAYERS,
-        actor_params=_num_params(actor),
-        qvalue_params=_num_params(qvalue),
-        reference=agent == "plain",
-    )
+    _describe(benchmark, env_cls, discrete, agent, type(loss).__name__, actor, qvalue)
     benchmark.pedantic(
         _sac_update,
         args=(loss, updater, optimizer, batch),
@@ -255,3 +357,34 @@ def test_sac_update(benchmark, env_cls: type[MetaEnv], agent: str) -> None:
     # Outside the timing: the update ran on finite losses.
     out = loss(batch)
     assert all(bool(torch.isfinite(out[name])) for name in ("loss_actor", "loss_qvalue"))
+
+
+def _describe(benchmark, env_cls, discrete: bool, agent: str, loss: str, actor, qvalue) -> None:
+    benchmark.group = SAC_GROUP
+    benchmark.extra_info.update(
+        family=env_cls.family.name,
+        action_space="discrete" if discrete else "continuous",
+        agent=agent,
+        loss=loss,
+        batch_size=BATCH_SIZE,
+        hidden_dim=HIDDEN_DIM,
+        num_layers=NUM_LAYERS,
+        actor_params=_num_params(actor),
+        qvalue_params=_num_params(qvalue),
+        reference=agent == "plain",
+    )
+
+
+def _hand_written_benchmark(benchmark, env_cls, spec, discrete: bool, z_actor, z_qvalue) -> None:
+    sac = HandWrittenSAC(env_cls, spec, discrete)
+    # The same networks: one actor, one of the two Q-nets (the TorchRL agents hold one Q
+    # module, which the loss copies into two), parameter for parameter.
+    assert _num_params(sac.actor) == _num_params(z_actor)
+    assert _num_params(sac.qvalues[0]) == _num_params(z_qvalue)
+    batch = _hand_batch(_transitions(env_cls, spec, latent_in_observation=True))
+    actor, qvalue = sac.actor, sac.qvalues[0]
+    _describe(benchmark, env_cls, discrete, "hand-written", "plain torch", actor, qvalue)
+    benchmark.pedantic(
+        sac.update, args=(batch,), rounds=SAC_ROUNDS, warmup_rounds=SAC_WARMUP_ROUNDS
+    )
+    assert all(bool(torch.isfinite(p).all()) for p in sac.parameters())
