@@ -15,6 +15,7 @@ from metadreamer_rl.families.cartpole import CartPoleEnv
 from metadreamer_rl.families.highway_merge import HighwayMergeV0Env, HighwayMergeV1Env
 from metadreamer_rl.families.navigation2d import Navigation2DEnv
 from metadreamer_rl.families.pick_place import PickPlaceEnv
+from metadreamer_rl.families.point_robot import PointRobotEnv
 from metadreamer_rl.families.walker2d import Walker2DEnv
 from metadreamer_rl.tasks import TaskFamily, TaskSet
 
@@ -27,6 +28,7 @@ __all__ = [
     "Navigation2DEnv",
     "PhysicsPrior",
     "PickPlaceEnv",
+    "PointRobotEnv",
     "Walker2DEnv",
     "get_env_class",
     "get_family",
@@ -62,6 +64,7 @@ for _env_class in (
     HighwayMergeV1Env,
     Walker2DEnv,
     PickPlaceEnv,
+    PointRobotEnv,
 ):
     register_family(_env_class)
 del _env_class

@@ -22,11 +22,16 @@ from metadreamer_rl import keys
 from metadreamer_rl.config import check_count
 from metadreamer_rl.tasks import TaskFamily, TaskSet
 
-__all__ = ["MetaEnv", "PhysicsPrior", "checked_action"]
+__all__ = ["MetaEnv", "PhysicsPrior", "checked_action", "never_terminal"]
 
 # Actions may overshoot their bounds by float rounding (e.g. a tanh squashed to exactly 1.0);
 # anything beyond this is a caller bug and is rejected.
 _ACTION_BOUND_TOLERANCE = 1e-5
+
+
+def never_terminal(observation: torch.Tensor) -> torch.Tensor:
+    """`MetaEnv.is_terminal` of a family whose episodes end only at the horizon: all False."""
+    return torch.zeros(*observation.shape[:-1], 1, dtype=torch.bool, device=observation.device)
 
 
 class PhysicsPrior(Protocol):

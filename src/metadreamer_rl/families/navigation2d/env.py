@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.data import Bounded, TensorSpec
 
-from metadreamer_rl.families.base import MetaEnv
+from metadreamer_rl.families.base import MetaEnv, never_terminal
 from metadreamer_rl.families.navigation2d.defaults import RUN_DEFAULTS
 from metadreamer_rl.families.navigation2d.physics import (
     HALF_WIDTH,
@@ -67,7 +67,7 @@ class Navigation2DEnv(MetaEnv):
     @classmethod
     def is_terminal(cls, observation: torch.Tensor) -> torch.Tensor:
         """Navigation-2D never terminates early: episodes end at the horizon."""
-        return torch.zeros(*observation.shape[:-1], 1, dtype=torch.bool, device=observation.device)
+        return never_terminal(observation)
 
     @classmethod
     def physics_prior(cls) -> Navigation2DPhysics:

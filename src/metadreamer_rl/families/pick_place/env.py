@@ -9,7 +9,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.data import Bounded, TensorSpec, Unbounded
 
-from metadreamer_rl.families.base import MetaEnv
+from metadreamer_rl.families.base import MetaEnv, never_terminal
 from metadreamer_rl.families.pick_place import simulator as sim
 from metadreamer_rl.families.pick_place.defaults import RUN_DEFAULTS
 from metadreamer_rl.families.pick_place.speculate import speculate_goal_x
@@ -126,7 +126,7 @@ class PickPlaceEnv(MetaEnv):
     @classmethod
     def is_terminal(cls, observation: torch.Tensor) -> torch.Tensor:
         """Meta-World never ends an episode early: episodes end at the horizon."""
-        return torch.zeros(*observation.shape[:-1], 1, dtype=torch.bool, device=observation.device)
+        return never_terminal(observation)
 
     @classmethod
     def speculate_factors(cls, transitions: TensorDictBase) -> torch.Tensor:
