@@ -116,14 +116,17 @@ def train_until(
         while position() < total:
             metrics = advance()
             done = position()
+            # Read once: a press during the hooks stops the loop after the next iteration, so
+            # that the stop hooks always run before a stop.
+            stopping = owner and bool(_stop_requests) and done < total
             for every in hooks:
-                if every.due(done, total) or (owner and _stop_requests and every.on_stop):
+                if every.due(done, total) or (stopping and every.on_stop):
                     every.hook(done, metrics)
             bar.update(1)
             shown = postfix(done, metrics) if postfix is not None else None
             if shown is not None:
                 bar.set_postfix(shown)
-            if owner and _stop_requests and done < total:
+            if stopping:
                 bar.close()
                 saved = any(every.on_stop for every in hooks)
                 raise TrainingStopped(
