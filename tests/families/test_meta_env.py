@@ -126,6 +126,7 @@ class TestSpecs:
             "highway_merge_v1",
             "walker2d",
             "pick_place",
+            "point_robot",
         }
         assert get_env_class("navigation2d") is Navigation2DEnv
         assert get_env_class("cartpole") is CartPoleEnv
