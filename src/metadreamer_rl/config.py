@@ -16,7 +16,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, fields
 from typing import Any, ClassVar, TypeVar
 
-__all__ = ["Config", "check_count", "check_positive_int", "from_checked_dict"]
+__all__ = ["Config", "check_count", "check_positive_int", "count_rule", "from_checked_dict"]
 
 T = TypeVar("T")
 C = TypeVar("C", bound="Config")
@@ -111,10 +111,14 @@ def check_count(name: str, value: Any, *, minimum: int = 1) -> int:
     is allowed, e.g. ``num_train must be a positive integer (1 or more), got 0``.
     """
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
-        kinds = {0: "a non-negative integer", 1: "a positive integer"}
-        allowed = kinds.get(minimum, "an integer")
-        raise ValueError(f"{name} must be {allowed} ({minimum} or more), got {value!r}")
+        raise ValueError(f"{name} must be {count_rule(minimum)}, got {value!r}")
     return int(value)
+
+
+def count_rule(minimum: int = 1) -> str:
+    """What `check_count` allows, in words: ``"a positive integer (1 or more)"``."""
+    kind = {0: "a non-negative integer", 1: "a positive integer"}.get(minimum, "an integer")
+    return f"{kind} ({minimum} or more)"
 
 
 def check_positive_int(name: str, value: Any) -> None:

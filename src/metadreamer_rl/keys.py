@@ -27,6 +27,9 @@ LATENT = "latent"
 LATENT_LOC = (LATENT, "loc")
 LATENT_SCALE = (LATENT, "scale")
 LATENT_SAMPLE = (LATENT, "sample")
+# What a context encoder reads of a transition: (s, a, r, s').
+CONTEXT = (OBSERVATION, ACTION, (NEXT, REWARD), (NEXT, OBSERVATION))
+
 # The detached copy of the latent that actors and critics read, kept apart from the encoder's
 # sample so that policy losses never touch the encoder's graph.
 POLICY_LATENT = (LATENT, "policy_input")

@@ -199,12 +199,16 @@ class TaskReplay:
         data = self._data if entries is None else self._data.select(*entries)
         return data[rows.expand_as(positions), positions].to(self.device)
 
-    def episode_starts(self, rows: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
+    def episode_starts(
+        self, rows: torch.Tensor, positions: torch.Tensor, steps: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Where each transition's episode begins, counted from its task's oldest transition.
 
         Negative where the circular buffer has dropped the episode's first transitions.
+        ``steps``: the transitions' step counts where the caller has gathered them already.
         """
-        steps = self.gather(rows, positions, [keys.STEP_COUNT]).get(keys.STEP_COUNT)
+        if steps is None:
+            steps = self.gather(rows, positions, [keys.STEP_COUNT]).get(keys.STEP_COUNT)
         offsets = (positions - self._oldest(rows)) % self.capacity_per_task
         return offsets - steps.reshape(offsets.shape).to(offsets.device)
 

@@ -138,12 +138,8 @@ def _unguarded_main_script() -> str | None:
     unguarded when it has top-level calls but no ``if __name__ == "__main__":``.
     """
     main = sys.modules.get("__main__")
-    spec = getattr(main, "__spec__", None)
-    if (
-        spec is not None
-        and spec.name
-        and (spec.name == "__main__" or spec.name.endswith(".__main__"))
-    ):
+    module = getattr(getattr(main, "__spec__", None), "name", None) or ""
+    if module.rpartition(".")[2] == "__main__":
         return None
     path = getattr(main, "__file__", None)
     if path is None or not os.path.exists(path):
@@ -156,12 +152,11 @@ def _unguarded_main_script() -> str | None:
     if any(_is_main_guard(statement) for statement in body):
         return None
     definitions = (ast.Import, ast.ImportFrom, ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)
-    work = [
-        statement
-        for statement in body
-        if not isinstance(statement, definitions)
+    work = any(
+        not isinstance(statement, definitions)
         and any(isinstance(node, ast.Call) for node in ast.walk(statement))
-    ]
+        for statement in body
+    )
     return path if work else None
 
 

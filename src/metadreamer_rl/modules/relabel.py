@@ -17,15 +17,7 @@ from metadreamer_rl.data.replay import TaskReplay
 from metadreamer_rl.modules.encoders import ContextEncoder
 from metadreamer_rl.modules.latent import episode_latents
 
-__all__ = ["CONTEXT_ENTRIES", "online_labelled", "sample_labelable"]
-
-CONTEXT_ENTRIES = (
-    keys.OBSERVATION,
-    keys.ACTION,
-    (keys.NEXT, keys.REWARD),
-    (keys.NEXT, keys.OBSERVATION),
-)
-"""What an encoder reads of a transition."""
+__all__ = ["online_labelled", "sample_labelable"]
 
 
 def sample_labelable(replay: TaskReplay, batch_size: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -64,7 +56,8 @@ def online_labelled(
             (`sample_labelable` draws none).
     """
     data = replay.gather(rows, positions)
-    starts = replay.episode_starts(rows, positions)
+    steps = data.get(keys.STEP_COUNT).reshape(-1)
+    starts = replay.episode_starts(rows, positions, steps=steps)
     if (starts < 0).any():
         raise ValueError(
             "some transitions' episode starts are no longer stored; draw them with sample_labelable"
@@ -79,7 +72,7 @@ def online_labelled(
     )
     # Each episode is encoded as far as its latest drawn step needs (z is held after L tuples),
     # shortest first, so that no pass encodes a longer prefix than its longest need.
-    steps = data.get(keys.STEP_COUNT).reshape(-1).to(starts.device)
+    steps = steps.to(starts.device)
     step = steps.clamp(max=L - 1)
     needed = torch.zeros(len(episodes), dtype=torch.long, device=starts.device)
     needed = needed.scatter_reduce(0, episode, step + 1, reduce="amax")
@@ -88,7 +81,7 @@ def online_labelled(
     for chunk in torch.split(torch.argsort(needed), episodes_per_pass):
         length = int(needed[chunk].max())
         prefixes = replay.episode_prefixes(
-            episodes[chunk, 0], episodes[chunk, 1], length, CONTEXT_ENTRIES
+            episodes[chunk, 0], episodes[chunk, 1], length, keys.CONTEXT
         )
         before, after = episode_latents(encoder, prefixes, context_steps=length)
         z[chunk, :length], next_z[chunk, :length] = before.to(z.device), after.to(z.device)

@@ -32,13 +32,6 @@ from metadreamer_rl.modules.encoders import ProductOfGaussiansEncoder, latent_pr
 
 __all__ = ["PEARLLoss", "task_posterior"]
 
-_CONTEXT_KEYS = (
-    keys.OBSERVATION,
-    keys.ACTION,
-    (keys.NEXT, keys.REWARD),
-    (keys.NEXT, keys.OBSERVATION),
-)
-
 
 def task_posterior(
     encoder: ProductOfGaussiansEncoder, context: TensorDictBase, *, num_actions: int | None = None
@@ -48,12 +41,12 @@ def task_posterior(
     ``num_actions`` one-hot encodes index actions (a categorical env); one-hot or continuous
     actions are read as they are.
     """
-    missing = [k for k in _CONTEXT_KEYS if k not in context.keys(include_nested=True)]
+    missing = [k for k in keys.CONTEXT if k not in context.keys(include_nested=True)]
     if missing:
         raise KeyError(f"PEARL context lacks {missing}")
     if context.ndim != 2:
         raise ValueError(f"context must be [tasks, transitions], got batch {context.batch_size}")
-    observation, action, reward, next_observation = (context.get(k) for k in _CONTEXT_KEYS)
+    observation, action, reward, next_observation = (context.get(k) for k in keys.CONTEXT)
     if num_actions is not None and action.shape[-1] != num_actions:
         action = nn.functional.one_hot(action.long(), num_actions)
     loc, scale = encoder(observation, action, reward, next_observation)

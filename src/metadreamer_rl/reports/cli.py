@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 
+from metadreamer_rl.config import count_rule
 from metadreamer_rl.experiments import METADREAMER_VARIANTS
 from metadreamer_rl.experiments.comparison import (
     DEFAULT_METHODS,
@@ -119,7 +120,7 @@ def _positive_int(text: str) -> int:
     except ValueError:
         value = 0
     if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer (1 or more), got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be {count_rule()}, got {text!r}")
     return value
 
 
