@@ -244,6 +244,9 @@ def test_done_rows_stop_counting(kind, categorical, protocol):
     lengths = [len(_until_done(ep, row)) for ep in episodes for row in range(4)]
     assert max(lengths) < CartPoleEnv.horizon  # every row terminated early
     assert torch.allclose(result.returns, _expected_returns(episodes), atol=1e-5)
+    # Steps until each episode ended, [task, episode]; the last episode's mean is the summary.
+    assert torch.equal(result.lengths, torch.tensor(lengths).reshape(2, 4).T)
+    assert result.post_adaptation_length == sum(lengths[4:]) / 4
     # online: the last episode's own tuples; explore_exploit: the first (exploring) episode's.
     source = episodes[-1] if protocol == "online" else episodes[0]
     final = torch.stack(
@@ -254,6 +257,7 @@ def test_done_rows_stop_counting(kind, categorical, protocol):
         _cartpole(**env_kwargs), actor, torch.zeros(4, LATENT_DIM), num_episodes=2
     )
     assert torch.allclose(fixed.returns, result.returns)
+    assert torch.equal(fixed.lengths, result.lengths)
 
 
 def test_fixed_latents_match_a_plain_rollout():

@@ -153,6 +153,32 @@ class TestDataEfficiency:
         assert "| MAML-R8 | 0 / 2 | not reached | - |" in text
         assert "PEARL-R8 final" in text
 
+    def test_references_and_episode_lengths_where_runs_logged_them(self):
+        with_lengths = {
+            name: {
+                seed: [{**row, "interpolation_length": 20.0 * (seed + 1)} for row in curve]
+                for seed, curve in runs.items()
+            }
+            for name, runs in CURVES.items()
+        }
+        result = data_efficiency(with_lengths, RANDOM, baselines=("PEARL-R8", "MAML-R8"))
+        assert {row["final_length"] for row in result["rows"]} == {30.0}  # mean of 20 and 40
+        result["references"] = {
+            "random_return": RANDOM,
+            "random_length": 21.0,
+            "fall_return": -44.8,
+            "fall_length": 6.0,
+        }
+        text = "\n".join(render_data_efficiency(result))
+        assert "uniformly random actions -165.0 (21 steps per episode)" in text
+        assert "fastest fall -44.8 (6 steps per episode)" in text
+        assert "| steps per episode at the end |" in text
+        assert "| 30 |" in text
+        # Curves without lengths (written before they were logged): no such column.
+        plain = "\n".join(render_data_efficiency(data_efficiency(CURVES, RANDOM)))
+        assert "steps per episode" not in plain
+        assert "References" not in plain
+
     def test_report_renders_the_section_with_its_command(self):
         result = data_efficiency(CURVES, RANDOM, baselines=("PEARL-R8", "MAML-R8"))
         lower = data_efficiency(CURVES, RANDOM, fraction=0.5, baselines=("PEARL-R8", "MAML-R8"))

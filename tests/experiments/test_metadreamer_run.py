@@ -31,6 +31,7 @@ from metadreamer_rl.experiments.metadreamer import (
     random_policy_result,
 )
 from metadreamer_rl.experiments.run_dirs import check_run_dirs
+from metadreamer_rl.experiments.runner import read_learning_curve
 from metadreamer_rl.families import CartPoleEnv, Navigation2DEnv, get_family
 from metadreamer_rl.reports.runs import run_or_reuse
 
@@ -63,6 +64,8 @@ TEST_KEYS = {
     "first_episode_return",
     "prior_return",
     "random_return",
+    "post_adaptation_length",
+    "random_length",
     "per_task",
 }
 # What each variant must be, stated independently of VARIANTS: (real tasks, sources, oracle).
@@ -185,6 +188,16 @@ class TestOutputs:
             assert set(result["per_task"][0]["factors"]) == {"x_goal", "y_goal"}
             finals = [row["post_adaptation_return"] for row in result["per_task"]]
             assert sum(finals) / len(finals) == pytest.approx(result["post_adaptation_return"])
+
+    def test_episode_lengths_and_no_fall_where_episodes_cannot_end_early(self, finished):
+        _, run_dir, metrics = finished
+        horizon = Navigation2DEnv.horizon
+        for split in ("interpolation", "extrapolation"):
+            assert metrics[split]["post_adaptation_length"] == horizon
+            assert metrics[split]["random_length"] == horizon
+            assert "fall_return" not in metrics[split]  # Navigation-2D has no fall_action
+        curve = read_learning_curve(run_dir)
+        assert [row["interpolation_length"] for row in curve] == [horizon] * len(curve)
 
     def test_random_return_is_a_random_policy_on_the_same_tasks(self, finished):
         _, _, metrics = finished

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import pickle
 
@@ -14,8 +15,9 @@ from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
 from metadreamer_rl import keys
+from metadreamer_rl.experiments.runner import fall_policy_result
 from metadreamer_rl.families import get_env_class
-from metadreamer_rl.families.walker2d import WALKER2D, Walker2DEnv
+from metadreamer_rl.families.walker2d import WALKER2D, Walker2DEnv, goal_velocity_reward
 from metadreamer_rl.tasks import TaskSet
 
 # Both ends of both factor ranges, and gymnasium's own gravity.
@@ -33,9 +35,13 @@ def _random_actions(steps: int, num: int, seed: int) -> torch.Tensor:
     return torch.rand(steps, num, 6, generator=generator) * 2 - 1
 
 
+# The family's health bonus, given to gymnasium as its own healthy_reward argument.
+HEALTHY_REWARD = 10.0
+
+
 def _gym_walker(gravity: float, qpos: np.ndarray, qvel: np.ndarray):
     """An unwrapped Walker2d-v5 reset to ``(qpos, qvel)`` under ``gravity`` (m/s^2)."""
-    env = gymnasium.make("Walker2d-v5").unwrapped
+    env = gymnasium.make("Walker2d-v5", healthy_reward=HEALTHY_REWARD).unwrapped
     env.reset(seed=0)
     env.model.opt.gravity[:] = (0.0, 0.0, -gravity)
     env.set_state(qpos, qvel)
@@ -43,7 +49,7 @@ def _gym_walker(gravity: float, qpos: np.ndarray, qvel: np.ndarray):
 
 
 def _paper_reward(info: dict, action: np.ndarray, v_goal: float) -> float:
-    """The reward written out: v5's health bonus - (v - v_goal)^2 - 1e-3 ||a||^2.
+    """The reward written out: the health bonus - (v - v_goal)^2 - 1e-3 ||a||^2.
 
     v and the health bonus come from gymnasium's own info, not from the code under test.
     """
@@ -122,10 +128,72 @@ class TestRewardAndTermination:
         action = torch.full((3, 6), 0.5)
         out = _step(env, action)
         velocity = (env._state[0, 0].item() - before) / 0.008
-        expected = [1.0 - (velocity - g) ** 2 - 1e-3 * 6 * 0.25 for g in (-2.0, 1.0, 3.0)]
+        expected = [10.0 - (velocity - g) ** 2 - 1e-3 * 6 * 0.25 for g in (-2.0, 1.0, 3.0)]
         torch.testing.assert_close(
             out[keys.REWARD][:, 0], torch.tensor(expected), rtol=1e-6, atol=1e-5
         )
+
+    @pytest.mark.parametrize("action", [-1.0, 0.0, "random"], ids=["all-1", "zero", "random"])
+    def test_standing_beats_the_fastest_fall(self, action):
+        # The invariant behind the health bonus: on every corner task a 1000-step stand at
+        # v = 0 (no torque) returns more than a fall: all -1 torques (the fastest, 6 steps),
+        # no torque (a collapse of 77-364 steps) and random torques. With v5's bonus of 1 a
+        # stand at |v_goal| = 3 returned -8,000 and these falls -4 to -181.
+        corners = CORNER_FACTORS[:4]
+        env = Walker2DEnv(corners, seed=1)
+        env.reset()
+        fall_return = torch.zeros(len(corners))
+        alive = torch.ones(len(corners), dtype=torch.bool)
+        generator = torch.Generator().manual_seed(0)
+        for _ in range(400):
+            if action == "random":
+                torques = torch.rand(len(corners), 6, generator=generator) * 2 - 1
+            else:
+                torques = torch.full((len(corners), 6), action)
+            out = _step(env, torques)
+            fall_return += torch.where(alive, out[keys.REWARD][:, 0], 0.0)
+            alive &= ~out[keys.TERMINATED][:, 0]
+            if not alive.any():
+                break
+        assert not alive.any(), "every walker under these torques falls within 400 steps"
+        # The family's own reward of a step at rest (v = 0, a = 0, healthy), 1000 times.
+        v_goal = corners[:, 1:2]
+        at_rest = torch.zeros_like(v_goal)
+        stand = goal_velocity_reward(at_rest, torch.zeros(4, 6), at_rest == 0, v_goal)
+        stand_return = 1000 * stand[:, 0]
+        assert (stand_return > fall_return).all(), (stand_return, fall_return)
+
+    def test_fall_action_is_the_fastest_corner_of_the_action_box(self):
+        # Every corner of [-1, 1]^6 held constant on the four corner tasks: none ends the
+        # episodes sooner on average than `fall_action` on every entry (6 steps).
+        corners = torch.tensor(list(itertools.product((-1.0, 1.0), repeat=6)))
+        tasks = CORNER_FACTORS[:4].repeat_interleave(len(corners), 0)
+        actions = corners.repeat(4, 1)
+        env = Walker2DEnv(tasks, seed=0)
+        env.reset()
+        length = torch.zeros(len(tasks))
+        alive = torch.ones(len(tasks), dtype=torch.bool)
+        for _ in range(12):  # past the fastest fall; longer episodes count as 12
+            length += alive
+            alive &= ~_step(env, actions)[keys.TERMINATED][:, 0]
+        mean_length = length.reshape(4, len(corners)).mean(0)
+        fall = (corners == Walker2DEnv.fall_action).all(-1)
+        assert mean_length[fall].item() == 6
+        assert mean_length.min().item() == 6
+
+    def test_fall_reference_of_the_tables(self):
+        # The runs' fastest-fall reference is that action's episode, counted until it ends.
+        tasks = TaskSet(WALKER2D, CORNER_FACTORS[:4], split="test")
+        result = fall_policy_result(tasks, seed=2, device=torch.device("cpu"))
+        env = Walker2DEnv(tasks, seed=2)
+        env.reset()
+        expected = torch.zeros(4)
+        for _ in range(6):
+            out = _step(env, torch.full((4, 6), -1.0))
+            expected += out[keys.REWARD][:, 0]
+        assert out[keys.TERMINATED].all()
+        assert torch.equal(result.lengths, torch.full((4, 1), 6))
+        torch.testing.assert_close(result.returns[:, 0], expected)
 
     def test_no_health_bonus_on_the_terminal_step(self):
         env = Walker2DEnv(torch.tensor([[9.81, 0.0]]), seed=0)

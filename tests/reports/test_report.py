@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import math
@@ -449,8 +450,11 @@ def _curve_rows(means: tuple[float, ...], seed: int) -> list[dict]:
             "interpolation_return": mean + (10.0 * seed - 5.0),
             "interpolation_first_episode": mean - 30.0,
             "prior_return": mean - 60.0,
-            # A trainer without latent_quality (the fakes here) leaves its columns empty.
-            **dict.fromkeys(("readout_error", "readout_error_mean", "latent_gap")),
+            # A trainer without latent_quality or episode lengths (the fakes here) leaves
+            # their columns empty.
+            **dict.fromkeys(
+                ("interpolation_length", "readout_error", "readout_error_mean", "latent_gap")
+            ),
         }
         for i, mean in enumerate(means)
     ]
@@ -541,6 +545,41 @@ class TestRenderPolicy:
         assert _row(nav, "prior z = 0 (R8 runs)")[2:5] == ["-310.0 ± 14.1", "-", "-330.0 ± 14.1"]
         random = _row(nav, "uniformly random actions (R8I8 runs)")
         assert random[2:5] == ["-305.0 ± 14.1", "-", "-325.0 ± 14.1"]
+
+    def test_no_fall_rows_or_length_table_without_a_fall_reference(self, policy_markdown):
+        assert "| fastest fall" not in policy_markdown
+        assert "steps |" not in policy_markdown
+
+    def test_a_family_with_a_fall_reference_shows_it_and_episode_lengths(self, tmp_path):
+        def record(variant: str, seed: int, metric: str, value: float) -> dict:
+            where = {"table": "policy", "family": "cartpole", "variant": variant, "seed": seed}
+            return where | {"metric": metric, "value": value}
+
+        extra = [
+            record("R8I8", seed, metric, value + seed)
+            for seed in (0, 1)
+            for metric, value in (
+                ("interpolation/fall_return", -44.0),
+                ("extrapolation/fall_return", -50.0),
+                ("interpolation/fall_length", 6.0),
+                ("interpolation/random_length", 21.0),
+                ("interpolation/post_adaptation_length", 900.0),
+                ("extrapolation/post_adaptation_length", 700.0),
+            )
+        ]
+        with contextlib.chdir(tmp_path):
+            text = render_markdown(_policy_records() + extra, {}, {}, _policy_curves())
+        cartpole = _section(text, "cartpole")
+        fall = _row(cartpole, "fastest fall: a constant action (R8I8 runs)")
+        assert fall[2:5] == ["-43.5 ± 0.7", "-", "-49.5 ± 0.7"]
+        steps = cartpole.split("Mean episode length")[1]
+        assert _row(steps, "R8I8") == ["R8I8", "900.5 ± 0.7", "700.5 ± 0.7"]
+        assert _row(steps, "fastest fall (R8I8 runs)") == [
+            "fastest fall (R8I8 runs)",
+            "6.5 ± 0.7",
+            "-",
+        ]
+        assert _row(steps, "uniformly random actions (R8I8 runs)")[1] == "21.5 ± 0.7"
 
     def test_gap_closed_per_seed_against_the_oracle_of_that_seed(self, policy_markdown):
         gap = _section(policy_markdown, "navigation2d").split("Fraction of the gap")[1]

@@ -355,7 +355,9 @@ class MAMLTrainer:
     def evaluate_prior(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:
         """The pre-update policy's returns (the same episodes as `evaluate`'s first column)."""
         result = self.evaluate(tasks, seed=seed)
-        return AdaptationResult(result.returns[:, :1], result.task_ids)
+        return AdaptationResult(
+            result.returns[:, :1], result.task_ids, lengths=result.lengths[:, :1]
+        )
 
     def close(self) -> None:
         """Nothing to release: MAML steps its envs in this process."""
@@ -550,7 +552,10 @@ class MAMLTrainer:
         index = torch.arange(len(tasks))
         pre, _, _, post = self.adapt_and_collect(tasks, index, generator)
         returns = torch.stack([pre.episode_returns().mean(1), post.episode_returns().mean(1)], 1)
-        return AdaptationResult(returns, tasks.task_ids.clone())
+        lengths = torch.stack(
+            [pre.mask.sum(-1).float().mean(1), post.mask.sum(-1).float().mean(1)], 1
+        )
+        return AdaptationResult(returns, tasks.task_ids.clone(), lengths=lengths)
 
     # ---- checkpoints --------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

@@ -22,18 +22,35 @@ from torchrl.modules import OrnsteinUhlenbeckProcessModule
 
 from metadreamer_rl import keys
 
-__all__ = ["ExplorationKind", "make_exploration_policy"]
+__all__ = ["ExplorationKind", "constant_action_policy", "make_exploration_policy"]
 
 ExplorationKind = Literal["random", "ou"]
 
 
-class _ZeroAction(torch.nn.Module):
-    def __init__(self, action_shape: torch.Size) -> None:
+class _ConstantAction(torch.nn.Module):
+    def __init__(self, action_shape: torch.Size, value: float) -> None:
         super().__init__()
         self.action_shape = action_shape
+        self.value = value
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        return observation.new_zeros(*observation.shape[:-1], *self.action_shape)
+        return observation.new_full((*observation.shape[:-1], *self.action_shape), self.value)
+
+
+def constant_action_policy(action_spec: TensorSpec, value: float = 0.0) -> TensorDictModule:
+    """A policy writing ``value`` to every entry of a continuous action, whatever it observes."""
+    if not isinstance(action_spec, Bounded):
+        raise ValueError(
+            f"a constant action needs continuous bounded actions, got {type(action_spec).__name__}"
+        )
+    low, high = float(action_spec.space.low.min()), float(action_spec.space.high.max())
+    if not low <= value <= high:
+        raise ValueError(f"constant action {value} lies outside the action bounds [{low}, {high}]")
+    return TensorDictModule(
+        _ConstantAction(action_spec.shape[-1:], value),
+        in_keys=[keys.OBSERVATION],
+        out_keys=[keys.ACTION],
+    )
 
 
 class _WeightedDiscreteAction(torch.nn.Module):
@@ -97,9 +114,7 @@ def make_exploration_policy(
         raise ValueError(
             f"'ou' exploration needs continuous bounded actions, got {type(action_spec).__name__}"
         )
-    zero = TensorDictModule(
-        _ZeroAction(action_spec.shape[-1:]), in_keys=[keys.OBSERVATION], out_keys=[keys.ACTION]
-    )
+    zero = constant_action_policy(action_spec, 0.0)
     noise = OrnsteinUhlenbeckProcessModule(
         spec=action_spec, sigma=ou_sigma, sigma_min=ou_sigma, annealing_num_steps=1
     )

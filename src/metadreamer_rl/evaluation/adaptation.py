@@ -61,11 +61,14 @@ class AdaptationResult:
         task_ids: the env's task ids, ``[N]``.
         latents: the z each task ended the run with, ``[N, Z]`` (the held posterior for
             `meta_test`, the given latents for `evaluate_fixed_latents`); None if not recorded.
+        lengths: steps of each task and episode until it ended, ``[N, E]`` (a family that
+            terminates: a policy that learned to die ends early); None if not recorded.
     """
 
     returns: torch.Tensor
     task_ids: torch.Tensor
     latents: torch.Tensor | None = None
+    lengths: torch.Tensor | None = None
 
     @property
     def per_task_final(self) -> torch.Tensor:
@@ -82,6 +85,11 @@ class AdaptationResult:
         """Mean over tasks of the first episode's return."""
         return float(self.returns[:, 0].mean())
 
+    @property
+    def post_adaptation_length(self) -> float | None:
+        """Mean over tasks of the last episode's length in steps (None if not recorded)."""
+        return None if self.lengths is None else float(self.lengths[:, -1].float().mean())
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-able summary: the two mean returns, every return and the task ids."""
         out: dict[str, Any] = {
@@ -93,6 +101,9 @@ class AdaptationResult:
         }
         if self.latents is not None:
             out["latents"] = self.latents.tolist()
+        if self.lengths is not None:
+            out["post_adaptation_length"] = self.post_adaptation_length
+            out["lengths"] = self.lengths.tolist()
         return out
 
 
@@ -105,8 +116,8 @@ def _run_episodes(
     num_episodes: int,
     deterministic: bool,
     explorer: TensorDictModuleBase | None = None,
-) -> torch.Tensor:
-    """Undiscounted returns ``[N, num_episodes]`` of ``actor`` acting on the z ``latents`` writes.
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Returns and lengths ``[N, num_episodes]`` of ``actor`` acting on the z ``latents`` writes.
 
     Each episode is one TorchRL rollout of ``env`` under the latent transform, all rows stepped
     together until every row is done (``break_when_all_done``: done rows are not reset, and
@@ -116,6 +127,7 @@ def _run_episodes(
     """
     N = env.batch_size[0]
     returns = torch.zeros(N, num_episodes, device=env.device)
+    lengths = torch.zeros(N, num_episodes, dtype=torch.long, device=env.device)
     exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     with_latents = TransformedEnv(env, latents)
     with torch.no_grad(), set_exploration_type(exploration):
@@ -127,8 +139,9 @@ def _run_episodes(
             counting = torch.ones(N, dtype=torch.bool, device=env.device)
             for t in range(rollout.shape[1]):  # in order: the same sums as a step-by-step loop
                 returns[:, episode] += torch.where(counting, reward[:, t], 0.0)
+                lengths[:, episode] += counting
                 counting = counting & ~done[:, t]
-    return returns
+    return returns, lengths
 
 
 # ---- validation ----------------------------------------------------------------------------------
@@ -226,7 +239,7 @@ def meta_test(
     with torch.random.fork_rng(devices=[]) if explorer is not None else nullcontext():
         if explorer is not None:
             torch.manual_seed(seed)
-        returns = _run_episodes(
+        returns, lengths = _run_episodes(
             env,
             actor,
             OnlinePosterior.following(tracker, latent_key=latent_key),
@@ -234,7 +247,7 @@ def meta_test(
             deterministic=deterministic,
             explorer=explorer,
         )
-    return AdaptationResult(returns, env.task_ids.clone(), tracker.latent.clone())
+    return AdaptationResult(returns, env.task_ids.clone(), tracker.latent.clone(), lengths)
 
 
 def evaluate_fixed_latents(
@@ -262,11 +275,11 @@ def evaluate_fixed_latents(
     _check_env(env)
     check_positive_int("num_episodes", num_episodes)
     latents = _check_latents(env, latents)
-    returns = _run_episodes(
+    returns, lengths = _run_episodes(
         env,
         actor,
         LatentContext(latents, latent_key=latent_key),
         num_episodes=num_episodes,
         deterministic=deterministic,
     )
-    return AdaptationResult(returns, env.task_ids.clone(), latents.clone())
+    return AdaptationResult(returns, env.task_ids.clone(), latents.clone(), lengths)

@@ -129,6 +129,9 @@ def data_efficiency(
         transitions, spread = mean_std(reached)
         final, final_std = mean_std(_final_returns(runs))
         last = [float(curve[-1]["real_frames"]) for curve in runs.values() if curve]
+        # Curves written before episode lengths were logged have none.
+        lengths = [c[-1].get("interpolation_length") for c in runs.values() if c]
+        lengths = [float(n) for n in lengths if n is not None]
         rows.append(
             {
                 "method": name,
@@ -139,6 +142,7 @@ def data_efficiency(
                 "final_return": final,
                 "final_return_std": final_std,
                 "final_transitions": mean_std(last)[0],
+                "final_length": mean_std(lengths)[0] if lengths else None,
             }
         )
     by_name = {row["method"]: row for row in rows}
@@ -185,12 +189,16 @@ def render_data_efficiency(result: Mapping[str, Any]) -> list[str]:
             f"Threshold: {result['threshold']:.1f} = random {result['random_return']:.1f} + "
             f"{result['fraction']:g} x ({result['threshold_from']} final - random)."
         )
-    lines = [
-        headline,
-        "",
+    lines = [headline, ""]
+    references = result.get("references")  # results written before them have none
+    if references:
+        lines += [_references_sentence(references), ""]
+    with_lengths = any(row.get("final_length") is not None for row in result["rows"])
+    lines += [
         f"| method | seeds reaching / run | real transitions to threshold | ratio to {reference} "
-        "| final return | real transitions at the end | train time [s] |",
-        "|---|---|---|---|---|---|---|",
+        "| final return | real transitions at the end | train time [s] |"
+        + (" steps per episode at the end |" if with_lengths else ""),
+        "|---" * (8 if with_lengths else 7) + "|",
     ]
     for row in result["rows"]:
         transitions = _number(row["transitions"])
@@ -203,10 +211,14 @@ def render_data_efficiency(result: Mapping[str, Any]) -> list[str]:
         if row["seeds"] > 1:
             final += f" ± {row['final_return_std']:.1f}"
         seconds = "-" if row.get("train_seconds") is None else f"{row['train_seconds']:,.0f}"
-        lines.append(
+        line = (
             f"| {row['method']} | {row['reached']} / {row['seeds']} | {transitions} | {ratio} "
             f"| {final} | {_number(row['final_transitions'])} | {seconds} |"
         )
+        if with_lengths:
+            length = row.get("final_length")
+            line += " - |" if length is None else f" {length:.0f} |"
+        lines.append(line)
     shape = result.get("reference_plateau")  # results written before it have none
     if shape is not None:
         lines += [
@@ -217,6 +229,17 @@ def render_data_efficiency(result: Mapping[str, Any]) -> list[str]:
             f"{shape['low']:.1f} to {shape['high']:.1f}.",
         ]
     return lines
+
+
+def _references_sentence(references: Mapping[str, float | None]) -> str:
+    """The policy-free references on the held-out tasks, each with its episode length."""
+    parts = []
+    for label, kind in (("uniformly random actions", "random"), ("fastest fall", "fall")):
+        if references.get(f"{kind}_return") is not None:
+            length = references.get(f"{kind}_length")
+            steps = "" if length is None else f" ({length:.0f} steps per episode)"
+            parts.append(f"{label} {references[f'{kind}_return']:.1f}{steps}")
+    return "References on the same held-out tasks, mean over runs: " + "; ".join(parts) + "."
 
 
 def plot_comparison(

@@ -61,6 +61,9 @@ BASELINES = ("PEARL-R8", "PEARL-R16", "MAML-R8")
 """The methods whose best final return sets the threshold."""
 REFERENCE = "PEARL-R8"
 """The method every ratio is relative to."""
+# The policy-free references every run measures on the interpolation tasks (the fastest fall
+# only in a family with a `MetaEnv.fall_action`; lengths only in runs that log them).
+REFERENCE_KEYS = ("random_return", "random_length", "fall_return", "fall_length")
 _METHODS = {"MetaDreamer": "metadreamer", "PEARL": "pearl", "MAML": "maml"}
 
 
@@ -220,15 +223,20 @@ def run_comparison(
     for family in families:
         curves: dict[str, dict[int, list]] = {}
         seconds: dict[str, list[float]] = {}
-        randoms, configs = [], {}
+        references: dict[str, list[float]] = {}
+        configs = {}
         for run, run_metrics in zip(runs, metrics, strict=True):
             if run.family != family:
                 continue
             curves.setdefault(run.name, {})[run.seed] = read_learning_curve(run.run_dir)
             seconds.setdefault(run.name, []).append(run_metrics["train_seconds"])
-            randoms.append(run_metrics["interpolation"]["random_return"])
+            for key in REFERENCE_KEYS:
+                value = run_metrics["interpolation"].get(key)
+                if value is not None:
+                    references.setdefault(key, []).append(value)
             configs[run.config.run_name()] = run.config.to_dict()
-        random_return = sum(randoms) / len(randoms)
+        means = {key: sum(values) / len(values) for key, values in references.items()}
+        random_return = means["random_return"]
         tables = [
             data_efficiency(
                 curves,
@@ -240,6 +248,7 @@ def run_comparison(
             for f in fractions
         ]
         for table in tables:
+            table["references"] = means
             for row in table["rows"]:  # wall time of training, evaluation excluded
                 row["train_seconds"] = sum(seconds[row["method"]]) / len(seconds[row["method"]])
         out[family] = {

@@ -29,10 +29,11 @@ from metadreamer_rl.algorithms.loop import Every, train_until
 from metadreamer_rl.algorithms.trainer import MetaTrainer
 from metadreamer_rl.checkpoint import CHECKPOINT_FILE, CheckpointError, RunCheckpoint
 from metadreamer_rl.config import Config
+from metadreamer_rl.data.exploration import constant_action_policy
 from metadreamer_rl.evaluation.adaptation import AdaptationResult, evaluate_fixed_latents
 from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
 from metadreamer_rl.experiments.run_dirs import RESOLVED_CONFIG_FILE, finished_metrics, stale_run
-from metadreamer_rl.families import make_meta_env
+from metadreamer_rl.families import get_env_class, make_meta_env
 from metadreamer_rl.plotting import plot_learning_curves, save_figure
 from metadreamer_rl.tasks import TaskSet, TaskSplits
 
@@ -42,6 +43,7 @@ __all__ = [
     "RunSettings",
     "RunSpec",
     "exit_on_interrupt",
+    "fall_policy_result",
     "finished_metrics",
     "held_out_metrics",
     "random_policy_result",
@@ -55,6 +57,7 @@ CURVE_FIELDS = (
     "updates",
     "interpolation_return",
     "interpolation_first_episode",
+    "interpolation_length",
     "prior_return",
     "readout_error",
     "readout_error_mean",
@@ -133,11 +136,24 @@ def random_policy_result(tasks: TaskSet, *, seed: int, device: torch.device) -> 
         )
 
 
+def fall_policy_result(tasks: TaskSet, *, seed: int, device: torch.device) -> AdaptationResult:
+    """One episode per task of the family's `MetaEnv.fall_action`: its fastest fall."""
+    env = make_meta_env(tasks, seed=seed, device=device)
+    policy = constant_action_policy(env.action_spec, type(env).fall_action)
+    return evaluate_fixed_latents(env, policy, torch.zeros(len(tasks), 1, device=device))
+
+
 def held_out_metrics(trainer: MetaTrainer, tasks: TaskSet, seed: int) -> dict[str, Any]:
-    """Post-adaptation, first-episode, prior and random-policy returns on ``tasks``."""
+    """Post-adaptation, first-episode, prior and random-policy returns on ``tasks``.
+
+    Also the post-adaptation and random episodes' lengths and, for a family with a
+    `MetaEnv.fall_action`, its fastest fall's return and length.
+    """
     adapted = trainer.evaluate(tasks, seed=seed)
     prior = trainer.evaluate_prior(tasks, seed=seed)
     random = random_policy_result(tasks, seed=seed, device=trainer.device)
+    falls = get_env_class(tasks.family.name).fall_action is not None
+    fall = fall_policy_result(tasks, seed=seed, device=trainer.device) if falls else None
     names = tasks.family.factor_names
     per_task = [
         {
@@ -158,13 +174,19 @@ def held_out_metrics(trainer: MetaTrainer, tasks: TaskSet, seed: int) -> dict[st
             strict=True,
         )
     ]
-    return {
+    metrics = {
         "post_adaptation_return": adapted.post_adaptation_return,
         "first_episode_return": adapted.first_episode_return,
         "prior_return": prior.post_adaptation_return,
         "random_return": random.post_adaptation_return,
+        "post_adaptation_length": adapted.post_adaptation_length,
+        "random_length": random.post_adaptation_length,
         "per_task": per_task,
     }
+    if fall is not None:
+        metrics |= {"fall_return": fall.post_adaptation_return}
+        metrics |= {"fall_length": fall.post_adaptation_length}
+    return metrics
 
 
 def _curve_row(trainer: MetaTrainer, tasks: TaskSet, seed: int) -> dict[str, Any]:
@@ -177,6 +199,7 @@ def _curve_row(trainer: MetaTrainer, tasks: TaskSet, seed: int) -> dict[str, Any
         "updates": trainer.updates,
         "interpolation_return": adapted.post_adaptation_return,
         "interpolation_first_episode": adapted.first_episode_return,
+        "interpolation_length": adapted.post_adaptation_length,
         "prior_return": prior.post_adaptation_return,
         **(quality(tasks, adapted, seed=seed) if quality is not None else {}),
     }

@@ -92,6 +92,11 @@ class MetaEnv(EnvBase, abc.ABC):
     # Highway-Merging's ego beside the rear vehicle; None: uniform (TorchRL's RandomPolicy).
     # A MetaDreamer run's first random episodes ignore them: they are the policy's data too.
     exploration_action_weights: ClassVar[tuple[float, ...] | None] = None
+    # A constant action (this value on every entry of a continuous action) under which every
+    # episode ends soonest: the "fastest fall" reference the tables put beside random, which
+    # tells a policy that learned to die from one that learned nothing. None: no such row (a
+    # family whose episodes cannot end early).
+    fall_action: ClassVar[float | None] = None
 
     def __init__(
         self,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +45,16 @@ POLICY_METRICS = (
     ("extrapolation/random_return", "extrapolation", "random_return"),
     ("real_frames", None, "real_frames"),
     ("train_seconds", None, "train_seconds"),
+)
+# Recorded where a run has them: episode lengths (runs before they were logged have none) and
+# the fastest fall (families with a `MetaEnv.fall_action`).
+OPTIONAL_POLICY_METRICS = (
+    ("interpolation/post_adaptation_length", "interpolation", "post_adaptation_length"),
+    ("interpolation/random_length", "interpolation", "random_length"),
+    ("interpolation/fall_return", "interpolation", "fall_return"),
+    ("interpolation/fall_length", "interpolation", "fall_length"),
+    ("extrapolation/post_adaptation_length", "extrapolation", "post_adaptation_length"),
+    ("extrapolation/fall_return", "extrapolation", "fall_return"),
 )
 MAIN_VARIANT = "R8I8"
 """MetaDreamer's own variant: its runs give the baselines' rows first."""
@@ -86,6 +97,9 @@ def run_policy(
         for name, split, key in POLICY_METRICS:
             value = (metrics[split] if split else metrics)[key]
             records.append(store.record("policy", config, name, value))
+        for name, split, key in OPTIONAL_POLICY_METRICS:
+            if metrics[split].get(key) is not None:
+                records.append(store.record("policy", config, name, metrics[split][key]))
         configs[config.run_name()] = config_dict
         curves[config.run_name()] = read_learning_curve(run_dir)
     return records, configs, curves
@@ -140,7 +154,9 @@ random actions (the kind of data the encoder is pretrained on), the later ones a
 posterior of its first context window, held; training collects one such exploration episode
 per task and iteration besides the policy's (twice the real transitions of its twin) and
 labels real transitions with their task's current z. Baselines, on the same tasks: the runs'
-policy with z fixed at the prior mean (z = 0), and one episode of uniformly random actions.
+policy with z fixed at the prior mean (z = 0), one episode of uniformly random actions and,
+where episodes can end early, the fastest fall (one episode of the constant action that ends
+them soonest, `MetaEnv.fall_action`), with a table of episode lengths.
 Cells are mean ± std over seeds (sample std); real transitions and train time are per run.
 """
 _LATENT_TEXT = """\
@@ -174,6 +190,38 @@ def _latent_lines(
         return []
     header = "| policy | seeds | read-out error | mean-predictor error | latent gap |"
     return [*_LATENT_TEXT.splitlines(), "", header, "|---|---|---|---|---|", *rows, ""]
+
+
+_LENGTH_TEXT = """\
+Mean episode length in steps on the same held-out tasks (post-adaptation episodes; the
+references' one episode): a policy that has learned to die ends near the fastest fall's.
+"""
+
+
+def _length_lines(variants: dict[str, list[int]], column: Callable, source: str) -> list[str]:
+    """The episode-length table of a family with a fastest-fall reference (else none)."""
+    if not column(source, "interpolation/fall_length"):
+        return []
+
+    def row(label: str, variant: str, *metrics: str) -> str:
+        cells = [
+            number(*mean_std(column(variant, m))) if column(variant, m) else "-" for m in metrics
+        ]
+        return f"| {label} | " + " | ".join(cells) + " |"
+
+    rows = [
+        row(
+            ORACLE_LABEL if variant == "oracle" else variant,
+            variant,
+            "interpolation/post_adaptation_length",
+            "extrapolation/post_adaptation_length",
+        )
+        for variant in variants
+    ]
+    for label, kind in (("uniformly random actions", "random"), ("fastest fall", "fall")):
+        rows.append(row(f"{label} ({source} runs)", source, f"interpolation/{kind}_length", "-"))
+    header = "| policy | interpolation: steps | extrapolation: steps |"
+    return [*_LENGTH_TEXT.splitlines(), "", header, "|---|---|---|", *rows, ""]
 
 
 _GAP_TEXT = """\
@@ -297,8 +345,9 @@ def policy_lines(
         baselines = [(f"prior z = 0 ({v} runs)", v, "prior") for v in (MAIN_VARIANT, "R8")]
         source = MAIN_VARIANT if MAIN_VARIANT in variants else next(iter(variants))
         baselines.append((f"uniformly random actions ({source} runs)", source, "random"))
+        baselines.append((f"fastest fall: a constant action ({source} runs)", source, "fall"))
         for label, variant, kind in baselines:
-            if variant in variants:
+            if column(variant, f"interpolation/{kind}_return"):
                 returns = [
                     column(variant, f"interpolation/{kind}_return"),
                     None,  # the baselines record no first-episode return
@@ -306,6 +355,7 @@ def policy_lines(
                 ]
                 lines.append(table_row(label, len(variants[variant]), returns))
         lines += ["", *_gap_lines(family, variants, records)]
+        lines += _length_lines(variants, column, source)
         lines += _latent_lines(family, variants, curves)
         lines += [*_comparison_lines(mean_curves[family])]
         figure = store.FIGURES / f"{family}{POLICY_FIGURE}"

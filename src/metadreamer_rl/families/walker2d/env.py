@@ -50,6 +50,9 @@ class Walker2DEnv(MetaEnv):
     run_defaults = RUN_DEFAULTS
     analysis = "metadreamer_rl.families.walker2d.analysis"
     simulator_state_dim = sim.STATE_DIM
+    # Every joint at full negative torque folds the walker in 6 steps, the soonest of the
+    # action box's corners (tested).
+    fall_action = -1.0
 
     def __init__(
         self, tasks, *, horizon: int | None = None, simulator_threads: int = 1, **kwargs

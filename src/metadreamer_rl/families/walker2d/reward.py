@@ -6,8 +6,10 @@ are costs by their description (reach the desired speed, use little torque), so
 
     ``r = w_h * healthy - w_v * (v - v_goal)^2 - w_c * ||a||^2``,
 
-with Walker2d-v5's ``w_h = 1`` (paid only while healthy, as in v5) and ``w_c = 1e-3``, and
-``w_v = 1``. ``v`` is v5's forward velocity: the root's x displacement over the env step / dt.
+with ``w_h = 10`` (paid only while healthy, as in v5), Walker2d-v5's ``w_c = 1e-3`` and
+``w_v = 1``. ``w_h > w_v * max|v_goal|^2`` keeps a surviving step worth more than none on every
+task, so falling early never pays (the constant's comment in `task` says why it matters).
+``v`` is v5's forward velocity: the root's x displacement over the env step / dt.
 """
 
 from __future__ import annotations

@@ -47,9 +47,13 @@ WALKER2D = TaskFamily(
         "healthy_angle_high": 1.0,
         "reset_noise_scale": 5e-3,
         "velocity_clip": 10.0,
-        # Reward weights: the paper names the three terms but gives no weights; these are
-        # Walker2d-v5's healthy bonus and control-cost weight, and a unit velocity weight.
-        "healthy_reward": 1.0,
+        # Reward weights: the paper names the three terms but gives no weights. Control cost:
+        # Walker2d-v5's weight; velocity: a unit weight. The healthy bonus keeps alive ahead of
+        # dead on every task: healthy_reward > velocity_weight * max|v_goal|^2 (= 9 here), so a
+        # walker standing still earns more per step than it gives up by falling, and no policy
+        # gains by dying early (v5's own bonus of 1 paid a stand 1 - v_goal^2 per step, negative
+        # on two thirds of the task box, and made a 6-step fall the best return there).
+        "healthy_reward": 10.0,
         "velocity_weight": 1.0,
         "ctrl_cost_weight": 1e-3,
         "horizon": 1000,
