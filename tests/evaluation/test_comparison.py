@@ -174,6 +174,11 @@ class TestDataEfficiency:
         assert "fastest fall -44.8 (6 steps per episode)" in text
         assert "| steps per episode at the end |" in text
         assert "| 30 |" in text
+        assert "episode_metrics" not in text  # no method has a family's own metrics
+        result["rows"][0]["episode_metrics"] = {"velocity_error": 0.4321, "settled_share": None}
+        text = "\n".join(render_data_efficiency(result))
+        assert "| method | settled_share | velocity_error |" in text
+        assert f"| {result['rows'][0]['method']} | - | 0.432 |" in text
         # Curves without lengths (written before they were logged): no such column.
         plain = "\n".join(render_data_efficiency(data_efficiency(CURVES, RANDOM)))
         assert "steps per episode" not in plain

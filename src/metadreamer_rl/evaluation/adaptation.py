@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torchrl.envs import TransformedEnv
@@ -63,12 +64,16 @@ class AdaptationResult:
             `meta_test`, the given latents for `evaluate_fixed_latents`); None if not recorded.
         lengths: steps of each task and episode until it ended, ``[N, E]`` (a family that
             terminates: a policy that learned to die ends early); None if not recorded.
+        last_episode: the last episode's TorchRL rollout ``[N, T]``, steps after a row's end
+            included (its ``("next", "done")`` says where), for a family's own episode
+            metrics; None if not recorded.
     """
 
     returns: torch.Tensor
     task_ids: torch.Tensor
     latents: torch.Tensor | None = None
     lengths: torch.Tensor | None = None
+    last_episode: TensorDictBase | None = None
 
     @property
     def per_task_final(self) -> torch.Tensor:
@@ -116,8 +121,8 @@ def _run_episodes(
     num_episodes: int,
     deterministic: bool,
     explorer: TensorDictModuleBase | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Returns and lengths ``[N, num_episodes]`` of ``actor`` acting on the z ``latents`` writes.
+) -> tuple[torch.Tensor, torch.Tensor, TensorDictBase]:
+    """Returns, lengths ``[N, num_episodes]`` and last rollout of ``actor`` on ``latents``' z.
 
     Each episode is one TorchRL rollout of ``env`` under the latent transform, all rows stepped
     together until every row is done (``break_when_all_done``: done rows are not reset, and
@@ -141,7 +146,7 @@ def _run_episodes(
                 returns[:, episode] += torch.where(counting, reward[:, t], 0.0)
                 lengths[:, episode] += counting
                 counting = counting & ~done[:, t]
-    return returns, lengths
+    return returns, lengths, rollout
 
 
 # ---- validation ----------------------------------------------------------------------------------
@@ -239,7 +244,7 @@ def meta_test(
     with torch.random.fork_rng(devices=[]) if explorer is not None else nullcontext():
         if explorer is not None:
             torch.manual_seed(seed)
-        returns, lengths = _run_episodes(
+        returns, lengths, last = _run_episodes(
             env,
             actor,
             OnlinePosterior.following(tracker, latent_key=latent_key),
@@ -247,7 +252,7 @@ def meta_test(
             deterministic=deterministic,
             explorer=explorer,
         )
-    return AdaptationResult(returns, env.task_ids.clone(), tracker.latent.clone(), lengths)
+    return AdaptationResult(returns, env.task_ids.clone(), tracker.latent.clone(), lengths, last)
 
 
 def evaluate_fixed_latents(
@@ -275,11 +280,11 @@ def evaluate_fixed_latents(
     _check_env(env)
     check_positive_int("num_episodes", num_episodes)
     latents = _check_latents(env, latents)
-    returns, lengths = _run_episodes(
+    returns, lengths, last = _run_episodes(
         env,
         actor,
         LatentContext(latents, latent_key=latent_key),
         num_episodes=num_episodes,
         deterministic=deterministic,
     )
-    return AdaptationResult(returns, env.task_ids.clone(), latents.clone(), lengths)
+    return AdaptationResult(returns, env.task_ids.clone(), latents.clone(), lengths, last)

@@ -219,6 +219,7 @@ def render_data_efficiency(result: Mapping[str, Any]) -> list[str]:
             length = row.get("final_length")
             line += " - |" if length is None else f" {length:.0f} |"
         lines.append(line)
+    lines += _episode_metric_lines(result["rows"])
     shape = result.get("reference_plateau")  # results written before it have none
     if shape is not None:
         lines += [
@@ -228,6 +229,26 @@ def render_data_efficiency(result: Mapping[str, Any]) -> list[str]:
             f"(from {_number(shape['from_transitions'])} real transitions) it stays within "
             f"{shape['low']:.1f} to {shape['high']:.1f}.",
         ]
+    return lines
+
+
+def _episode_metric_lines(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The family's own end-of-run metrics per method (its ``episode_metrics`` hook), if any."""
+    own = [(row["method"], row["episode_metrics"]) for row in rows if row.get("episode_metrics")]
+    if not own:
+        return []
+    names = sorted({name for _, metrics in own for name in metrics})
+    lines = [
+        "",
+        "The family's own metrics of the last meta-test episode on the held-out tasks at the end "
+        "(its `episode_metrics` hook), mean over seeds:",
+        "",
+        "| method | " + " | ".join(names) + " |",
+        "|---" * (len(names) + 1) + "|",
+    ]
+    for method, metrics in own:
+        cells = ["-" if metrics.get(n) is None else f"{metrics[n]:.3g}" for n in names]
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
     return lines
 
 

@@ -29,6 +29,7 @@ from metadreamer_rl.experiments.baselines import (
     BaselineRunConfig,
     run_baseline,
 )
+from metadreamer_rl.experiments.family_hooks import EPISODE_METRICS_PREFIX
 from metadreamer_rl.experiments.jobs import map_jobs
 from metadreamer_rl.experiments.metadreamer import MetaDreamerRunConfig, run_metadreamer
 from metadreamer_rl.experiments.run_dirs import check_run_dirs
@@ -224,6 +225,7 @@ def run_comparison(
         curves: dict[str, dict[int, list]] = {}
         seconds: dict[str, list[float]] = {}
         references: dict[str, list[float]] = {}
+        own: dict[str, dict[str, list[float]]] = {}  # method -> the family's episode metrics
         configs = {}
         for run, run_metrics in zip(runs, metrics, strict=True):
             if run.family != family:
@@ -234,6 +236,10 @@ def run_comparison(
                 value = run_metrics["interpolation"].get(key)
                 if value is not None:
                     references.setdefault(key, []).append(value)
+            for key, value in run_metrics["interpolation"].items():
+                if key.startswith(EPISODE_METRICS_PREFIX) and value is not None:
+                    name = key.removeprefix(EPISODE_METRICS_PREFIX)
+                    own.setdefault(run.name, {}).setdefault(name, []).append(value)
             configs[run.config.run_name()] = run.config.to_dict()
         means = {key: sum(values) / len(values) for key, values in references.items()}
         random_return = means["random_return"]
@@ -251,6 +257,11 @@ def run_comparison(
             table["references"] = means
             for row in table["rows"]:  # wall time of training, evaluation excluded
                 row["train_seconds"] = sum(seconds[row["method"]]) / len(seconds[row["method"]])
+                if row["method"] in own:
+                    row["episode_metrics"] = {
+                        name: sum(values) / len(values)
+                        for name, values in own[row["method"]].items()
+                    }
         out[family] = {
             "curves": curves,
             "random_return": random_return,

@@ -18,13 +18,24 @@ from tensordict import TensorDictBase
 from torch import nn
 
 from metadreamer_rl.algorithms import EncoderDecoderTrainer
+from metadreamer_rl.evaluation.adaptation import AdaptationResult
 from metadreamer_rl.evaluation.metrics import posterior_mean
 from metadreamer_rl.families import get_env_class
+from metadreamer_rl.tasks import TaskSet
 
-__all__ = ["RUN_KINDS", "decoder_reward_on_cpu", "family_analysis", "family_run_defaults"]
+__all__ = [
+    "EPISODE_METRICS_PREFIX",
+    "RUN_KINDS",
+    "decoder_reward_on_cpu",
+    "family_analysis",
+    "family_episode_metrics",
+    "family_run_defaults",
+]
 
 RUN_KINDS = ("encoder_decoder", "metadreamer", "pearl", "maml")
 """The keys of `MetaEnv.run_defaults`."""
+EPISODE_METRICS_PREFIX = "episode/"
+"""Prefix of the metrics a family's ``episode_metrics`` hook adds to held-out results."""
 
 
 def family_run_defaults(family: str, kind: str) -> dict[str, Any]:
@@ -45,6 +56,21 @@ def family_analysis(family: str) -> ModuleType | None:
     """``family``'s analysis module (`MetaEnv.analysis`), imported; None where it has none."""
     name = get_env_class(family).analysis
     return importlib.import_module(name) if name is not None else None
+
+
+def family_episode_metrics(tasks: TaskSet, result: AdaptationResult) -> dict[str, Any]:
+    """The family's own metrics of ``result``'s last meta-test episode on ``tasks``.
+
+    Its analysis module's ``episode_metrics(episode, factors)`` (e.g. Walker-2D's velocity
+    tracking), each name prefixed with `EPISODE_METRICS_PREFIX`; {} for a family without the
+    hook or a result without its episode.
+    """
+    hook = getattr(family_analysis(tasks.family.name), "episode_metrics", None)
+    if hook is None or result.last_episode is None:
+        return {}
+    factors = tasks.factors.to(result.last_episode.device)
+    metrics = hook(result.last_episode, factors)
+    return {EPISODE_METRICS_PREFIX + name: value for name, value in metrics.items()}
 
 
 @contextlib.contextmanager

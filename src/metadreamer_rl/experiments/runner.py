@@ -31,6 +31,7 @@ from metadreamer_rl.checkpoint import CHECKPOINT_FILE, CheckpointError, RunCheck
 from metadreamer_rl.config import Config
 from metadreamer_rl.data.exploration import constant_action_policy
 from metadreamer_rl.evaluation.adaptation import AdaptationResult, evaluate_fixed_latents
+from metadreamer_rl.experiments.family_hooks import family_episode_metrics
 from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
 from metadreamer_rl.experiments.run_dirs import RESOLVED_CONFIG_FILE, finished_metrics, stale_run
 from metadreamer_rl.families import get_env_class, make_meta_env
@@ -186,7 +187,7 @@ def held_out_metrics(trainer: MetaTrainer, tasks: TaskSet, seed: int) -> dict[st
     if fall is not None:
         metrics |= {"fall_return": fall.post_adaptation_return}
         metrics |= {"fall_length": fall.post_adaptation_length}
-    return metrics
+    return metrics | family_episode_metrics(tasks, adapted)
 
 
 def _curve_row(trainer: MetaTrainer, tasks: TaskSet, seed: int) -> dict[str, Any]:
@@ -202,12 +203,13 @@ def _curve_row(trainer: MetaTrainer, tasks: TaskSet, seed: int) -> dict[str, Any
         "interpolation_length": adapted.post_adaptation_length,
         "prior_return": prior.post_adaptation_return,
         **(quality(tasks, adapted, seed=seed) if quality is not None else {}),
+        **family_episode_metrics(tasks, adapted),  # logged, not in the CSV's fixed columns
     }
 
 
 def _write_curve(curve: list[dict[str, Any]], run_dir: Path) -> None:
     with (run_dir / "learning_curve.csv").open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=CURVE_FIELDS)
+        writer = csv.DictWriter(handle, fieldnames=CURVE_FIELDS, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(curve)
 

@@ -1,7 +1,7 @@
-"""Walker-2D's figure: the decoder's reward over forward velocity per latent dimension.
+"""Walker-2D's analyses: the decoder's reward over velocity, and meta-test's velocity tracking.
 
-A goal velocity shows as a band that moves with the latent. Its `MetaEnv.analysis` module, in
-the experiments' layer.
+The reward figure shows, per latent dimension, a goal velocity as a band that moves with the
+latent. Its `MetaEnv.analysis` module, in the experiments' layer.
 """
 
 from __future__ import annotations
@@ -16,11 +16,23 @@ from metadreamer_rl import keys
 from metadreamer_rl.algorithms import EncoderDecoderTrainer
 from metadreamer_rl.experiments.family_hooks import decoder_reward_on_cpu
 from metadreamer_rl.families.walker2d.speculate import VELOCITY_INDEX
+from metadreamer_rl.families.walker2d.task import WALKER2D
+from metadreamer_rl.families.walker2d.tracking import velocity_tracking
 from metadreamer_rl.plotting import save_figure
 
-__all__ = ["REWARD_VELOCITY_PLOT", "encoder_decoder_figures", "plot_reward_over_velocity"]
+__all__ = [
+    "REWARD_VELOCITY_PLOT",
+    "encoder_decoder_figures",
+    "episode_metrics",
+    "plot_reward_over_velocity",
+]
 
 REWARD_VELOCITY_PLOT = "reward_over_velocity.png"
+
+
+def episode_metrics(episode: TensorDictBase, factors: torch.Tensor) -> dict[str, float | None]:
+    """The family's meta-test metrics: `velocity_tracking` of one episode per task."""
+    return velocity_tracking(episode, factors[:, WALKER2D.factor_names.index("v_goal")])
 
 
 def encoder_decoder_figures(
