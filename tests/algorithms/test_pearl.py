@@ -9,8 +9,10 @@ import pytest
 import torch
 
 from metadreamer_rl.algorithms.pearl import PEARLConfig, PEARLTrainer
+from metadreamer_rl.evaluation import meta_test
+from metadreamer_rl.families import make_meta_env
 from metadreamer_rl.families.cartpole import CARTPOLE
-from metadreamer_rl.families.navigation2d import NAVIGATION2D
+from metadreamer_rl.families.navigation2d import NAVIGATION2D, Navigation2DEnv
 
 TINY = {
     "iterations": 3,
@@ -27,7 +29,6 @@ TINY = {
     "posterior_episodes": 1,
     "extra_posterior_episodes": 1,
     "train_steps_per_iteration": 3,
-    "eval_context_steps": 10,
 }
 
 
@@ -45,6 +46,8 @@ class TestConfig:
             ("kl_lambda", -0.1),
             ("gamma", 1.5),
             ("eval_posterior", "mode"),
+            ("eval_protocol", "online"),
+            ("eval_episodes", 0),
             ("iterations", 2.5),
             ("hidden_dim", True),
         ],
@@ -57,6 +60,13 @@ class TestConfig:
         with pytest.raises(ValueError, match="latent_size"):
             PEARLConfig.from_dict({"latent_size": 5})
 
+    def test_explore_exploit_needs_an_episode_after_the_exploring_one(self):
+        with pytest.raises(
+            ValueError, match="eval_episodes=1 with eval_protocol='explore_exploit'"
+        ):
+            PEARLConfig(eval_protocol="explore_exploit", eval_episodes=1)
+        PEARLConfig(eval_protocol="accumulate", eval_episodes=1)  # the prior sample alone
+
     def test_an_iteration_must_refill_the_encoder_replay(self):
         with pytest.raises(ValueError, match="encoder replay"):
             PEARLConfig(prior_episodes=0, posterior_episodes=0)
@@ -66,6 +76,13 @@ class TestConfig:
         assert (config.latent_dim, config.kl_lambda, config.meta_batch) == (5, 0.1, 16)
         assert (config.embedding_batch_size, config.hidden_dim, config.num_layers) == (64, 300, 3)
         assert config.lr == 3e-4
+        # oyster's meta-test: collect_paths with num_steps_per_eval / max_path_length = 3.
+        assert (config.eval_protocol, config.eval_episodes, config.eval_posterior) == (
+            "accumulate",
+            3,
+            "sample",
+        )
+        assert config.eval_context_steps is None
 
 
 class TestCollection:
@@ -124,7 +141,7 @@ class TestTraining:
         metrics = trainer.train_iteration()
         assert "loss_value" not in metrics
         result = trainer.evaluate(CARTPOLE.grid([2, 1]))
-        assert result.returns.shape == (2, 2)
+        assert result.returns.shape == (2, 3)
         assert torch.isfinite(result.returns).all()
 
     def test_evaluation_adapts_from_the_prior_and_is_seeded(self):
@@ -133,9 +150,36 @@ class TestTraining:
         tasks = NAVIGATION2D.grid([3, 1])
         first = trainer.evaluate(tasks, seed=3)
         again = trainer.evaluate(tasks, seed=3)
-        assert first.returns.shape == (3, 2)
+        assert first.returns.shape == (3, 3)
         assert torch.equal(first.returns, again.returns)
         assert trainer.evaluate_prior(tasks).returns.shape == (3, 1)
+        # The first episode acts on a prior sample: another seed, another draw.
+        assert not torch.equal(trainer.evaluate(tasks, seed=4).returns[:, 0], first.returns[:, 0])
+
+    @pytest.mark.parametrize(
+        ("protocol", "episodes", "context"), [("accumulate", 3, None), ("explore_exploit", 2, 10)]
+    )
+    def test_evaluation_is_meta_test_under_the_configured_protocol(
+        self, protocol, episodes, context
+    ):
+        trainer = make_trainer(
+            eval_protocol=protocol, eval_episodes=episodes, eval_context_steps=context
+        )
+        tasks = NAVIGATION2D.grid([3, 1])
+        result = trainer.evaluate(tasks, seed=1)
+        expected = meta_test(
+            make_meta_env(tasks, seed=1),
+            trainer.encoder,
+            trainer.actor,
+            num_episodes=episodes,
+            # None: every transition of the meta-test episodes enters the context.
+            context_steps=context or episodes * Navigation2DEnv.horizon,
+            protocol=protocol,
+            posterior="sample",
+            generator=torch.Generator().manual_seed(1),
+        )
+        assert torch.equal(result.returns, expected.returns)
+        assert torch.equal(result.latents, expected.latents)
 
 
 class TestResume:

@@ -219,6 +219,44 @@ def test_explore_exploit_acts_on_the_prior_then_on_the_explored_posterior(kind):
 
 
 @pytest.mark.parametrize("kind", ["gru", "mlp"])
+@pytest.mark.parametrize("posterior", ["sample", "mean"])
+def test_accumulate_acts_on_a_draw_of_the_posterior_of_every_earlier_episode(kind, posterior):
+    """accumulate (oyster's): episode k acts on a z drawn at its start from the posterior of
+    episodes 0..k-1 (episode 0: the prior), held; "sample" draws anew, "mean" takes the mean."""
+    T, N, E = Navigation2DEnv.horizon, len(GOALS), 3
+    encoder = _encoder(kind, Navigation2DEnv)
+    actor, recorder = _recording_actor(_wander)
+    result = meta_test(
+        _navigation(),
+        encoder,
+        actor,
+        num_episodes=E,
+        context_steps=E * T,
+        protocol="accumulate",
+        posterior=posterior,
+        generator=torch.Generator().manual_seed(5),
+    )
+    episodes = _manual_episodes(_navigation(), _wander, E)
+    assert torch.allclose(result.returns, _expected_returns(episodes), atol=1e-5)
+    used = torch.stack(recorder.latents, dim=1)  # [N, E * T, Z]
+    generator = torch.Generator().manual_seed(5)
+    if posterior == "sample":  # the tracker's per-row noise is drawn first, then one per episode
+        torch.randn(N, LATENT_DIM, generator=generator)
+    for k in range(E):
+        noise = torch.randn(N, LATENT_DIM, generator=generator)
+        if posterior == "mean":
+            noise = torch.zeros(N, LATENT_DIM)
+        expected = noise.clone()  # the prior N(0, I) for the first episode
+        for r in range(N):
+            if k > 0:
+                seen = torch.cat([episodes[j][r] for j in range(k)], dim=0)
+                loc, scale = _offline_posterior(encoder, seen)
+                expected[r] = loc[-1] + scale[-1] * noise[r]
+        held = used[:, k * T : (k + 1) * T]
+        assert torch.allclose(held, expected[:, None].expand_as(held), atol=1e-5), k
+
+
+@pytest.mark.parametrize("kind", ["gru", "mlp"])
 @pytest.mark.parametrize("categorical", [False, True], ids=["onehot", "categorical"])
 @pytest.mark.parametrize("protocol", ["online", "explore_exploit"])
 def test_done_rows_stop_counting(kind, categorical, protocol):

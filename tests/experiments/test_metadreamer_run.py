@@ -66,6 +66,7 @@ TEST_KEYS = {
     "random_return",
     "post_adaptation_length",
     "random_length",
+    "episode_returns",
     "per_task",
 }
 # What each variant must be, stated independently of VARIANTS: (real tasks, sources, oracle).
@@ -180,9 +181,13 @@ class TestOutputs:
         for split in ("interpolation", "extrapolation"):
             result = metrics[split]
             assert set(result) == TEST_KEYS, split
-            for name in TEST_KEYS - {"per_task"}:
+            for name in TEST_KEYS - {"per_task", "episode_returns"}:
                 assert isinstance(result[name], float), name
                 assert math.isfinite(result[name]), name
+            # The mean return of each meta-test episode, the last one the post-adaptation one.
+            assert len(result["episode_returns"]) == 2
+            assert result["episode_returns"][0] == pytest.approx(result["first_episode_return"])
+            assert result["episode_returns"][-1] == pytest.approx(result["post_adaptation_return"])
             tasks = getattr(splits, split)
             assert [row["task_id"] for row in result["per_task"]] == tasks.task_ids.tolist()
             assert set(result["per_task"][0]["factors"]) == {"x_goal", "y_goal"}

@@ -1,12 +1,15 @@
 """Learning test: a short PEARL run on two Navigation-2D goals learns to reach them from context.
 
 About half a minute on one core: 3 iterations of 250 updates, small networks, goals (-1.5, 1.5)
-and (1.5, 1.5). Measured with this config (one thread): seed 0 (the test's) adapted -159,
-untrained -219, prior z -189, random actions -218; seed 2 adapted -167, untrained -240, prior z
--196. Seed 1 has not learnt yet at 3 iterations (adapted -179, untrained -178), and longer runs
-of this small config are unstable (one goal's return collapses after 5+ iterations): PEARL's
-learning here is slow and seed-dependent, which docs/results.md shows at full size too. The
-run is deterministic on one thread, so the test is reproducible.
+and (1.5, 1.5), meta-test under oyster's protocol (three episodes, the last reported).
+Measured with this config (one thread): seed 0 (the test's) adapted -168 (episodes -167, -165,
+-168), untrained -219, prior z -187, random actions -218; seed 2 adapted -167 (-216, -167,
+-167), untrained -240, prior z -197. Under the earlier explore-exploit protocol (two episodes,
+the first on the prior mean) the same trainers adapted to -158 and -164. Earlier
+measurements: seed 1 had not learnt yet at 3 iterations (adapted -179, untrained -178), and
+longer runs of this small config are unstable (one goal's return collapses after 5+
+iterations): PEARL's learning here is slow and seed-dependent, which docs/results.md shows at
+full size too. The run is deterministic on one thread, so the test is reproducible.
 """
 
 from __future__ import annotations

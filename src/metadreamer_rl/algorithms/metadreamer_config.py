@@ -8,7 +8,7 @@ from typing import ClassVar
 from metadreamer_rl.collectors.mixed_source import Source
 from metadreamer_rl.config import Config
 from metadreamer_rl.imagination.interpolation import KINDS
-from metadreamer_rl.modules.latent import EXPLORATIONS, PROTOCOLS
+from metadreamer_rl.modules.latent import COLLECTION_PROTOCOLS, EXPLORATIONS
 
 __all__ = ["REAL_LATENTS", "MetaDreamerConfig"]
 
@@ -164,7 +164,7 @@ class MetaDreamerConfig(Config):
             problems.append(f"the oracle learns from real data only; got sources {self.sources}")
         for name, allowed in (
             ("real_latent", REAL_LATENTS),
-            ("protocol", PROTOCOLS),
+            ("protocol", COLLECTION_PROTOCOLS),
             ("exploration", EXPLORATIONS),
         ):
             if getattr(self, name) not in allowed:

@@ -38,10 +38,15 @@ Where this differs from oyster, and why:
   value network), temperature fixed at 1 as in PEARL. oyster has no discrete version.
 * Tasks are drawn without replacement within an iteration and for a meta-batch of at most the
   number of tasks (with replacement beyond it: 16 from 8 training tasks).
-* Meta-test (`evaluate`) is the library's `meta_test` under its ``explore_exploit``
-  protocol: the first episode acts on the prior mean (oyster's ``clear_z`` draws a sample of
-  the prior instead) while its first ``eval_context_steps`` transitions (default: the whole
-  episode) fill the task's context; the second, post-adaptation episode acts on that posterior.
+* Meta-test (`evaluate`) is oyster's ``collect_paths`` by default (``eval_protocol=
+  "accumulate"``): the first episode acts on a sample of the prior (``clear_z``), and before
+  each later one z is a fresh sample of the posterior of every transition the task has shown
+  so far (``infer_posterior`` on the accumulated context, ``num_exp_traj_eval = 1``); z is held
+  within an episode. ``eval_episodes = 3`` is oyster's ``num_steps_per_eval /
+  max_path_length`` (600 / 200 by default, 60 / 20 for its point robot); the last episode is
+  the post-adaptation return, as oyster's ``final_returns``. ``eval_protocol=
+  "explore_exploit"`` keeps the earlier protocol: the first episode on the prior *mean*, the
+  later ones on the posterior of its first ``eval_context_steps`` transitions, held.
 """
 
 from __future__ import annotations
@@ -80,6 +85,7 @@ from metadreamer_rl.tasks import TaskSet
 __all__ = ["PEARLConfig", "PEARLTrainer"]
 
 _POSTERIORS = ("mean", "sample")
+_EVAL_PROTOCOLS = ("accumulate", "explore_exploit")
 _STORED_KEYS = (
     keys.OBSERVATION,
     keys.ACTION,
@@ -140,8 +146,13 @@ class PEARLConfig(Config):
     """Weight of the squared pre-squash action mean."""
     policy_std_reg: float = 1e-3
     """Weight of the squared log standard deviation."""
-    eval_context_steps: int = 100
-    """Transitions of a held-out task that update its z at meta-test (then z is held)."""
+    eval_protocol: str = "accumulate"
+    """Meta-test protocol (`modules.latent`): "accumulate" (oyster's) or "explore_exploit"."""
+    eval_episodes: int = 3
+    """Meta-test episodes per held-out task; the last is the post-adaptation one."""
+    eval_context_steps: int | None = None
+    """Transitions of a held-out task that update its z at meta-test (then z is held); None:
+    all of them (``eval_episodes`` horizons)."""
     eval_posterior: str = "sample"
     """z at meta-test: a posterior "sample" (oyster) or its "mean"."""
 
@@ -158,6 +169,7 @@ class PEARLConfig(Config):
         "initial_episodes",
         "tasks_per_iteration",
         "train_steps_per_iteration",
+        "eval_episodes",
         "eval_context_steps",
         "lr",
         "tau",
@@ -184,6 +196,13 @@ class PEARLConfig(Config):
             )
         if self.eval_posterior not in _POSTERIORS:
             problems.append(f"eval_posterior={self.eval_posterior!r} (one of {_POSTERIORS})")
+        if self.eval_protocol not in _EVAL_PROTOCOLS:
+            problems.append(f"eval_protocol={self.eval_protocol!r} (one of {_EVAL_PROTOCOLS})")
+        if self.eval_protocol == "explore_exploit" and self.eval_episodes < 2:
+            problems.append(
+                f"eval_episodes={self.eval_episodes} with eval_protocol='explore_exploit' (need "
+                "2 or more: an exploration episode, then one on its posterior)"
+            )
         return problems
 
     @property
@@ -395,17 +414,24 @@ class PEARLTrainer:
         return TensorDict(out, [])
 
     # ---- evaluation ---------------------------------------------------------------------------
-    def evaluate(self, tasks: TaskSet, *, num_episodes: int = 2, seed: int = 0) -> AdaptationResult:
-        """Meta-test on ``tasks`` (see the module docstring); episode 2 is post-adaptation."""
+    def evaluate(
+        self, tasks: TaskSet, *, num_episodes: int | None = None, seed: int = 0
+    ) -> AdaptationResult:
+        """Meta-test on ``tasks`` (see the module docstring); the last episode is post-adaptation.
+
+        ``num_episodes``: default ``eval_episodes``.
+        """
+        c = self.config
         env = make_meta_env(tasks, seed=seed, device=self.device)
+        num_episodes = c.eval_episodes if num_episodes is None else num_episodes
         return meta_test(
             env,
             self.encoder,
             self.actor,
             num_episodes=num_episodes,
-            context_steps=self.config.eval_context_steps,
-            protocol="explore_exploit",
-            posterior=self.config.eval_posterior,
+            context_steps=c.eval_context_steps or num_episodes * env.horizon,
+            protocol=c.eval_protocol,
+            posterior=c.eval_posterior,
             generator=torch.Generator(device=self.device).manual_seed(seed),
         )
 

@@ -11,6 +11,9 @@
   ``context_steps`` transitions fill the task's context; later episodes act on that posterior.
   It explores with the actor on the prior mean (``exploration="policy"``, PEARL's) or with
   uniformly random actions (``"random"``, the kind of data the encoder is pretrained on).
+* ``protocol="accumulate"`` (oyster's PEARL meta-test): the context gathers every counted
+  transition of the task's episodes (up to ``context_steps``); each episode acts on a z drawn
+  at its start from the posterior of the context so far (the first: from the prior), held.
 
 A row that is done (terminated or truncated) stops counting until the next episode's reset: its
 later rewards are left out of its return and its later transitions out of its context. The env
@@ -208,13 +211,13 @@ def meta_test(
             ``"action"`` (e.g. from `make_sac_agent`).
         num_episodes: episodes per task.
         context_steps: transitions per context; z is held after them.
-        protocol: ``"online"`` or ``"explore_exploit"``.
+        protocol: ``"online"``, ``"explore_exploit"`` or ``"accumulate"``.
         exploration: how ``"explore_exploit"``'s first episode acts: ``"policy"`` (the actor on
             the prior mean) or ``"random"`` (uniformly random actions).
         latent_key: where the actor reads z.
         posterior: ``"mean"`` (z = posterior mean) or ``"sample"`` (z = a posterior sample).
         deterministic: act with the policy's mode (else sample actions).
-        generator: the noise of ``posterior="sample"``.
+        generator: the noise of ``posterior="sample"`` (and of accumulate's draws).
         seed: seeds the random exploration actions (torch's global generator is restored).
 
     Returns:

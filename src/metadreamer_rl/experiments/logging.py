@@ -66,11 +66,11 @@ def _rewind_csv_files(logger: Logger) -> None:
 def log_scalars(
     logger: Logger | None, prefix: str, metrics: TensorDictBase | Mapping[str, Any], step: int
 ) -> None:
-    """Logs every scalar of ``metrics`` as ``prefix/name``; skips None and non-scalar tensors."""
+    """Logs each scalar of ``metrics`` as ``prefix/name``; skips None, lists, non-scalar tensors."""
     if logger is None:
         return
     for name, value in metrics.items():
         if isinstance(value, torch.Tensor) and value.numel() != 1:
             continue
-        if value is not None:
+        if value is not None and not isinstance(value, (list, tuple, Mapping)):
             logger.log_scalar(f"{prefix}/{name}", float(value), step=step)

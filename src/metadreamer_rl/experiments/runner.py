@@ -180,6 +180,7 @@ def held_out_metrics(trainer: MetaTrainer, tasks: TaskSet, seed: int) -> dict[st
         "first_episode_return": adapted.first_episode_return,
         "prior_return": prior.post_adaptation_return,
         "random_return": random.post_adaptation_return,
+        "episode_returns": adapted.returns.mean(0).tolist(),
         "post_adaptation_length": adapted.post_adaptation_length,
         "random_length": random.post_adaptation_length,
         "per_task": per_task,

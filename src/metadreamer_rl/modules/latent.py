@@ -18,6 +18,11 @@ Protocols of the online posterior (`PROTOCOLS`):
   or with random actions: `EXPLORATIONS`) while its first ``context_steps`` transitions fill the
   context; later episodes act on the posterior of that context, held. `explored_latents` gives
   that posterior for recorded exploration episodes.
+* ``"accumulate"`` (oyster's PEARL meta-test): the context persists across the episodes of a
+  task, up to ``context_steps`` transitions, and each episode acts on a z drawn at its start
+  and held: with ``posterior="sample"`` a fresh sample of the posterior of everything seen so
+  far (the first episode: a sample of the prior N(0, I)), with ``"mean"`` its mean. Meta-test
+  only: training collection reproduces the other two (`COLLECTION_PROTOCOLS`).
 
 Env transforms (TorchRL `Transform`), each writing ``latent_key`` into reset and step outputs:
 `LatentContext` (a fixed latent per row), `OnlinePosterior` (a `LatentTracker` on an encoder)
@@ -40,6 +45,7 @@ from metadreamer_rl.modules.encoders import ContextEncoder, GRUContextEncoder
 from metadreamer_rl.tasks import TaskFamily
 
 __all__ = [
+    "COLLECTION_PROTOCOLS",
     "EXPLORATIONS",
     "PROTOCOLS",
     "LatentContext",
@@ -53,8 +59,10 @@ __all__ = [
     "normalised_factors",
 ]
 
-Protocol = Literal["online", "explore_exploit"]
-PROTOCOLS = ("online", "explore_exploit")
+Protocol = Literal["online", "explore_exploit", "accumulate"]
+PROTOCOLS = ("online", "explore_exploit", "accumulate")
+COLLECTION_PROTOCOLS = ("online", "explore_exploit")
+"""The protocols MetaDreamer's real episodes are also collected under."""
 Exploration = Literal["policy", "random"]
 EXPLORATIONS = ("policy", "random")
 """How the explore-exploit protocol's first episode acts: the policy on the prior mean z, or
@@ -105,6 +113,9 @@ class RunningPosterior(abc.ABC):
         Z = encoder.latent_dim
         self.count = torch.zeros(num_rows, dtype=torch.int64, device=self.device)
         self.latent = torch.zeros(num_rows, Z, device=self.device)
+        # The posterior itself, N(0, I) for an empty context.
+        self.loc = torch.zeros(num_rows, Z, device=self.device)
+        self.scale = torch.ones(num_rows, Z, device=self.device)
         self.noise = (
             torch.randn(num_rows, Z, generator=generator, device=self.device)
             if posterior == "sample"
@@ -116,6 +127,8 @@ class RunningPosterior(abc.ABC):
         rows = self._all() if rows is None else rows.reshape(self.num_rows).to(self.device)
         self.count = torch.where(rows, 0, self.count)
         self.latent = torch.where(rows[:, None], 0.0, self.latent)
+        self.loc = torch.where(rows[:, None], 0.0, self.loc)
+        self.scale = torch.where(rows[:, None], 1.0, self.scale)
         self._reset_state(rows)
 
     def _all(self) -> torch.Tensor:
@@ -140,6 +153,8 @@ class RunningPosterior(abc.ABC):
         loc, scale = self._update(rows, observation, action, reward, next_observation)
         z = loc if self.noise is None else loc + scale * self.noise
         self.latent = torch.where(rows[:, None], z.to(self.latent.dtype), self.latent)
+        self.loc = torch.where(rows[:, None], loc.to(self.loc.dtype), self.loc)
+        self.scale = torch.where(rows[:, None], scale.to(self.scale.dtype), self.scale)
         self.count = self.count + rows
 
     @abc.abstractmethod
@@ -245,6 +260,7 @@ class LatentTracker:
         if context_steps < 1:
             raise ValueError(f"context_steps must be a positive integer, got {context_steps}")
         self.protocol = protocol
+        self.generator = generator
         self.posterior = RunningPosterior.build(
             encoder,
             num_rows,
@@ -274,12 +290,28 @@ class LatentTracker:
         self._revealed = torch.where(rows[:, None], 0.0, self._revealed)
 
     def start_episode(self, rows: torch.Tensor | None = None) -> None:
-        """An episode starts in ``rows``: a fresh context (online) or the posterior revealed."""
+        """An episode starts in ``rows``: a fresh context (online) or the posterior revealed.
+
+        Explore-exploit reveals the posterior's z; accumulate a new draw of it.
+        """
         if self.protocol == "online":
             self.posterior.reset(rows)
             return
         rows = self.posterior._all() if rows is None else rows.reshape(self.num_rows)
-        self._revealed = torch.where(rows[:, None], self.posterior.latent, self._revealed)
+        revealed = self.posterior.latent
+        if self.protocol == "accumulate":
+            revealed = self._draw()
+        self._revealed = torch.where(rows[:, None], revealed, self._revealed)
+
+    def _draw(self) -> torch.Tensor:
+        """Each row's posterior mean, or (``posterior="sample"``) a fresh sample of it."""
+        posterior = self.posterior
+        if posterior.noise is None:
+            return posterior.loc
+        noise = torch.randn(
+            posterior.loc.shape, generator=self.generator, device=posterior.loc.device
+        )
+        return posterior.loc + posterior.scale * noise
 
     def observe(self, *transition: torch.Tensor, counting: torch.Tensor | None = None) -> None:
         """Adds ``(s, a, r, s')`` ``[N, *]`` of the counting rows to their contexts."""
@@ -481,7 +513,7 @@ class OnlinePosterior(_LatentWriter):
     Args:
         encoder: the context encoder (its current weights are used at every step).
         context_steps: transitions per context (z is held after them).
-        protocol: ``"online"`` or ``"explore_exploit"``.
+        protocol: ``"online"``, ``"explore_exploit"`` or ``"accumulate"``.
         latent_key: where z is written.
     """
 
