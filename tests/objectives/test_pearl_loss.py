@@ -7,6 +7,7 @@ import math
 import pytest
 import torch
 from tensordict import TensorDict
+from torchrl.objectives import LossModule
 
 from metadreamer_rl import keys
 from metadreamer_rl.families import CartPoleEnv, Navigation2DEnv
@@ -138,7 +139,9 @@ def _grad_norms(module: torch.nn.Module, loss: torch.Tensor) -> float:
 class TestGradientRouting:
     def test_encoder_learns_from_the_critic_and_the_kl_only(self, discrete):
         loss = _pearl_loss(discrete)
-        terms = loss(_context(4, 8, discrete=discrete), _context(4, 6, discrete=discrete))
+        terms = loss(
+            loss.meta_batch(_context(4, 8, discrete=discrete), _context(4, 6, discrete=discrete))
+        )
         encoder = loss.encoder
         assert _grad_norms(encoder, terms["loss_qvalue"]) > 0
         assert _grad_norms(encoder, terms["loss_kl"]) > 0
@@ -149,7 +152,9 @@ class TestGradientRouting:
 
     def test_actor_loss_trains_the_actor_and_not_the_critic(self, discrete):
         loss = _pearl_loss(discrete)
-        terms = loss(_context(4, 8, discrete=discrete), _context(4, 6, discrete=discrete))
+        terms = loss(
+            loss.meta_batch(_context(4, 8, discrete=discrete), _context(4, 6, discrete=discrete))
+        )
         sac = loss.sac_loss
         actor_params = list(sac.actor_network_params.values(True, True))
         critic_params = list(sac.qvalue_network_params.values(True, True))
@@ -163,7 +168,7 @@ class TestLossTerms:
     def test_kl_is_summed_over_tasks_and_weighted(self):
         loss = _pearl_loss(False)
         context = _context(4, 8)
-        terms = loss(context, _context(4, 6))
+        terms = loss(loss.meta_batch(context, _context(4, 6)))
         loc, scale = task_posterior(loss.encoder, context)
         kl = (0.5 * (loc.square() + scale.square() - 1) - scale.log()).sum()
         torch.testing.assert_close(terms["kl"], kl.detach())
@@ -190,7 +195,7 @@ class TestLossTerms:
         loss.policy_mean_reg, loss.policy_std_reg = 0.3, 0.7
         context, batch = _context(4, 8), _context(4, 6)
         torch.manual_seed(5)
-        terms = loss(context, batch)
+        terms = loss(loss.meta_batch(context, batch))
         # The same z, redrawn from the same seed; the actor's first module gives loc and scale.
         torch.manual_seed(5)
         loc, scale = task_posterior(loss.encoder, context)
@@ -206,7 +211,7 @@ class TestLossTerms:
     def test_bad_arguments_are_named(self):
         loss = _pearl_loss(False)
         with pytest.raises(ValueError, match="same N tasks"):
-            loss(_context(3, 8), _context(4, 6))
+            loss(loss.meta_batch(_context(3, 8), _context(4, 6)))
         with pytest.raises(TypeError, match="ProductOfGaussiansEncoder"):
             PEARLLoss(torch.nn.Linear(2, 2), loss.sac_loss)
         with pytest.raises(ValueError, match="kl_lambda"):
@@ -216,6 +221,39 @@ class TestLossTerms:
         with pytest.raises(ValueError, match="value_network"):
             PEARLLoss(loss.encoder, plain)
 
+    def test_missing_inputs_are_named(self):
+        loss = _pearl_loss(False)
+        meta_batch = loss.meta_batch(_context(4, 8), _context(4, 6))
+        with pytest.raises(KeyError, match="rl_batch"):
+            loss(meta_batch.exclude("rl_batch"))
+
     def test_losses_are_finite(self):
-        terms = _pearl_loss(False)(_context(4, 8), _context(4, 6))
+        loss = _pearl_loss(False)
+        terms = loss(loss.meta_batch(_context(4, 8), _context(4, 6)))
         assert all(math.isfinite(float(v.detach())) for v in terms.values())
+
+
+class TestLossModule:
+    def test_is_a_torchrl_loss_module_with_accepted_keys(self):
+        loss = _pearl_loss(False)
+        assert isinstance(loss, LossModule)
+        assert loss.tensor_keys.context == "context"
+        assert loss.tensor_keys.rl_batch == "rl_batch"
+        assert loss.tensor_keys.latent == keys.LATENT_SAMPLE
+        with pytest.raises(ValueError, match="not an accepted tensordict key"):
+            loss.set_keys(observation="obs")
+
+    def test_set_keys_moves_the_inputs_and_where_z_is_written(self):
+        loss = _pearl_loss(False)
+        context, batch = _context(4, 8), _context(4, 6)
+        torch.manual_seed(3)
+        default = loss(loss.meta_batch(context, batch))
+        loss.set_keys(context=("meta", "context"), rl_batch=("meta", "rl"))
+        meta_batch = loss.meta_batch(context, batch)
+        assert ("meta", "rl") in meta_batch.keys(include_nested=True)
+        torch.manual_seed(3)
+        moved = loss(meta_batch)
+        for name in ("loss_qvalue", "loss_kl", "loss_actor", "loss_value"):
+            torch.testing.assert_close(moved[name], default[name])
+        loss.set_keys(latent="z")
+        assert "z" in loss.sac_batch(batch, torch.zeros(4, Z))

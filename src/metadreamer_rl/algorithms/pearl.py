@@ -391,7 +391,7 @@ class PEARLTrainer:
         batch = self.rl_replay.sample_per_task(
             c.batch_size_per_task, task_ids, generator=self.generator
         )
-        terms = self.loss(context, batch)
+        terms = self.loss(self.loss.meta_batch(context, batch))
         total = sum(v for k, v in terms.items() if k.startswith("loss_"))
         self.optimizer.zero_grad()
         total.backward()

@@ -1,7 +1,8 @@
 """PEARL's objective: SAC on a z inferred by a product-of-Gaussians encoder (Rakelly et al. 2019).
 
-One call takes a context batch ``[N, C]`` (C transitions of each of N tasks, drawn from the
-encoder's replay) and an RL batch ``[N, M]`` of the same tasks, and returns the loss terms:
+A TorchRL `LossModule`. One call takes a meta-batch ``[N]`` holding, under its accepted keys, a
+context ``[N, C]`` (C transitions of each of N tasks, drawn from the encoder's replay) and an RL
+batch ``[N, M]`` of the same tasks (`PEARLLoss.meta_batch` builds it), and returns the terms:
 
 * the posterior q(z | c_n) of each task is the product of the encoder's per-transition Gaussians
   (`ProductOfGaussiansEncoder`); z_n is one reparameterised sample of it;
@@ -22,10 +23,13 @@ detached z while the critic's is given z with its gradient.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
 from torch import nn
-from torchrl.objectives import DiscreteSACLoss, SACLoss
+from torchrl.objectives import DiscreteSACLoss, LossModule, SACLoss
 
 from metadreamer_rl import keys
 from metadreamer_rl.modules.encoders import ProductOfGaussiansEncoder, latent_prior_kl
@@ -53,7 +57,7 @@ def task_posterior(
     return loc[:, -1], scale[:, -1]  # the product over all C transitions
 
 
-class PEARLLoss(nn.Module):
+class PEARLLoss(LossModule):
     """PEARL's encoder, KL and SAC terms on one meta-batch (see the module docstring).
 
     Args:
@@ -63,11 +67,35 @@ class PEARLLoss(nn.Module):
             critic_latent_grad=True)``) and its actor detached.
         kl_lambda: weight of the KL term.
         reward_scale: factor on the rewards of the Bellman target.
-        latent_key: where the networks read z.
+        latent_key: where the networks read z (also ``set_keys(latent=...)``).
         policy_mean_reg: weight of the squared pre-squash mean (continuous actions).
         policy_std_reg: weight of the squared log standard deviation (continuous actions).
         num_actions: one-hot width for index actions in the context (None otherwise).
+
+    Example:
+        >>> terms = loss(loss.meta_batch(context, batch))  # doctest: +SKIP
+        >>> total = sum(v for k, v in terms.items() if k.startswith("loss_"))  # doctest: +SKIP
     """
+
+    @dataclass
+    class _AcceptedKeys:
+        """The tensordict keys `set_keys` may change.
+
+        Attributes:
+            context: the context ``[N, C]`` in the meta-batch. Defaults to ``"context"``.
+            rl_batch: the RL batch ``[N, M]`` in the meta-batch. Defaults to ``"rl_batch"``.
+            latent: where the actor and critics read z. Defaults to ``("latent", "sample")``.
+            reward: the RL batch's reward, scaled in the Bellman target. Defaults to
+                ``("next", "reward")``.
+        """
+
+        context: NestedKey = "context"
+        rl_batch: NestedKey = "rl_batch"
+        latent: NestedKey = keys.LATENT_SAMPLE
+        reward: NestedKey = (keys.NEXT, keys.REWARD)
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
 
     def __init__(
         self,
@@ -104,10 +132,33 @@ class PEARLLoss(nn.Module):
         self.sac_loss = sac_loss
         self.kl_lambda = kl_lambda
         self.reward_scale = reward_scale
-        self.latent_key = latent_key
+        self.set_keys(latent=latent_key)
         self.policy_mean_reg = policy_mean_reg
         self.policy_std_reg = policy_std_reg
         self.num_actions = num_actions
+
+    @property
+    def latent_key(self) -> NestedKey:
+        """Where the networks read z."""
+        return self.tensor_keys.latent
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass  # no value estimator of its own: the SAC loss keeps its keys
+
+    def meta_batch(self, context: TensorDictBase, batch: TensorDictBase) -> TensorDict:
+        """The input of a call: a context ``[N, C]`` and an RL batch ``[N, M]`` of N tasks.
+
+        Under this loss's keys; refuses batches of different tasks by their shapes.
+        """
+        if context.ndim != 2 or batch.ndim != 2 or context.shape[0] != batch.shape[0]:
+            raise ValueError(
+                f"context [N, C] and batch [N, M] must hold the same N tasks, got "
+                f"{tuple(context.shape)} and {tuple(batch.shape)}"
+            )
+        return TensorDict(
+            {self.tensor_keys.context: context, self.tensor_keys.rl_batch: batch},
+            batch_size=context.shape[:1],
+        )
 
     def sac_batch(self, batch: TensorDictBase, latent: torch.Tensor) -> TensorDictBase:
         """The RL batch ``[N, M]`` flattened to ``[N * M]``, with z and the scaled reward.
@@ -120,13 +171,22 @@ class PEARLLoss(nn.Module):
         z = latent.unsqueeze(1).expand(N, M, latent.shape[-1]).reshape(N * M, -1)
         flat.set(self.latent_key, z)
         flat.set((keys.NEXT, *_as_tuple(self.latent_key)), z.detach())
-        reward = flat.get((keys.NEXT, keys.REWARD))
-        flat.set((keys.NEXT, keys.REWARD), reward * self.reward_scale)
+        reward = flat.get(self.tensor_keys.reward)
+        flat.set(self.tensor_keys.reward, reward * self.reward_scale)
         return flat
 
-    def forward(self, context: TensorDictBase, batch: TensorDictBase) -> TensorDict:
-        """Loss terms and statistics for a context ``[N, C]`` and an RL batch ``[N, M]``."""
-        if context.shape[0] != batch.shape[0] or batch.ndim != 2:
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Loss terms and statistics of a meta-batch ``[N]`` (see `meta_batch`)."""
+        missing = [
+            key
+            for key in (self.tensor_keys.context, self.tensor_keys.rl_batch)
+            if key not in tensordict.keys(include_nested=True)
+        ]
+        if missing:
+            raise KeyError(f"PEARLLoss input lacks {missing} (see PEARLLoss.meta_batch)")
+        context = tensordict.get(self.tensor_keys.context)
+        batch = tensordict.get(self.tensor_keys.rl_batch)
+        if batch.ndim != 2 or context.ndim != 2:
             raise ValueError(
                 f"context [N, C] and batch [N, M] must hold the same N tasks, got "
                 f"{tuple(context.shape)} and {tuple(batch.shape)}"
