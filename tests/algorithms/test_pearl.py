@@ -9,10 +9,12 @@ import pytest
 import torch
 
 from metadreamer_rl.algorithms.pearl import PEARLConfig, PEARLTrainer
-from metadreamer_rl.evaluation import meta_test
+from metadreamer_rl.evaluation import evaluate_fixed_latents, meta_test
+from metadreamer_rl.evaluation.latent_quality import task_identification
 from metadreamer_rl.families import make_meta_env
 from metadreamer_rl.families.cartpole import CARTPOLE
 from metadreamer_rl.families.navigation2d import NAVIGATION2D, Navigation2DEnv
+from metadreamer_rl.objectives.pearl import task_posterior
 
 TINY = {
     "iterations": 3,
@@ -220,3 +222,29 @@ def test_latent_quality_is_logged_and_leaves_training_streams_alone(family):
     assert set(quality) == {"readout_error", "readout_error_mean", "latent_gap"}
     assert all(math.isfinite(v) for v in quality.values())
     assert torch.equal(trainer.generator.get_state(), state)
+
+
+@pytest.mark.parametrize("family", [NAVIGATION2D, CARTPOLE], ids=["navigation2d", "cartpole"])
+def test_training_task_metrics_set_stored_context_beside_meta_test(family):
+    trainer = make_trainer(family, eval_posterior="mean")
+    trainer.pretrain()
+    state = trainer.generator.get_state()
+    metrics = trainer.training_task_metrics(seed=2)
+    assert torch.equal(trainer.generator.get_state(), state)  # training streams untouched
+    assert set(metrics) == {
+        "train_stored_return",
+        "train_adapted_return",
+        "train_task_identification",
+    }
+    # Stored context: z from a context of each task's encoder replay, held for one episode.
+    context = trainer.encoder_replay.sample_per_task(
+        TINY["embedding_batch_size"],
+        trainer.tasks.task_ids.tolist(),
+        generator=torch.Generator().manual_seed(2),
+    )
+    loc, _ = task_posterior(trainer.encoder, context)
+    stored = evaluate_fixed_latents(make_meta_env(trainer.tasks, seed=2), trainer.actor, loc)
+    assert metrics["train_stored_return"] == pytest.approx(stored.post_adaptation_return)
+    adapted = trainer.evaluate(trainer.tasks, seed=2)
+    assert metrics["train_adapted_return"] == pytest.approx(adapted.post_adaptation_return)
+    assert metrics["train_task_identification"] == task_identification(loc, adapted.latents)

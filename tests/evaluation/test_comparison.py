@@ -179,6 +179,16 @@ class TestDataEfficiency:
         text = "\n".join(render_data_efficiency(result))
         assert "| method | settled_share | velocity_error |" in text
         assert f"| {result['rows'][0]['method']} | - | 0.432 |" in text
+        # PEARL's training-task columns: a table of their final values, mean over seeds.
+        diagnosed = {
+            seed: [{**row, "train_stored_return": -10.0 * (seed + 1)} for row in curve]
+            for seed, curve in CURVES["PEARL-R8"].items()
+        }
+        result = data_efficiency({**CURVES, "PEARL-R8": diagnosed}, RANDOM)
+        text = "\n".join(render_data_efficiency(result))
+        assert "| method | train_stored_return |" in text
+        assert "| PEARL-R8 | -15 |" in text
+        assert "| MAML-R8 | -" not in text.split("train_stored_return")[1]
         # Curves without lengths (written before they were logged): no such column.
         plain = "\n".join(render_data_efficiency(data_efficiency(CURVES, RANDOM)))
         assert "steps per episode" not in plain

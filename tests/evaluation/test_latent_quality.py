@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from metadreamer_rl.evaluation.latent_quality import latent_quality
+from metadreamer_rl.evaluation.latent_quality import latent_quality, task_identification
 from metadreamer_rl.families.navigation2d import NAVIGATION2D
 
 TRAIN = NAVIGATION2D.grid([4, 2]).factors
@@ -62,3 +62,23 @@ def test_bad_input_is_named(arguments, message):
     }
     with pytest.raises(ValueError, match=message):
         latent_quality(NAVIGATION2D, **kwargs)
+
+
+def test_task_identification_counts_probes_nearest_their_own_task():
+    reference = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    # Row 0 lands by its own task; rows 1 and 2 land by each other's.
+    probes = torch.tensor([[0.1, 0.0], [0.0, 0.9], [0.9, 0.1]])
+    assert task_identification(reference, probes) == pytest.approx(1 / 3)
+    assert task_identification(reference, reference + 0.01) == 1.0
+    # A memorising encoder: fresh episodes of every task give one and the same z.
+    assert task_identification(reference, torch.full((3, 2), 0.2)) == pytest.approx(1 / 3)
+
+
+@pytest.mark.parametrize(
+    ("reference", "probes"),
+    [(torch.zeros(3, 2), torch.zeros(3, 3)), (torch.zeros(1, 2), torch.zeros(1, 2))],
+    ids=["shapes", "one-task"],
+)
+def test_task_identification_refuses_bad_shapes(reference, probes):
+    with pytest.raises(ValueError, match=r"\[N, Z\] with N >= 2"):
+        task_identification(reference, probes)

@@ -87,6 +87,10 @@ class TestRun:
         curve = read_learning_curve(tmp_path)
         assert [row["iteration"] for row in curve] == [0, 1, 2, 3]
         assert curve[-1]["real_frames"] == metrics["real_frames"] > 0
+        # PEARL's training-task diagnostics at every point; MAML leaves those columns empty.
+        for name in ("train_stored_return", "train_adapted_return", "train_task_identification"):
+            filled = [row[name] is not None for row in curve]
+            assert filled == [method == "pearl"] * len(curve), name
         for split in ("interpolation", "extrapolation"):
             assert len(metrics[split]["per_task"]) > 0
         assert json.loads((tmp_path / "config.json").read_text()) == config.to_dict()

@@ -441,6 +441,19 @@ def _policy_value(family: str, variant: str, seed: int, metric: str) -> float:
     return POLICY_BASE[(family, variant)] + POLICY_OFFSET[metric] + (20.0 * seed - 10.0)
 
 
+# The curve columns a fake trainer (without latent_quality, training_task_metrics or episode
+# lengths) leaves empty.
+EMPTY_FOR_FAKES = (
+    "interpolation_length",
+    "readout_error",
+    "readout_error_mean",
+    "latent_gap",
+    "train_stored_return",
+    "train_adapted_return",
+    "train_task_identification",
+)
+
+
 def _curve_rows(means: tuple[float, ...], seed: int) -> list[dict]:
     return [
         {
@@ -450,11 +463,7 @@ def _curve_rows(means: tuple[float, ...], seed: int) -> list[dict]:
             "interpolation_return": mean + (10.0 * seed - 5.0),
             "interpolation_first_episode": mean - 30.0,
             "prior_return": mean - 60.0,
-            # A trainer without latent_quality or episode lengths (the fakes here) leaves
-            # their columns empty.
-            **dict.fromkeys(
-                ("interpolation_length", "readout_error", "readout_error_mean", "latent_gap")
-            ),
+            **dict.fromkeys(EMPTY_FOR_FAKES),
         }
         for i, mean in enumerate(means)
     ]

@@ -70,7 +70,7 @@ from metadreamer_rl.evaluation.adaptation import (
     evaluate_fixed_latents,
     meta_test,
 )
-from metadreamer_rl.evaluation.latent_quality import latent_quality
+from metadreamer_rl.evaluation.latent_quality import latent_quality, task_identification
 from metadreamer_rl.families import get_env_class, make_meta_env
 from metadreamer_rl.modules.actor_critic import (
     make_discrete_sac_agent,
@@ -444,11 +444,7 @@ class PEARLTrainer:
         Training tasks' z: the posterior means of a context from their encoder replay; a
         held-out task's own z: the posterior of two random-policy episodes of it.
         """
-        generator = torch.Generator().manual_seed(seed)  # leaves the training streams alone
-        context = self.encoder_replay.sample_per_task(
-            self.config.embedding_batch_size, self.tasks.task_ids.tolist(), generator=generator
-        )
-        train, _ = task_posterior(self.encoder, context)
+        train, _ = self._stored_posterior(seed)
         own_data = collect_transitions(
             tasks, rollouts_per_task=2, policy="random", seed=seed, device=self.device
         )
@@ -456,6 +452,43 @@ class PEARLTrainer:
         return latent_quality(
             self.tasks.family, train, self.tasks.factors, adapted.latents, tasks.factors, own
         )
+
+    def _stored_posterior(self, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``loc, scale`` ``[N, Z]`` of each training task from a context of its encoder replay.
+
+        Drawn with a generator of its own, which leaves the training streams alone.
+        """
+        generator = torch.Generator().manual_seed(seed)
+        context = self.encoder_replay.sample_per_task(
+            self.config.embedding_batch_size, self.tasks.task_ids.tolist(), generator=generator
+        )
+        return task_posterior(self.encoder, context, num_actions=self.loss.num_actions)
+
+    @torch.no_grad()
+    def training_task_metrics(self, *, seed: int = 0) -> dict[str, float]:
+        """On the training tasks: an RL failure told apart from an inference failure.
+
+        ``train_stored_return``: the return with z from each task's stored context (oyster's
+        evaluation of its training tasks); ``train_adapted_return``: meta-test's from fresh
+        episodes of the same tasks; ``train_task_identification``: how often meta-test's z lies
+        nearest its own task's stored z (`task_identification`; chance 1 / N). A high stored
+        and a low adapted return, with identification near chance, is an encoder that
+        memorised its training trajectories.
+        """
+        loc, scale = self._stored_posterior(seed)
+        if self.config.eval_posterior == "sample":
+            noise = torch.randn(loc.shape, generator=torch.Generator().manual_seed(seed))
+            stored_z = loc + scale * noise.to(loc.device)
+        else:
+            stored_z = loc
+        env = make_meta_env(self.tasks, seed=seed, device=self.device)
+        stored = evaluate_fixed_latents(env, self.actor, stored_z)
+        adapted = self.evaluate(self.tasks, seed=seed)
+        return {
+            "train_stored_return": stored.post_adaptation_return,
+            "train_adapted_return": adapted.post_adaptation_return,
+            "train_task_identification": task_identification(loc, adapted.latents),
+        }
 
     def evaluate_prior(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:
         """The policy with z at the prior mean, knowing nothing of the task."""

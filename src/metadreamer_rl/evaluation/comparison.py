@@ -24,6 +24,7 @@ from metadreamer_rl.evaluation.statistics import Curve, mean_curve, mean_std
 from metadreamer_rl.plotting import plot_learning_curves
 
 __all__ = [
+    "TRAINING_TASK_COLUMNS",
     "data_efficiency",
     "first_crossing",
     "plateau",
@@ -39,6 +40,10 @@ def first_crossing(curve: Curve, threshold: float) -> float | None:
         if row["interpolation_return"] >= threshold:
             return float(row["real_frames"])
     return None
+
+
+TRAINING_TASK_COLUMNS = ("train_stored_return", "train_adapted_return", "train_task_identification")
+"""Curve columns of PEARL's training-task diagnostics (empty for other methods)."""
 
 
 def _final_returns(runs: Mapping[int, Curve]) -> list[float]:
@@ -132,6 +137,11 @@ def data_efficiency(
         # Curves written before episode lengths were logged have none.
         lengths = [c[-1].get("interpolation_length") for c in runs.values() if c]
         lengths = [float(n) for n in lengths if n is not None]
+        training_tasks = {
+            name: mean_std(values)[0]
+            for name in TRAINING_TASK_COLUMNS
+            if (values := [c[-1][name] for c in runs.values() if c and c[-1].get(name) is not None])
+        }
         rows.append(
             {
                 "method": name,
@@ -143,6 +153,7 @@ def data_efficiency(
                 "final_return_std": final_std,
                 "final_transitions": mean_std(last)[0],
                 "final_length": mean_std(lengths)[0] if lengths else None,
+                **({"training_tasks": training_tasks} if training_tasks else {}),
             }
         )
     by_name = {row["method"]: row for row in rows}
@@ -219,7 +230,8 @@ def render_data_efficiency(result: Mapping[str, Any]) -> list[str]:
             length = row.get("final_length")
             line += " - |" if length is None else f" {length:.0f} |"
         lines.append(line)
-    lines += _episode_metric_lines(result["rows"])
+    lines += _metric_table(result["rows"], "training_tasks", _TRAINING_TASKS_TEXT)
+    lines += _metric_table(result["rows"], "episode_metrics", _EPISODE_METRICS_TEXT)
     shape = result.get("reference_plateau")  # results written before it have none
     if shape is not None:
         lines += [
@@ -232,16 +244,26 @@ def render_data_efficiency(result: Mapping[str, Any]) -> list[str]:
     return lines
 
 
-def _episode_metric_lines(rows: Sequence[Mapping[str, Any]]) -> list[str]:
-    """The family's own end-of-run metrics per method (its ``episode_metrics`` hook), if any."""
-    own = [(row["method"], row["episode_metrics"]) for row in rows if row.get("episode_metrics")]
+_TRAINING_TASKS_TEXT = (
+    "On the training tasks at the end (PEARL's `training_task_metrics`), mean over seeds: the "
+    "return with z from each task's stored context beside meta-test's from fresh episodes, and "
+    "how often meta-test's z lies nearest its own task's (chance: 1 / tasks):"
+)
+_EPISODE_METRICS_TEXT = (
+    "The family's own metrics of the last meta-test episode on the held-out tasks at the end "
+    "(its `episode_metrics` hook), mean over seeds:"
+)
+
+
+def _metric_table(rows: Sequence[Mapping[str, Any]], field: str, text: str) -> list[str]:
+    """A table of each method's ``field`` metrics (name -> value), if any method has them."""
+    own = [(row["method"], row[field]) for row in rows if row.get(field)]
     if not own:
         return []
     names = sorted({name for _, metrics in own for name in metrics})
     lines = [
         "",
-        "The family's own metrics of the last meta-test episode on the held-out tasks at the end "
-        "(its `episode_metrics` hook), mean over seeds:",
+        text,
         "",
         "| method | " + " | ".join(names) + " |",
         "|---" * (len(names) + 1) + "|",

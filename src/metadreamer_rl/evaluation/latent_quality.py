@@ -12,6 +12,9 @@ data), and reports:
 * ``latent_gap``: the mean distance from each held-out task's meta-test z to its own z, over
   the mean distance between training tasks' z (0: meta-test lands on the task; about 1: as far
   off as another task).
+
+`task_identification` asks of training tasks what memorisation gets wrong: does the z inferred
+from a fresh episode of a task lie nearer that task's stored-context z than any other's?
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import torch
 from metadreamer_rl.modules.latent import normalised_factors
 from metadreamer_rl.tasks import TaskFamily
 
-__all__ = ["latent_quality"]
+__all__ = ["latent_quality", "task_identification"]
 
 
 def _affine(latents: torch.Tensor) -> torch.Tensor:
@@ -81,3 +84,19 @@ def latent_quality(
         gap = (test_z - test_own_latents.double().cpu()).norm(dim=-1).mean()
         out["latent_gap"] = float(gap / between.clamp_min(1e-12))
     return out
+
+
+def task_identification(reference: torch.Tensor, probes: torch.Tensor) -> float:
+    """Share of rows whose probe z lies nearest (Euclidean) to its own row's reference z.
+
+    ``reference`` ``[N, Z]``: each task's z from its stored context; ``probes`` ``[N, Z]``: the
+    same tasks' z from fresh episodes. Chance is 1 / N; an encoder that recognises stored
+    trajectories rather than reading the task scores near chance.
+    """
+    if reference.ndim != 2 or reference.shape != probes.shape or len(reference) < 2:
+        raise ValueError(
+            f"reference and probes must both be [N, Z] with N >= 2, got "
+            f"{tuple(reference.shape)} and {tuple(probes.shape)}"
+        )
+    nearest = torch.cdist(probes.double(), reference.double()).argmin(-1)
+    return float((nearest == torch.arange(len(reference), device=nearest.device)).double().mean())

@@ -31,6 +31,7 @@ from metadreamer_rl.checkpoint import CHECKPOINT_FILE, CheckpointError, RunCheck
 from metadreamer_rl.config import Config
 from metadreamer_rl.data.exploration import constant_action_policy
 from metadreamer_rl.evaluation.adaptation import AdaptationResult, evaluate_fixed_latents
+from metadreamer_rl.evaluation.comparison import TRAINING_TASK_COLUMNS
 from metadreamer_rl.experiments.family_hooks import family_episode_metrics
 from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
 from metadreamer_rl.experiments.run_dirs import RESOLVED_CONFIG_FILE, finished_metrics, stale_run
@@ -63,9 +64,11 @@ CURVE_FIELDS = (
     "readout_error",
     "readout_error_mean",
     "latent_gap",
+    *TRAINING_TASK_COLUMNS,
 )
-"""Columns of ``learning_curve.csv`` (the latent-quality ones are empty for trainers without
-a ``latent_quality(tasks, adapted, seed=)`` method; see `evaluation.latent_quality`)."""
+"""Columns of ``learning_curve.csv``. The latent-quality ones are empty for trainers without a
+``latent_quality(tasks, adapted, seed=)`` method (see `evaluation.latent_quality`), the
+training-task ones for trainers without ``training_task_metrics(seed=)`` (PEARL's)."""
 
 
 @dataclass
@@ -195,6 +198,7 @@ def _curve_row(trainer: MetaTrainer, tasks: TaskSet, seed: int) -> dict[str, Any
     adapted = trainer.evaluate(tasks, seed=seed)
     prior = trainer.evaluate_prior(tasks, seed=seed)
     quality = getattr(trainer, "latent_quality", None)
+    training_tasks = getattr(trainer, "training_task_metrics", None)
     return {
         "iteration": trainer.iteration,
         "real_frames": trainer.real_frames,
@@ -204,6 +208,7 @@ def _curve_row(trainer: MetaTrainer, tasks: TaskSet, seed: int) -> dict[str, Any
         "interpolation_length": adapted.post_adaptation_length,
         "prior_return": prior.post_adaptation_return,
         **(quality(tasks, adapted, seed=seed) if quality is not None else {}),
+        **(training_tasks(seed=seed) if training_tasks is not None else {}),
         **family_episode_metrics(tasks, adapted),  # logged, not in the CSV's fixed columns
     }
 
