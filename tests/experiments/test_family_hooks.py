@@ -24,13 +24,19 @@ def test_every_family_declares_only_known_run_kinds_whose_fields_build_configs(f
         BaselineRunConfig.for_family(method, family)
 
 
+# What the experiments call on an analysis module, where it defines them.
+HOOKS = ("encoder_decoder_figures", "encoder_decoder_metrics", "episode_metrics")
+
+
 @pytest.mark.parametrize("family", sorted(ENV_CLASSES))
-def test_a_declared_analysis_module_imports_and_has_a_figure_hook(family):
+def test_a_declared_analysis_module_imports_and_has_a_hook(family):
     analysis = family_analysis(family)
     if ENV_CLASSES[family].analysis is None:
         assert analysis is None
     else:
-        assert callable(analysis.encoder_decoder_figures)
+        hooks = [getattr(analysis, name) for name in HOOKS if hasattr(analysis, name)]
+        assert hooks, f"{family}'s analysis module defines none of {HOOKS}"
+        assert all(callable(hook) for hook in hooks)
 
 
 def test_the_family_s_defaults_come_back_as_a_copy():

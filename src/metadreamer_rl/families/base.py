@@ -22,7 +22,7 @@ from metadreamer_rl import keys
 from metadreamer_rl.config import check_count
 from metadreamer_rl.tasks import TaskFamily, TaskSet
 
-__all__ = ["MetaEnv", "PhysicsPrior", "checked_action", "never_terminal"]
+__all__ = ["MetaEnv", "PhysicsPrior", "checked_action", "counted_steps", "never_terminal"]
 
 # Actions may overshoot their bounds by float rounding (e.g. a tanh squashed to exactly 1.0);
 # anything beyond this is a caller bug and is rejected.
@@ -32,6 +32,15 @@ _ACTION_BOUND_TOLERANCE = 1e-5
 def never_terminal(observation: torch.Tensor) -> torch.Tensor:
     """`MetaEnv.is_terminal` of a family whose episodes end only at the horizon: all False."""
     return torch.zeros(*observation.shape[:-1], 1, dtype=torch.bool, device=observation.device)
+
+
+def counted_steps(done: torch.Tensor) -> torch.Tensor:
+    """``[N, T]`` bool: the steps of each row up to and including its first done one.
+
+    ``done`` ``[N, T]``: a rollout's ``("next", "done")`` without its last dimension, where a
+    row stepped past its end (a rollout stopped only when all rows are done) stays done or not.
+    """
+    return (done.long().cumsum(1) - done.long()) == 0
 
 
 class PhysicsPrior(Protocol):

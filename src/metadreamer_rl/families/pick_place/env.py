@@ -58,6 +58,7 @@ class PickPlaceEnv(MetaEnv):
     family = PICK_PLACE
     state_dim = sim.OBSERVATION_DIM
     action_dim = 4
+    analysis = "metadreamer_rl.families.pick_place.analysis"
     simulator_state_dim = sim.STATE_DIM
     horizon = int(PICK_PLACE.constants["horizon"])
     run_defaults = RUN_DEFAULTS

@@ -12,6 +12,7 @@ import torch
 from tensordict import TensorDictBase
 
 from metadreamer_rl import keys
+from metadreamer_rl.families.base import counted_steps
 from metadreamer_rl.families.walker2d.speculate import VELOCITY_INDEX
 
 __all__ = ["LONG_EPISODE", "SETTLE_STEPS", "velocity_tracking"]
@@ -42,9 +43,7 @@ def velocity_tracking(episode: TensorDictBase, v_goal: torch.Tensor) -> dict[str
             f"episode [N, T] and v_goal [N] disagree: {tuple(velocity.shape)} and "
             f"{tuple(v_goal.shape)}"
         )
-    # A step counts until and including the one that ends the episode.
-    ended_before = (done.long().cumsum(1) - done.long()) > 0
-    counting = ~ended_before
+    counting = counted_steps(done)
     length = counting.sum(1)
     steps = torch.arange(done.shape[1], device=done.device)
     settled = counting & (steps >= SETTLE_STEPS)
