@@ -28,6 +28,7 @@ __all__ = [
     "RunCheckpoint",
     "check_trainer_state",
     "saved_trainer_state",
+    "with_current_names",
 ]
 
 
@@ -183,6 +184,14 @@ def saved_trainer_state(run_dir: str | Path) -> dict[str, Any] | None:
         return old["trainer"]
     except Exception:  # missing, corrupt or of another layout: nothing known
         return None
+
+
+def with_current_names(state: Mapping[str, Any], renamed: Mapping[str, str]) -> dict[str, Any]:
+    """``state`` with each key of ``renamed`` (old name -> new) under its new name.
+
+    For trainer states written before a rename, so that their runs still resume.
+    """
+    return {renamed.get(key, key): value for key, value in state.items()}
 
 
 def check_trainer_state(

@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"MetaDreamer {args.variant} on Navigation-2D (seed {args.seed}); outputs in {run_dir}")
     metrics = run_metadreamer(config, run_dir)
     print(
-        f"\n{metrics['real_frames']:,} real transitions, {metrics['policy_updates']:,} SAC "
+        f"\n{metrics['real_frames']:,} real transitions, {metrics['updates']:,} SAC "
         f"updates, {metrics['train_seconds'] / 60:.1f} min of training"
     )
     oracle = None

@@ -300,11 +300,11 @@ class TestTrainer:
         assert all(math.isfinite(v) for v in metrics.values()), metrics
         c, horizon = trainer.config, trainer.env_class.horizon
         bound = 2 * c.meta_batch_size * c.trajectories_per_task * horizon
-        assert trainer.real_transitions == metrics["real_transitions"]
+        assert trainer.real_frames == metrics["real_frames"]
         if family is NAVIGATION2D:
-            assert trainer.real_transitions == bound
+            assert trainer.real_frames == bound
         else:  # a random cart-pole policy drops the pole well before the horizon
-            assert 0 < trainer.real_transitions < bound
+            assert 0 < trainer.real_frames < bound
         assert metrics["trpo_kl"] <= c.max_kl
         changed = any(not torch.equal(v, before[k]) for k, v in trainer.params().items())
         assert changed == (metrics["trpo_backtracks"] >= 0)
@@ -349,7 +349,7 @@ class TestTrainer:
         again = trainer.evaluate(held_out, seed=2)
         assert torch.equal(result.returns, again.returns)
         assert torch.equal(trainer.generator.get_state(), state["generator"])
-        assert trainer.real_transitions == 0
+        assert trainer.real_frames == 0
 
     def test_resume_from_state_dict_is_bit_identical(self):
         trainer = tiny_trainer()

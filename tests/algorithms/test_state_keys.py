@@ -27,6 +27,25 @@ def test_the_state_dict_holds_exactly_the_declared_state_keys(make):
         trainer.load_state_dict(state)
 
 
+@pytest.mark.parametrize(
+    ("make", "old", "new"),
+    [
+        (maml_trainer, "real_transitions", "real_frames"),
+        (metadreamer_trainer, "policy_updates", "updates"),
+    ],
+)
+def test_a_checkpoint_from_before_the_counters_had_one_name_still_loads(make, old, new):
+    trainer = make()
+    trainer.pretrain()
+    trainer.train_iteration()
+    state = trainer.state_dict()
+    state[old] = state.pop(new)  # as written before the rename
+    again = make()
+    again.load_state_dict(state)
+    assert getattr(again, new) == getattr(trainer, new) > 0
+    assert not hasattr(again, old)
+
+
 @pytest.mark.parametrize("make", [maml_trainer, metadreamer_trainer, pearl_trainer])
 def test_the_meta_rl_trainers_meet_the_contract(make):
     trainer = make()

@@ -175,7 +175,7 @@ class TestOutputs:
         episodes = TINY_LOOP["initial_episodes"] + TINY_LOOP["iterations"]
         assert metrics["real_frames"] == 8 * episodes * 100
         per_iteration = TINY_LOOP["policy_updates_per_iteration"]
-        assert metrics["policy_updates"] == TINY_LOOP["iterations"] * per_iteration
+        assert metrics["updates"] == TINY_LOOP["iterations"] * per_iteration
         assert metrics["train_seconds"] > 0
         splits = held_out_splits(get_family("navigation2d"), seed=0)
         for split in ("interpolation", "extrapolation"):

@@ -61,7 +61,7 @@ from metadreamer_rl.algorithms.trpo import (
     trpo_step,
     unflatten,
 )
-from metadreamer_rl.checkpoint import check_trainer_state
+from metadreamer_rl.checkpoint import check_trainer_state, with_current_names
 from metadreamer_rl.config import Config
 from metadreamer_rl.evaluation.adaptation import AdaptationResult
 from metadreamer_rl.families import get_env_class
@@ -282,9 +282,11 @@ class MAMLTrainer:
         "policy",
         "generator",
         "iteration",
-        "real_transitions",
+        "real_frames",
     )
     """What `state_dict` holds."""
+    RENAMED: ClassVar[dict[str, str]] = {"real_transitions": "real_frames"}
+    """State keys of checkpoints written before the counters had one name each."""
 
     def __init__(
         self,
@@ -336,14 +338,10 @@ class MAMLTrainer:
             self._action_low, self._action_high = space.low[0], space.high[0]
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         self.iteration = 0
-        self.real_transitions = 0
+        self.real_frames = 0
+        """Real transitions consumed by training."""
 
     # ---- the runner's interface (`metadreamer_rl.experiments.runner.MetaTrainer`) -----------
-    @property
-    def real_frames(self) -> int:
-        """Real transitions consumed by training (`real_transitions`)."""
-        return self.real_transitions
-
     @property
     def updates(self) -> int:
         """Outer (meta-policy) updates: one per iteration."""
@@ -521,10 +519,10 @@ class MAMLTrainer:
             for name, value in self.params().items():
                 value.copy_(new_params[name])
         self.iteration += 1
-        self.real_transitions += int(pre.mask.sum()) + int(post.mask.sum())
+        self.real_frames += int(pre.mask.sum()) + int(post.mask.sum())
         metrics = {
             "iteration": float(self.iteration),
-            "real_transitions": float(self.real_transitions),
+            "real_frames": float(self.real_frames),
             "pre_update_return": float(pre.episode_returns().mean()),
             "post_update_return": float(post.episode_returns().mean()),
             **{f"trpo_{k}": float(v) for k, v in info.items()},
@@ -570,11 +568,12 @@ class MAMLTrainer:
             "policy": {k: v.clone() for k, v in self.policy.state_dict().items()},
             "generator": self.generator.get_state(),
             "iteration": self.iteration,
-            "real_transitions": self.real_transitions,
+            "real_frames": self.real_frames,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restores `state_dict`; refuses a state of another family or config."""
+        state = with_current_names(state, self.RENAMED)
         check_trainer_state(
             state,
             what="MAML",
@@ -585,4 +584,4 @@ class MAMLTrainer:
         self.policy.load_state_dict(state["policy"])
         self.generator.set_state(state["generator"])
         self.iteration = int(state["iteration"])
-        self.real_transitions = int(state["real_transitions"])
+        self.real_frames = int(state["real_frames"])

@@ -38,7 +38,7 @@ from torchrl.data import LazyTensorStorage, OneHot, TensorDictReplayBuffer
 from metadreamer_rl import keys
 from metadreamer_rl.algorithms.encoder_decoder import EncoderDecoderConfig, EncoderDecoderTrainer
 from metadreamer_rl.algorithms.metadreamer_config import MetaDreamerConfig
-from metadreamer_rl.checkpoint import check_trainer_state
+from metadreamer_rl.checkpoint import check_trainer_state, with_current_names
 from metadreamer_rl.collectors.mixed_source import MixedSourceCollector, Source
 from metadreamer_rl.collectors.worker_posterior import PolicyPosterior
 from metadreamer_rl.data import TaskReplay, collect_transitions
@@ -110,9 +110,11 @@ class MetaDreamerTrainer:
         "pretrained",
         "iteration",
         "real_frames",
-        "policy_updates",
+        "updates",
     )
     """What `state_dict` holds."""
+    RENAMED: ClassVar[dict[str, str]] = {"policy_updates": "updates"}
+    """State keys of checkpoints written before the counters had one name each."""
 
     def __init__(
         self,
@@ -180,12 +182,8 @@ class MetaDreamerTrainer:
         self.pretrained = False
         self.iteration = 0
         self.real_frames = 0
-        self.policy_updates = 0
-
-    @property
-    def updates(self) -> int:
-        """SAC updates so far (the runner's name for `policy_updates`)."""
-        return self.policy_updates
+        self.updates = 0
+        """SAC updates so far."""
 
     # ---- construction -------------------------------------------------------------------------
     def _make_collector(self, real_env, latent_dim: int) -> MixedSourceCollector:
@@ -474,7 +472,7 @@ class MetaDreamerTrainer:
         loss.backward()
         self.optimizer.step()
         self.objective.target_updater.step()
-        self.policy_updates += 1
+        self.updates += 1
         metrics.update(alpha=out["alpha"].detach(), entropy=out["entropy"].detach())
         return TensorDict(metrics, [])
 
@@ -590,11 +588,12 @@ class MetaDreamerTrainer:
             "pretrained": self.pretrained,
             "iteration": self.iteration,
             "real_frames": self.real_frames,
-            "policy_updates": self.policy_updates,
+            "updates": self.updates,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restores `state_dict`; refuses a state of another family or config."""
+        state = with_current_names(state, self.RENAMED)
         check_trainer_state(
             state,
             what="MetaDreamer",
@@ -614,4 +613,4 @@ class MetaDreamerTrainer:
         self.pretrained = bool(state["pretrained"])
         self.iteration = int(state["iteration"])
         self.real_frames = int(state["real_frames"])
-        self.policy_updates = int(state["policy_updates"])
+        self.updates = int(state["updates"])

@@ -227,7 +227,6 @@ def run_metadreamer(
             "method": "metadreamer",
             "variant": config.variant,
             "seed": config.seed,
-            "policy_updates": trainer.policy_updates,
         }
 
     return run_meta_training(

@@ -200,6 +200,7 @@ def _curve_row(trainer: MetaTrainer, tasks: TaskSet, seed: int) -> dict[str, Any
     quality = getattr(trainer, "latent_quality", None)
     training_tasks = getattr(trainer, "training_task_metrics", None)
     return {
+        **dict.fromkeys(CURVE_FIELDS),  # None where the trainer measures no such thing
         "iteration": trainer.iteration,
         "real_frames": trainer.real_frames,
         "updates": trainer.updates,
