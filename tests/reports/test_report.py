@@ -558,6 +558,7 @@ class TestRenderPolicy:
     def test_no_fall_rows_or_length_table_without_a_fall_reference(self, policy_markdown):
         assert "| fastest fall" not in policy_markdown
         assert "steps |" not in policy_markdown
+        assert "The family's own metrics" not in policy_markdown
 
     def test_a_family_with_a_fall_reference_shows_it_and_episode_lengths(self, tmp_path):
         def record(variant: str, seed: int, metric: str, value: float) -> dict:
@@ -574,6 +575,7 @@ class TestRenderPolicy:
                 ("interpolation/random_length", 21.0),
                 ("interpolation/post_adaptation_length", 900.0),
                 ("extrapolation/post_adaptation_length", 700.0),
+                ("interpolation/episode/success_rate", 0.25),
             )
         ]
         with contextlib.chdir(tmp_path):
@@ -581,7 +583,7 @@ class TestRenderPolicy:
         cartpole = _section(text, "cartpole")
         fall = _row(cartpole, "fastest fall: a constant action (R8I8 runs)")
         assert fall[2:5] == ["-43.5 ± 0.7", "-", "-49.5 ± 0.7"]
-        steps = cartpole.split("Mean episode length")[1]
+        steps = cartpole.split("Mean episode length")[1].split("The family's own metrics")[0]
         assert _row(steps, "R8I8") == ["R8I8", "900.5 ± 0.7", "700.5 ± 0.7"]
         assert _row(steps, "fastest fall (R8I8 runs)") == [
             "fastest fall (R8I8 runs)",
@@ -589,6 +591,9 @@ class TestRenderPolicy:
             "-",
         ]
         assert _row(steps, "uniformly random actions (R8I8 runs)")[1] == "21.5 ± 0.7"
+        own = cartpole.split("The family's own metrics")[1]
+        assert "| policy | interpolation/success_rate | extrapolation/success_rate |" in own
+        assert _row(own, "R8I8") == ["R8I8", "0.750 ± 0.707", "-"]
 
     def test_gap_closed_per_seed_against_the_oracle_of_that_seed(self, policy_markdown):
         gap = _section(policy_markdown, "navigation2d").split("Fraction of the gap")[1]

@@ -4,16 +4,17 @@ from __future__ import annotations
 
 import argparse
 from collections import defaultdict
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from metadreamer_rl.evaluation.statistics import first_reaching, mean_curve, mean_std
 from metadreamer_rl.experiments import METADREAMER_VARIANTS, MetaDreamerRunConfig, run_metadreamer
+from metadreamer_rl.experiments.family_hooks import EPISODE_METRICS_PREFIX
 from metadreamer_rl.experiments.runner import read_learning_curve
 from metadreamer_rl.plotting import plot_learning_curves, save_figure
 from metadreamer_rl.reports import store
 from metadreamer_rl.reports.cells import number, table_row
+from metadreamer_rl.reports.episode_tables import SPLITS, episode_metric_lines, length_lines
 from metadreamer_rl.reports.runs import Job, run_job, run_or_reuse
 from metadreamer_rl.reports.store import policy_run_name
 
@@ -63,6 +64,11 @@ POLICY_FIGURE = "__policy_learning_curves.png"
 """Suffix of ``docs/figures/{family}__policy_learning_curves.png``."""
 
 
+def _label(variant: str) -> str:
+    """A variant's row label in the tables."""
+    return ORACLE_LABEL if variant == "oracle" else variant
+
+
 def _run_policy_one(job: Job) -> dict[str, Any]:
     # run_metadreamer is looked up at call time, so that tests can replace it.
     return run_job(MetaDreamerRunConfig, run_metadreamer, job)
@@ -100,6 +106,10 @@ def run_policy(
         for name, split, key in OPTIONAL_POLICY_METRICS:
             if metrics[split].get(key) is not None:
                 records.append(store.record("policy", config, name, metrics[split][key]))
+        for split in SPLITS:  # the family's episode_metrics hook
+            for key, value in metrics[split].items():
+                if key.startswith(EPISODE_METRICS_PREFIX) and value is not None:
+                    records.append(store.record("policy", config, f"{split}/{key}", value))
         configs[config.run_name()] = config_dict
         curves[config.run_name()] = read_learning_curve(run_dir)
     return records, configs, curves
@@ -190,38 +200,6 @@ def _latent_lines(
         return []
     header = "| policy | seeds | read-out error | mean-predictor error | latent gap |"
     return [*_LATENT_TEXT.splitlines(), "", header, "|---|---|---|---|---|", *rows, ""]
-
-
-_LENGTH_TEXT = """\
-Mean episode length in steps on the same held-out tasks (post-adaptation episodes; the
-references' one episode): a policy that has learned to die ends near the fastest fall's.
-"""
-
-
-def _length_lines(variants: dict[str, list[int]], column: Callable, source: str) -> list[str]:
-    """The episode-length table of a family with a fastest-fall reference (else none)."""
-    if not column(source, "interpolation/fall_length"):
-        return []
-
-    def row(label: str, variant: str, *metrics: str) -> str:
-        cells = [
-            number(*mean_std(column(variant, m))) if column(variant, m) else "-" for m in metrics
-        ]
-        return f"| {label} | " + " | ".join(cells) + " |"
-
-    rows = [
-        row(
-            ORACLE_LABEL if variant == "oracle" else variant,
-            variant,
-            "interpolation/post_adaptation_length",
-            "extrapolation/post_adaptation_length",
-        )
-        for variant in variants
-    ]
-    for label, kind in (("uniformly random actions", "random"), ("fastest fall", "fall")):
-        rows.append(row(f"{label} ({source} runs)", source, f"interpolation/{kind}_length", "-"))
-    header = "| policy | interpolation: steps | extrapolation: steps |"
-    return [*_LENGTH_TEXT.splitlines(), "", header, "|---|---|---|", *rows, ""]
 
 
 _GAP_TEXT = """\
@@ -340,8 +318,7 @@ def policy_lines(
         for variant, seeds in variants.items():
             returns = [column(variant, f"{split}/{key}") for _, split, key in _POLICY_COLUMNS]
             costs = [column(variant, "real_frames"), column(variant, "train_seconds")]
-            label = ORACLE_LABEL if variant == "oracle" else variant
-            lines.append(table_row(label, len(seeds), returns, costs))
+            lines.append(table_row(_label(variant), len(seeds), returns, costs))
         baselines = [(f"prior z = 0 ({v} runs)", v, "prior") for v in (MAIN_VARIANT, "R8")]
         source = MAIN_VARIANT if MAIN_VARIANT in variants else next(iter(variants))
         baselines.append((f"uniformly random actions ({source} runs)", source, "random"))
@@ -355,7 +332,8 @@ def policy_lines(
                 ]
                 lines.append(table_row(label, len(variants[variant]), returns))
         lines += ["", *_gap_lines(family, variants, records)]
-        lines += _length_lines(variants, column, source)
+        lines += length_lines(variants, column, source, _label)
+        lines += episode_metric_lines(family, variants, values, _label)
         lines += _latent_lines(family, variants, curves)
         lines += [*_comparison_lines(mean_curves[family])]
         figure = store.FIGURES / f"{family}{POLICY_FIGURE}"
