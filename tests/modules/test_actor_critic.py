@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 from torch import nn
@@ -10,7 +12,7 @@ from torchrl.objectives import DiscreteSACLoss, SACLoss
 
 from metadreamer_rl import keys
 from metadreamer_rl.collectors import LatentContext
-from metadreamer_rl.families import CartPoleEnv, MetaEnv, Navigation2DEnv
+from metadreamer_rl.families import CartPoleEnv, MetaEnv, Navigation2DEnv, PointRobotEnv
 from metadreamer_rl.imagination import ImaginedMetaEnv
 from metadreamer_rl.modules import make_decoder
 from metadreamer_rl.modules.actor_critic import (
@@ -187,3 +189,22 @@ def test_discrete_actor_acts_one_hot_where_its_logits_tie():
     tied = OneHotArgmax(logits=torch.tensor([[0.3, 0.3], [0.1, 0.5]]))
     assert torch.equal(tied.mode, torch.tensor([[1, 0], [0, 1]]))
     assert torch.equal(tied.deterministic_sample, tied.mode)
+
+
+@pytest.mark.parametrize(
+    ("env_class", "half_width"), [(Navigation2DEnv, 1.0), (PointRobotEnv, 0.1)]
+)
+def test_the_target_entropy_is_minus_dim_moved_to_the_action_box(env_class, half_width):
+    """A fresh, broad policy lies above the target in every box, so the temperature falls.
+
+    With SAC's unit-box target of -2 the point robot's [-0.1, 0.1]^2 (at most 2 log 0.2 = -3.2
+    nats) never reaches it and the temperature can only grow.
+    """
+    actor, qvalue, data = _batch(env_class, discrete=False)
+    loss = make_sac_loss(actor, qvalue, discrete=False).loss
+    expected = -2 + 2 * math.log(half_width)
+    assert loss.target_entropy.item() == pytest.approx(expected)
+    out = loss(data)
+    assert out["entropy"] > expected  # a fresh policy explores more than the target asks
+    out["loss_alpha"].backward()
+    assert loss.log_alpha.grad > 0  # gradient descent lowers the temperature

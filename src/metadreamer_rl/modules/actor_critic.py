@@ -29,6 +29,7 @@ __all__ = [
     "POLICY_LATENT",
     "DetachLatent",
     "SACObjective",
+    "box_target_entropy",
     "latent_input_module",
     "make_discrete_sac_agent",
     "make_sac_agent",
@@ -312,6 +313,19 @@ class SACObjective(NamedTuple):
     target_updater: SoftUpdate
 
 
+def box_target_entropy(action_spec: TensorSpec) -> float:
+    """SAC's ``-dim(A)`` target entropy, moved to the action box the actor's tanh is scaled to.
+
+    The usual target assumes actions in [-1, 1]; scaling by half-widths ``h`` shifts every
+    entropy by ``sum(log h)``. Unshifted, a small box cannot reach it (the point robot's
+    [-0.1, 0.1]^2 holds at most 2 log 0.2 = -3.2 nats against a target of -2), and the
+    temperature grows without bound, driving the policy to uniform.
+    """
+    half_width = (action_spec.space.high - action_spec.space.low) / 2
+    half_width = half_width.reshape(-1, half_width.shape[-1])[0]  # one row of a batched spec
+    return float(torch.log(half_width).sum() - half_width.numel())
+
+
 def make_sac_loss(
     actor: ProbabilisticActor,
     qvalue: TensorDictModule,
@@ -377,6 +391,8 @@ def make_sac_loss(
             **common,
         )
     else:
+        if target_entropy == "auto" and action_spec is not None:
+            common["target_entropy"] = box_target_entropy(action_spec)
         loss = SACLoss(actor, qvalue, action_spec=action_spec, **common)
     loss.make_value_estimator(value_estimator, gamma=gamma)
     return SACObjective(loss, SoftUpdate(loss, tau=tau))
