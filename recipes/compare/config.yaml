@@ -18,12 +18,13 @@ defaults:
   - compare_overrides   # the typed keys of `overrides` below, each null: the library's default
   - _self_
 
-families: [navigation2d]    # navigation2d | cartpole
+families: [navigation2d]    # any registered family: navigation2d | cartpole | point_robot | ...
 seeds: [0, 1, 2]
 # threshold = random + fraction x (best baseline's final return - random); see
 # metadreamer_rl.evaluation.comparison
 threshold_fraction: 0.8
-reference: PEARL-R8         # the method ratios are relative to
+reference: null             # the method ratios are relative to; null: PEARL-R8 if among the
+                            # methods, else the first method
 jobs: 1                     # runs in parallel, one process and one thread each
 engine: process             # process (a local pool) | ray (pip install 'metadreamer-rl[ray]')
 ray_address: null           # with engine=ray: a running cluster's address; null: a local Ray

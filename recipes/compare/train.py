@@ -12,7 +12,12 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from metadreamer_rl.evaluation.comparison import render_data_efficiency
-from metadreamer_rl.experiments.comparison import comparison_runs, run_comparison, save_comparison
+from metadreamer_rl.experiments.comparison import (
+    comparison_reference,
+    comparison_runs,
+    run_comparison,
+    save_comparison,
+)
 from metadreamer_rl.experiments.hydra_configs import (
     COMPARE_RECIPE,
     register_recipe_configs,
@@ -35,7 +40,7 @@ def comparison_arguments(cfg: DictConfig) -> dict:
         "runs_dir": cfg.runs_dir,
         "jobs": int(cfg.jobs),
         "fractions": [float(cfg.threshold_fraction)],
-        "reference": cfg.reference,
+        "reference": comparison_reference(methods, cfg.reference),
         "overrides": set_fields(OmegaConf.to_container(cfg.overrides, resolve=True)),
         "engine": cfg.engine,
         "address": cfg.ray_address,
@@ -49,8 +54,6 @@ def comparison_arguments(cfg: DictConfig) -> dict:
         arguments["runs_dir"],
         arguments["overrides"],
     )
-    if arguments["reference"] not in arguments["methods"]:
-        raise ValueError(f"reference {cfg.reference!r} is not among methods {methods}")
     return arguments
 
 

@@ -17,9 +17,11 @@ from metadreamer_rl.algorithms import (
 from metadreamer_rl.collectors.mixed_source import Source
 from metadreamer_rl.collectors.worker_posterior import PolicyPosterior
 from metadreamer_rl.data import collect_transitions
+from metadreamer_rl.families import make_meta_env
 from metadreamer_rl.families.cartpole import CARTPOLE
 from metadreamer_rl.families.highway_merge import HIGHWAY_MERGE_V0
 from metadreamer_rl.families.navigation2d import NAVIGATION2D
+from metadreamer_rl.families.point_robot import POINT_ROBOT
 from metadreamer_rl.modules.relabel import online_labelled
 
 TINY_LOOP = {
@@ -77,6 +79,11 @@ class TestConfig:
         [
             ({"protocol": "greedy"}, "protocol must be one of"),
             ({"protocol": "explore_exploit"}, "episodes_per_iteration must be >= 2"),
+            (
+                {"protocol": "explore_exploit", "episodes_per_iteration": 2, "eval_episodes": 1},
+                "eval_episodes must be >= 2",
+            ),
+            ({"eval_episodes": 0}, "eval_episodes"),
             ({"exploration": "curious"}, "exploration must be one of"),
             ({"label_encoder_tau": 0.0}, "label_encoder_tau"),
             ({"label_encoder_tau": 1.5}, "label_encoder_tau"),
@@ -271,6 +278,18 @@ class TestLatentPath:
         torch.testing.assert_close(held, held[:1].expand_as(held))  # revealed once, then held
         result = trainer.evaluate(NAVIGATION2D.grid([2, 1]), num_episodes=2)
         assert result.returns.shape == (2, 2)
+
+    @pytest.mark.parametrize("oracle", [False, True])
+    def test_meta_test_runs_eval_episodes_and_episode_k_starts_alike(self, oracle):
+        """The last episode of a 3-episode meta-test starts where PEARL's (3 episodes) does."""
+        trainer = make_trainer(("R",), family=POINT_ROBOT, oracle=oracle, eval_episodes=3)
+        tasks = POINT_ROBOT.grid([2, 1])  # starts drawn anew each episode
+        result = trainer.evaluate(tasks)
+        assert result.returns.shape == (2, 3)
+        env = make_meta_env(tasks, seed=0)
+        starts = [env.reset()[keys.OBSERVATION] for _ in range(3)]
+        assert not torch.allclose(starts[1], starts[2])
+        torch.testing.assert_close(result.last_episode[:, 0][keys.OBSERVATION], starts[2])
 
     def test_random_exploration_acts_on_the_posterior_of_a_stored_random_episode(self):
         trainer = make_trainer(("R",), protocol="explore_exploit", exploration="random")

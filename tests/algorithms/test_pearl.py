@@ -8,12 +8,15 @@ import math
 import pytest
 import torch
 
+from metadreamer_rl import keys
+from metadreamer_rl.algorithms import pearl
 from metadreamer_rl.algorithms.pearl import PEARLConfig, PEARLTrainer
 from metadreamer_rl.evaluation import evaluate_fixed_latents, meta_test
 from metadreamer_rl.evaluation.latent_quality import task_identification
 from metadreamer_rl.families import make_meta_env
 from metadreamer_rl.families.cartpole import CARTPOLE
 from metadreamer_rl.families.navigation2d import NAVIGATION2D, Navigation2DEnv
+from metadreamer_rl.families.point_robot import POINT_ROBOT
 from metadreamer_rl.objectives.pearl import task_posterior
 
 TINY = {
@@ -158,6 +161,15 @@ class TestTraining:
         # The first episode acts on a prior sample: another seed, another draw.
         assert not torch.equal(trainer.evaluate(tasks, seed=4).returns[:, 0], first.returns[:, 0])
 
+    def test_the_last_episode_starts_from_the_envs_third_draw(self):
+        """As a 3-episode MetaDreamer meta-test's does: both compare on the same starts."""
+        trainer = make_trainer(family=POINT_ROBOT)
+        tasks = POINT_ROBOT.grid([3, 1])
+        result = trainer.evaluate(tasks, seed=2)
+        env = make_meta_env(tasks, seed=2)
+        starts = [env.reset()[keys.OBSERVATION] for _ in range(3)]
+        torch.testing.assert_close(result.last_episode[:, 0][keys.OBSERVATION], starts[2])
+
     @pytest.mark.parametrize(
         ("protocol", "episodes", "context"), [("accumulate", 3, None), ("explore_exploit", 2, 10)]
     )
@@ -236,15 +248,53 @@ def test_training_task_metrics_set_stored_context_beside_meta_test(family):
         "train_adapted_return",
         "train_task_identification",
     }
-    # Stored context: z from a context of each task's encoder replay, held for one episode.
+    # Stored context: z from a context of each task's encoder replay, held for as many
+    # episodes as meta-test runs (the last ones start alike).
     context = trainer.encoder_replay.sample_per_task(
         TINY["embedding_batch_size"],
         trainer.tasks.task_ids.tolist(),
         generator=torch.Generator().manual_seed(2),
     )
     loc, _ = task_posterior(trainer.encoder, context)
-    stored = evaluate_fixed_latents(make_meta_env(trainer.tasks, seed=2), trainer.actor, loc)
+    stored = evaluate_fixed_latents(
+        make_meta_env(trainer.tasks, seed=2),
+        trainer.actor,
+        loc,
+        num_episodes=trainer.config.eval_episodes,
+    )
     assert metrics["train_stored_return"] == pytest.approx(stored.post_adaptation_return)
     adapted = trainer.evaluate(trainer.tasks, seed=2)
     assert metrics["train_adapted_return"] == pytest.approx(adapted.post_adaptation_return)
     assert metrics["train_task_identification"] == task_identification(loc, adapted.latents)
+
+
+def test_prior_context_return_reads_z_from_prior_z_episodes_of_the_tasks(monkeypatch):
+    """A reference built by hand: prior-z episodes, a context of them, z held for meta-test."""
+    trainer = make_trainer(eval_posterior="mean", prior_episodes=2)
+    trainer.pretrain()
+    tasks = NAVIGATION2D.grid([3, 1])
+    state, global_state = trainer.generator.get_state(), torch.get_rng_state()
+    value = trainer.prior_context_return(tasks, seed=4)
+    assert torch.equal(trainer.generator.get_state(), state)  # training streams untouched
+    assert torch.equal(torch.get_rng_state(), global_state)
+    assert value == trainer.prior_context_return(tasks, seed=4)  # seeded
+    seen = []
+    original = pearl.task_posterior
+
+    def recorded(encoder, context, **kwargs):
+        seen.append(context)
+        return original(encoder, context, **kwargs)
+
+    monkeypatch.setattr(pearl, "task_posterior", recorded)
+    trainer.prior_context_return(tasks, seed=4)
+    (context,) = seen
+    assert context.shape == (3, TINY["embedding_batch_size"])
+    # Every context transition is one of the task's own: its reward is -||s' - goal||.
+    goals = tasks.factors[:, None]
+    expected = -(context[keys.NEXT, keys.OBSERVATION] - goals).norm(dim=-1, keepdim=True)
+    torch.testing.assert_close(context[keys.NEXT, keys.REWARD], expected)
+    loc, _ = original(trainer.encoder, context)
+    held = evaluate_fixed_latents(
+        make_meta_env(tasks, seed=4), trainer.actor, loc, num_episodes=trainer.config.eval_episodes
+    )
+    assert value == pytest.approx(held.post_adaptation_return)

@@ -17,6 +17,7 @@ from metadreamer_rl.evaluation.comparison import (
 )
 from metadreamer_rl.evaluation.statistics import mean_curve
 from metadreamer_rl.experiments.comparison import (
+    comparison_reference,
     comparison_runs,
     method_names,
     parse_method,
@@ -194,6 +195,19 @@ class TestDataEfficiency:
         assert "steps per episode" not in plain
         assert "References" not in plain
 
+    def test_methods_against_the_oracle_where_the_comparison_has_one(self):
+        oracle = {
+            0: _curve([(1_000, -150), (20_000, -20)]),
+            1: _curve([(1_000, -150), (20_000, -30)]),
+        }
+        result = data_efficiency({**CURVES, "MetaDreamer-oracle_ref": oracle}, RANDOM)
+        text = "\n".join(render_data_efficiency(result))
+        assert "Against MetaDreamer-oracle_ref's final return, -25.0" in text
+        # PEARL-R8 ends at -105: (-105 + 165) / (-25 + 165) of the gap, 320% short of -25.
+        assert f"| PEARL-R8 | {100 * 60 / 140:.1f}% | 320.0% |" in text
+        assert "| MetaDreamer-oracle_ref | " not in text.split("shortfall")[1]
+        assert "shortfall" not in "\n".join(render_data_efficiency(data_efficiency(CURVES, RANDOM)))
+
     def test_report_renders_the_section_with_its_command(self):
         result = data_efficiency(CURVES, RANDOM, baselines=("PEARL-R8", "MAML-R8"))
         lower = data_efficiency(CURVES, RANDOM, fraction=0.5, baselines=("PEARL-R8", "MAML-R8"))
@@ -273,6 +287,14 @@ class TestOverrides:
         error = capsys.readouterr().err
         assert "invalid choice: 'SAC-R8'" in error
         assert all(name in error for name in method_names())
+
+    def test_the_reference_is_pearl_r8_or_the_first_method_and_must_be_compared(self, capsys):
+        assert comparison_reference(["MAML-R8", "PEARL-R8"]) == "PEARL-R8"
+        assert comparison_reference(["PEARL-Rref", "MetaDreamer-oracle_ref"]) == "PEARL-Rref"
+        assert comparison_reference(["PEARL-R8", "MAML-R8"], "MAML-R8") == "MAML-R8"
+        with pytest.raises(SystemExit):
+            main(["compare", "--methods", "PEARL-R8", "--reference", "MAML-R8"])
+        assert "reference 'MAML-R8' is not among the methods" in capsys.readouterr().err
 
     def test_the_command_rejects_a_bad_item_before_any_run(self, capsys):
         with pytest.raises(SystemExit):

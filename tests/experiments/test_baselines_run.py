@@ -10,9 +10,13 @@ import torch
 from metadreamer_rl.algorithms import MAMLTrainer
 from metadreamer_rl.algorithms.pearl import PEARLTrainer
 from metadreamer_rl.checkpoint import CheckpointError
+from metadreamer_rl.evaluation.comparison import PEARL_DIAGNOSTIC_COLUMNS
 from metadreamer_rl.experiments.baselines import BaselineRunConfig, run_baseline
+from metadreamer_rl.experiments.metadreamer import MetaDreamerRunConfig, held_out_splits
 from metadreamer_rl.experiments.runner import read_learning_curve
 from metadreamer_rl.families import Navigation2DEnv
+from metadreamer_rl.families.point_robot import POINT_ROBOT
+from metadreamer_rl.families.point_robot.task import oyster_splits
 
 TINY_ALGO = {
     "pearl": {
@@ -88,7 +92,7 @@ class TestRun:
         assert [row["iteration"] for row in curve] == [0, 1, 2, 3]
         assert curve[-1]["real_frames"] == metrics["real_frames"] > 0
         # PEARL's training-task diagnostics at every point; MAML leaves those columns empty.
-        for name in ("train_stored_return", "train_adapted_return", "train_task_identification"):
+        for name in PEARL_DIAGNOSTIC_COLUMNS:
             filled = [row[name] is not None for row in curve]
             assert filled == [method == "pearl"] * len(curve), name
         for split in ("interpolation", "extrapolation"):
@@ -128,3 +132,35 @@ class TestRun:
         other = _config(method, seed=1)
         with pytest.raises(CheckpointError, match="config"):
             _run(other, tmp_path)
+
+
+class TestBenchmarkSplits:
+    """A family's published splits: the ref variant trains on them, every run tests on them."""
+
+    def test_pearl_ref_trains_on_oysters_80_goals_and_tests_on_its_20(self, tmp_path):
+        config = _config("pearl", family="point_robot", variant="Rref")
+        trainer = config.make_trainer()
+        try:
+            assert torch.equal(trainer.tasks.factors, oyster_splits(0).train.factors)
+        finally:
+            trainer.close()
+        metrics = _run(config, tmp_path)
+        tested = [row["task_id"] for row in metrics["interpolation"]["per_task"]]
+        assert tested == oyster_splits(0).interpolation.task_ids.tolist()
+        assert "extrapolation" not in metrics  # oyster's splits have none
+
+    def test_grid_variants_on_the_point_robot_test_on_oysters_goals(self):
+        splits = held_out_splits(POINT_ROBOT, seed=3)
+        assert torch.equal(splits.interpolation.factors, oyster_splits(3).interpolation.factors)
+        grid = BaselineRunConfig.for_family("pearl", "point_robot", variant="R8").make_trainer()
+        try:
+            assert len(grid.tasks) == 8
+        finally:
+            grid.close()
+
+    @pytest.mark.parametrize("method", ["pearl", "maml"])
+    def test_ref_variant_on_a_family_without_published_splits_is_refused(self, method):
+        with pytest.raises(ValueError, match="navigation2d publishes no benchmark splits"):
+            _config(method, variant="Rref")
+        with pytest.raises(ValueError, match="publishes no benchmark splits"):
+            MetaDreamerRunConfig.for_family("navigation2d", variant="oracle_ref")

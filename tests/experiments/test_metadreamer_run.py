@@ -33,6 +33,7 @@ from metadreamer_rl.experiments.metadreamer import (
 from metadreamer_rl.experiments.run_dirs import check_run_dirs
 from metadreamer_rl.experiments.runner import read_learning_curve
 from metadreamer_rl.families import CartPoleEnv, Navigation2DEnv, get_family
+from metadreamer_rl.families.point_robot.task import oyster_splits
 from metadreamer_rl.reports.runs import run_or_reuse
 
 TINY_LOOP = {
@@ -83,6 +84,12 @@ EXPECTED_VARIANTS = {
     "R8I8x": (8, ("R", "I"), False),
     "oracle": (8, ("R",), True),
     "blind": (8, ("R",), True),
+}
+# On a family's published training tasks (the point robot's: oyster's 80 goals).
+EXPECTED_REF_VARIANTS = {
+    "Rref": (False, False),
+    "oracle_ref": (True, False),
+    "blind_ref": (True, True),
 }
 
 
@@ -565,7 +572,25 @@ class TestRunDirs:
 
 class TestVariants:
     def test_the_table_covers_every_variant(self):
-        assert set(EXPECTED_VARIANTS) == set(VARIANTS)
+        assert set(EXPECTED_VARIANTS) | set(EXPECTED_REF_VARIANTS) == set(VARIANTS)
+
+    @pytest.mark.parametrize("variant", sorted(EXPECTED_REF_VARIANTS))
+    def test_a_ref_variant_trains_on_the_published_tasks(self, variant):
+        config = _config("point_robot", variant=variant, seed=2)
+        oracle, blind = EXPECTED_REF_VARIANTS[variant]
+        assert config.loop_config().oracle is oracle
+        assert config.loop_config().blind is blind
+        tasks = config.make_trainer().tasks
+        assert torch.equal(tasks.factors, oyster_splits(2).train.factors)
+
+    def test_on_a_one_factor_family_r8_is_8_values_of_its_factor(self):
+        family = get_family("pick_place")
+        tasks = _config("pick_place", variant="R8").make_trainer().tasks
+        assert torch.equal(tasks.factors, family.grid([8]).factors)
+        assert len(_config("pick_place", variant="R16").make_trainer().tasks) == 16
+        held_out = held_out_splits(family, seed=0).interpolation.factors[:, 0]
+        assert len(torch.unique(held_out)) == len(held_out)  # between the 8, on none of them
+        assert not torch.isin(held_out, family.grid([8]).factors[:, 0]).any()
 
     @pytest.mark.parametrize("name", list(VARIANTS))
     def test_every_variant_round_trips_through_its_plain_form(self, name):

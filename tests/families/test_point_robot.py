@@ -86,6 +86,17 @@ def test_the_splits_are_80_and_20_uniform_goals():
     assert not torch.equal(oyster_splits(seed=1).train.factors, splits.train.factors)
 
 
+@pytest.mark.parametrize("seed", [0, 1, 7])
+def test_no_episode_of_an_env_seeded_alike_starts_at_its_goals(seed):
+    """Goals and starts are uniform draws on the same square: one stream must not make both."""
+    splits = oyster_splits(seed=seed)
+    for tasks in (splits.train, splits.interpolation):
+        env = PointRobotEnv(tasks, seed=seed)
+        for _ in range(3):
+            distance = (env.reset()["observation"] - tasks.factors).norm(dim=-1)
+            assert distance.mean() > 0.5  # two uniform points on [-1, 1]^2: about 1.04 apart
+
+
 def test_the_goal_is_recovered_from_rewards():
     goals = torch.tensor([[0.3, -0.7], [-0.9, 0.2]])
     env = PointRobotEnv(goals, seed=0)

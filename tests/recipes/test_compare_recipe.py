@@ -67,9 +67,15 @@ class TestArguments:
         assert "MAML-R8" in arguments["methods"]
         assert arguments["seeds"] == [0, 1, 2]
         assert arguments["reference"] == "PEARL-R8"
+        without_pearl = compose_recipe(RECIPE, "methods=[MetaDreamer-R8I8,MAML-R8]")
+        arguments = load_recipe(RECIPE).comparison_arguments(without_pearl)
+        assert arguments["reference"] == "MetaDreamer-R8I8"  # the first method
 
     def test_the_methods_group_offers_every_method_as_what_its_name_says(self):
-        cfg = compose_recipe(RECIPE, f"methods=[{','.join(method_names())}]")
+        # On the point robot, the one family where the *_ref variants apply too.
+        cfg = compose_recipe(
+            RECIPE, f"methods=[{','.join(method_names())}]", "families=[point_robot]"
+        )
         assert list(cfg.methods) == list(method_names())
         for name, option in cfg.methods.items():
             assert (option.algorithm, option.variant) == parse_method(name)
@@ -155,7 +161,9 @@ class TestArguments:
             compose_recipe(RECIPE, "overrides.pearl.algo={learning_rate:0.1}")
         assert "'learning_rate' not in 'PEARLAlgoFields'" in str(error.value.__cause__)
         with pytest.raises(ValueError, match="reference"):
-            module.comparison_arguments(compose_recipe(RECIPE, "methods=[MAML-R8]"))
+            module.comparison_arguments(
+                compose_recipe(RECIPE, "methods=[MAML-R8]", "reference=PEARL-R8")
+            )
 
 
 @pytest.fixture(scope="module")

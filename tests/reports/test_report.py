@@ -441,7 +441,7 @@ def _policy_value(family: str, variant: str, seed: int, metric: str) -> float:
     return POLICY_BASE[(family, variant)] + POLICY_OFFSET[metric] + (20.0 * seed - 10.0)
 
 
-# The curve columns a fake trainer (without latent_quality, training_task_metrics or episode
+# The curve columns a fake trainer (without latent_quality, PEARL's diagnostics or episode
 # lengths) leaves empty.
 EMPTY_FOR_FAKES = (
     "interpolation_length",
@@ -451,6 +451,7 @@ EMPTY_FOR_FAKES = (
     "train_stored_return",
     "train_adapted_return",
     "train_task_identification",
+    "interpolation_prior_context_return",
 )
 
 

@@ -505,16 +505,17 @@ class MetaDreamerTrainer:
         self,
         tasks: TaskSet,
         *,
-        num_episodes: int = 2,
+        num_episodes: int | None = None,
         seed: int = 0,
         protocol: str | None = None,
         exploration: str | None = None,
     ) -> AdaptationResult:
         """Meta-test on held-out tasks (the oracle acts on the true factors).
 
-        ``protocol`` and ``exploration`` default to those training reproduces
-        (`MetaDreamerConfig`).
+        ``num_episodes`` defaults to ``eval_episodes``, ``protocol`` and ``exploration`` to
+        those training reproduces (`MetaDreamerConfig`).
         """
+        num_episodes = num_episodes or self.config.eval_episodes
         env = make_meta_env(tasks, seed=seed, device=self.device)
         if self.config.oracle:
             latents = self._oracle_latents(tasks)

@@ -63,6 +63,10 @@ class MetaDreamerConfig(Config):
     episode is one of ``episodes_per_iteration``, which must be >= 2) or "random" (an extra
     random-action episode per task and iteration, labelled with the prior z as pretraining's
     are; the ``episodes_per_iteration`` that follow act on its posterior)."""
+    eval_episodes: int = 2
+    """Meta-test episodes per task (`MetaDreamerTrainer.evaluate`); the last is post-adaptation.
+    Episode k of every method starts from the same draws, so methods compared on their last
+    episodes should run as many (PEARL's oyster protocol runs 3)."""
     label_explored: bool = False
     """With random exploration: label the exploration episode with the z revealed after it
     (the z the policy then acts on in that task) instead of the prior z, which every task's
@@ -122,6 +126,7 @@ class MetaDreamerConfig(Config):
         "real_workers",
         "policy_updates_per_iteration",
         "batch_size",
+        "eval_episodes",
         "posterior_windows",
         "imagined_rollouts_per_task",
         "num_imaginary_tasks",
@@ -174,6 +179,11 @@ class MetaDreamerConfig(Config):
             problems.append(
                 "protocol='explore_exploit' collects an exploration and an exploitation episode "
                 f"per task: episodes_per_iteration must be >= 2, got {self.episodes_per_iteration}"
+            )
+        if self.protocol == "explore_exploit" and self.eval_episodes < 2:
+            problems.append(
+                "protocol='explore_exploit' meta-tests an exploration episode and then acts: "
+                f"eval_episodes must be >= 2, got {self.eval_episodes}"
             )
         unknown = sorted(set(self.imaginary_kinds) - set(KINDS))
         if unknown or not self.imaginary_kinds:

@@ -97,6 +97,10 @@ _STORED_KEYS = (
 )
 
 
+_CONTEXT_SEED_OFFSET = 1_000_003
+"""Seeds the envs of `PEARLTrainer.prior_context_return` apart from the evaluation's."""
+
+
 @dataclass
 class PEARLConfig(Config):
     """PEARL's hyperparameters; defaults from oyster's ``configs/default.py`` unless noted."""
@@ -482,13 +486,54 @@ class PEARLTrainer:
         else:
             stored_z = loc
         env = make_meta_env(self.tasks, seed=seed, device=self.device)
-        stored = evaluate_fixed_latents(env, self.actor, stored_z)
+        # As many episodes as meta-test: both last episodes start from the same draws.
+        episodes = self.config.eval_episodes
+        stored = evaluate_fixed_latents(env, self.actor, stored_z, num_episodes=episodes)
         adapted = self.evaluate(self.tasks, seed=seed)
         return {
             "train_stored_return": stored.post_adaptation_return,
             "train_adapted_return": adapted.post_adaptation_return,
             "train_task_identification": task_identification(loc, adapted.latents),
         }
+
+    @torch.no_grad()
+    def prior_context_return(self, tasks: TaskSet, *, seed: int = 0) -> float:
+        """The return on ``tasks`` with z from a context gathered as the encoder replay's is.
+
+        ``prior_episodes`` episodes of each task acting on prior samples of z (as collection
+        fills the encoder replay), a context of ``embedding_batch_size`` of their transitions,
+        z from its posterior, held for ``eval_episodes`` episodes; the last one's return. Set
+        beside meta-test's return on the same tasks, it tells an encoder that cannot read new
+        tasks from one that reads them from such data but not from meta-test's own episodes.
+        Drawn with streams of its own, which leave training's alone.
+        """
+        N, Z = len(tasks), self.config.latent_dim
+        generator = torch.Generator().manual_seed(seed)
+        env = TransformedEnv(
+            make_meta_env(tasks, seed=_CONTEXT_SEED_OFFSET + seed, device=self.device),
+            LatentContext(torch.zeros(N, Z, device=self.device)),
+        )
+        episodes = []
+        with torch.random.fork_rng(devices=[]), set_exploration_type(ExplorationType.RANDOM):
+            torch.manual_seed(seed)  # the actor's action noise
+            for _ in range(max(self.config.prior_episodes, 1)):
+                env.transform.set_latents(torch.randn(N, Z, generator=generator).to(self.device))
+                episodes.append(env.rollout(env.horizon, self.actor, break_when_any_done=False))
+        data = torch.cat(episodes, dim=1)  # [N, episodes x horizon]
+        picks = torch.randint(
+            data.shape[1], (N, self.config.embedding_batch_size), generator=generator
+        )
+        context = data[torch.arange(N)[:, None], picks.to(self.device)]
+        loc, scale = task_posterior(self.encoder, context, num_actions=self.loss.num_actions)
+        if self.config.eval_posterior == "sample":
+            loc = loc + scale * torch.randn(loc.shape, generator=generator).to(loc)
+        held = evaluate_fixed_latents(
+            make_meta_env(tasks, seed=seed, device=self.device),
+            self.actor,
+            loc,
+            num_episodes=self.config.eval_episodes,
+        )
+        return held.post_adaptation_return
 
     def evaluate_prior(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:
         """The policy with z at the prior mean, knowing nothing of the task."""

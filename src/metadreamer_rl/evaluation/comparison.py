@@ -24,7 +24,7 @@ from metadreamer_rl.evaluation.statistics import Curve, mean_curve, mean_std
 from metadreamer_rl.plotting import plot_learning_curves
 
 __all__ = [
-    "TRAINING_TASK_COLUMNS",
+    "PEARL_DIAGNOSTIC_COLUMNS",
     "data_efficiency",
     "first_crossing",
     "plateau",
@@ -42,8 +42,14 @@ def first_crossing(curve: Curve, threshold: float) -> float | None:
     return None
 
 
-TRAINING_TASK_COLUMNS = ("train_stored_return", "train_adapted_return", "train_task_identification")
-"""Curve columns of PEARL's training-task diagnostics (empty for other methods)."""
+PEARL_DIAGNOSTIC_COLUMNS = (
+    "train_stored_return",
+    "train_adapted_return",
+    "train_task_identification",
+    "interpolation_prior_context_return",
+)
+"""Curve columns of PEARL's inference diagnostics (empty for other methods): its training-task
+metrics and the held-out return with z from a prior-z context (`PEARLTrainer`)."""
 
 
 def _final_returns(runs: Mapping[int, Curve]) -> list[float]:
@@ -137,9 +143,9 @@ def data_efficiency(
         # Curves written before episode lengths were logged have none.
         lengths = [c[-1].get("interpolation_length") for c in runs.values() if c]
         lengths = [float(n) for n in lengths if n is not None]
-        training_tasks = {
+        diagnostics = {
             name: mean_std(values)[0]
-            for name in TRAINING_TASK_COLUMNS
+            for name in PEARL_DIAGNOSTIC_COLUMNS
             if (values := [c[-1][name] for c in runs.values() if c and c[-1].get(name) is not None])
         }
         rows.append(
@@ -153,7 +159,7 @@ def data_efficiency(
                 "final_return_std": final_std,
                 "final_transitions": mean_std(last)[0],
                 "final_length": mean_std(lengths)[0] if lengths else None,
-                **({"training_tasks": training_tasks} if training_tasks else {}),
+                **({"diagnostics": diagnostics} if diagnostics else {}),
             }
         )
     by_name = {row["method"]: row for row in rows}
@@ -230,7 +236,8 @@ def render_data_efficiency(result: Mapping[str, Any]) -> list[str]:
             length = row.get("final_length")
             line += " - |" if length is None else f" {length:.0f} |"
         lines.append(line)
-    lines += _metric_table(result["rows"], "training_tasks", _TRAINING_TASKS_TEXT)
+    lines += _oracle_table(result["rows"], result["random_return"])
+    lines += _metric_table(result["rows"], "diagnostics", _DIAGNOSTICS_TEXT)
     lines += _metric_table(result["rows"], "episode_metrics", _EPISODE_METRICS_TEXT)
     shape = result.get("reference_plateau")  # results written before it have none
     if shape is not None:
@@ -244,15 +251,45 @@ def render_data_efficiency(result: Mapping[str, Any]) -> list[str]:
     return lines
 
 
-_TRAINING_TASKS_TEXT = (
-    "On the training tasks at the end (PEARL's `training_task_metrics`), mean over seeds: the "
+_DIAGNOSTICS_TEXT = (
+    "PEARL's inference diagnostics at the end, mean over seeds: on the training tasks the "
     "return with z from each task's stored context beside meta-test's from fresh episodes, and "
-    "how often meta-test's z lies nearest its own task's (chance: 1 / tasks):"
+    "how often meta-test's z lies nearest its own task's (chance: 1 / tasks); on the held-out "
+    "tasks the return with z from a context of prior-z episodes, gathered as the encoder "
+    "replay's is, to set beside the final (meta-test) return:"
 )
 _EPISODE_METRICS_TEXT = (
     "The family's own metrics of the last meta-test episode on the held-out tasks at the end "
     "(its `episode_metrics` hook), mean over seeds:"
 )
+
+
+ORACLE_VARIANTS = ("oracle", "oracle_ref")
+"""Variants whose method is SAC given the true factors: the others are measured against it."""
+
+
+def _oracle_table(rows: Sequence[Mapping[str, Any]], random_return: float) -> list[str]:
+    """Each method's final return against the first oracle's, if the comparison has one."""
+    oracles = [row for row in rows if row["method"].partition("-")[2] in ORACLE_VARIANTS]
+    if not oracles:
+        return []
+    name, oracle = oracles[0]["method"], oracles[0]["final_return"]
+    lines = [
+        "",
+        f"Against {name}'s final return, {oracle:.1f}, means over seeds: the share of the gap "
+        f"from random ({random_return:.1f}) to it that each final return closes, and the "
+        "shortfall (oracle - final) / |oracle|:",
+        "",
+        "| method | gap closed | shortfall |",
+        "|---|---|---|",
+    ]
+    for row in rows:
+        if row["method"] == name:
+            continue
+        closed = (row["final_return"] - random_return) / (oracle - random_return)
+        shortfall = (oracle - row["final_return"]) / abs(oracle)
+        lines.append(f"| {row['method']} | {100 * closed:.1f}% | {100 * shortfall:.1f}% |")
+    return lines
 
 
 def _metric_table(rows: Sequence[Mapping[str, Any]], field: str, text: str) -> list[str]:

@@ -3,7 +3,8 @@
 `run_baseline` trains with `run_meta_training` (checkpointed, resumable, learning curve) and
 tests on the same held-out interpolation and extrapolation tasks as every MetaDreamer variant
 (`held_out_splits`). The variant names the real training tasks only: ``R8`` is
-``family.grid([4, 2])`` (MetaDreamer's R8 tasks), ``R16`` is ``family.grid([4, 4])``.
+``family.grid([4, 2])`` (MetaDreamer's R8 tasks), ``R16`` is ``family.grid([4, 4])``, ``Rref``
+the training tasks of the family's published splits (the point robot's: oyster's 80 goals).
 """
 
 from __future__ import annotations
@@ -30,8 +31,9 @@ METHODS: dict[str, tuple[type, type]] = {
     "pearl": (PEARLConfig, PEARLTrainer),
     "maml": (MAMLConfig, MAMLTrainer),
 }
-BASELINE_VARIANTS = ("R8", "R16")
-"""Real training task sets (MetaDreamer's variants of the same names, real data only)."""
+BASELINE_VARIANTS = ("R8", "R16", "Rref")
+"""Real training task sets (MetaDreamer's variants of the same names, real data only; "Rref":
+the family's published training tasks, where it has them)."""
 
 
 @dataclass
@@ -53,9 +55,11 @@ class BaselineRunConfig(RunSettings):
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"unknown method {self.method!r}; choose one of {sorted(METHODS)}")
-        get_env_class(self.family)  # raises on an unknown family
+        family = get_env_class(self.family).family  # raises on an unknown family
         super().__post_init__()
         self.algo_config()  # validates the algorithm's fields before any work
+        if self.variant in BASELINE_VARIANTS:  # e.g. Rref on a family without published splits
+            VARIANTS[self.variant].train_tasks(family, self.seed)
 
     def _problems(self) -> list[str]:
         problems = super()._problems()
@@ -90,7 +94,7 @@ class BaselineRunConfig(RunSettings):
         """A fresh trainer on the variant's real tasks."""
         _, trainer_class = METHODS[self.method]
         family = get_env_class(self.family).family
-        tasks = VARIANTS[self.variant].train_tasks(family)
+        tasks = VARIANTS[self.variant].train_tasks(family, self.seed)
         return trainer_class(tasks, self.algo_config(), device=self.device, seed=self.seed)
 
 

@@ -42,6 +42,7 @@ __all__ = [
     "DEFAULT_METHODS",
     "REFERENCE",
     "ComparisonRun",
+    "comparison_reference",
     "comparison_runs",
     "method_names",
     "parse_method",
@@ -104,6 +105,21 @@ def method_names() -> tuple[str, ...]:
         for name, method in _METHODS.items()
         for variant in (VARIANTS if method == "metadreamer" else BASELINE_VARIANTS)
     )
+
+
+def comparison_reference(methods: Sequence[str], reference: str | None = None) -> str:
+    """The method ratios are relative to.
+
+    ``reference`` itself, else `REFERENCE` if among ``methods``, else the first method.
+
+    Raises:
+        ValueError: ``reference`` is not among ``methods``.
+    """
+    if reference is None:
+        return REFERENCE if REFERENCE in methods else methods[0]
+    if reference not in methods:
+        raise ValueError(f"reference {reference!r} is not among the methods {list(methods)}")
+    return reference
 
 
 def parse_method(name: str) -> tuple[str, str]:
@@ -185,7 +201,7 @@ def run_comparison(
     runs_dir: str | Path = "runs/compare",
     jobs: int = 1,
     fractions: Sequence[float] = (0.8,),
-    reference: str = REFERENCE,
+    reference: str | None = None,
     overrides: Mapping[str, Mapping[str, Any]] | None = None,
     engine: str = "process",
     address: str | None = None,
@@ -201,7 +217,7 @@ def run_comparison(
         jobs: runs in parallel, one process and one thread each.
         fractions: threshold fractions (see `data_efficiency`), one table each: the first is
             the main one, the others go to ``"more_efficiency"``.
-        reference: the method ratios are relative to.
+        reference: the method ratios are relative to (`comparison_reference`).
         overrides: method ("metadreamer", "pearl", "maml") -> run-config fields, e.g.
             ``{"pearl": {"algo": {"iterations": 10}}}``.
         engine: where the runs execute, "process" or "ray" (`map_jobs`).
@@ -215,6 +231,7 @@ def run_comparison(
     if not fractions:
         raise ValueError("fractions must hold at least one threshold fraction")
     check_count("jobs", jobs)
+    reference = comparison_reference(methods, reference)
     runs = comparison_runs(families, methods, seeds, runs_dir, overrides)
     check_run_dirs((run.config, run.run_dir) for run in runs)  # before any work
     todo = [run.job() for run in runs]

@@ -26,7 +26,13 @@ from metadreamer_rl.experiments.runner import (
     random_policy_result,
     run_meta_training,
 )
-from metadreamer_rl.experiments.variants import VARIANTS, DataVariant, own_variant
+from metadreamer_rl.experiments.variants import (
+    VARIANTS,
+    DataVariant,
+    benchmark_splits,
+    family_grid,
+    own_variant,
+)
 from metadreamer_rl.families import get_env_class
 from metadreamer_rl.tasks import TaskFamily, TaskSplits, make_splits
 
@@ -66,10 +72,16 @@ def model_defaults(family: str) -> dict[str, Any]:
 
 
 def held_out_splits(family: TaskFamily, seed: int) -> TaskSplits:
-    """The splits whose interpolation and extrapolation sets every variant is tested on."""
+    """The splits whose interpolation and extrapolation sets every variant is tested on.
+
+    The family's published ones where it has them (`MetaEnv.benchmark_splits`), else
+    `make_splits`' around the R8 grid.
+    """
+    if get_env_class(family.name).benchmark_splits is not None:
+        return benchmark_splits(family, seed)
     return make_splits(
         family,
-        train_grid=list(HELD_OUT_GRID),
+        train_grid=family_grid(family, HELD_OUT_GRID),
         num_interpolation=HELD_OUT_TASKS,
         num_extrapolation=HELD_OUT_TASKS,
         seed=seed,
@@ -104,8 +116,9 @@ class MetaDreamerRunConfig(RunSettings):
         get_env_class(self.family)  # raises on an unknown family
         self.data = own_variant(self.variant, self.data, VARIANTS, DataVariant.from_dict)
         super().__post_init__()
-        if self.data is not None:  # a variant of one's own: its tasks checked before any work
-            self.data_variant().train_tasks(get_env_class(self.family).family)
+        # The variant's tasks checked before any work (a layout of one's own, a benchmark
+        # variant on a family without published splits).
+        self.data_variant().train_tasks(get_env_class(self.family).family, self.seed)
         self.loop_config()  # validates the loop and model fields early, before any work
         self.model_config()
 
@@ -168,7 +181,7 @@ class MetaDreamerRunConfig(RunSettings):
         """A fresh trainer on the variant's real tasks."""
         family = get_env_class(self.family).family
         return MetaDreamerTrainer(
-            self.data_variant().train_tasks(family),
+            self.data_variant().train_tasks(family, self.seed),
             self.loop_config(),
             self.model_config(),
             device=self.device,

@@ -31,7 +31,7 @@ from metadreamer_rl.checkpoint import CHECKPOINT_FILE, CheckpointError, RunCheck
 from metadreamer_rl.config import Config
 from metadreamer_rl.data.exploration import constant_action_policy
 from metadreamer_rl.evaluation.adaptation import AdaptationResult, evaluate_fixed_latents
-from metadreamer_rl.evaluation.comparison import TRAINING_TASK_COLUMNS
+from metadreamer_rl.evaluation.comparison import PEARL_DIAGNOSTIC_COLUMNS
 from metadreamer_rl.experiments.family_hooks import family_episode_metrics
 from metadreamer_rl.experiments.logging import LOGGERS, log_scalars, make_logger
 from metadreamer_rl.experiments.run_dirs import RESOLVED_CONFIG_FILE, finished_metrics, stale_run
@@ -53,6 +53,8 @@ __all__ = [
     "run_meta_training",
 ]
 
+HELD_OUT_SPLITS = ("interpolation", "extrapolation")
+"""The splits whose `held_out_metrics` a run's ``metrics.json`` holds (those with tasks)."""
 CURVE_FIELDS = (
     "iteration",
     "real_frames",
@@ -64,11 +66,12 @@ CURVE_FIELDS = (
     "readout_error",
     "readout_error_mean",
     "latent_gap",
-    *TRAINING_TASK_COLUMNS,
+    *PEARL_DIAGNOSTIC_COLUMNS,
 )
 """Columns of ``learning_curve.csv``. The latent-quality ones are empty for trainers without a
-``latent_quality(tasks, adapted, seed=)`` method (see `evaluation.latent_quality`), the
-training-task ones for trainers without ``training_task_metrics(seed=)`` (PEARL's)."""
+``latent_quality(tasks, adapted, seed=)`` method (see `evaluation.latent_quality`), PEARL's
+diagnostics for trainers without ``training_task_metrics(seed=)`` and
+``prior_context_return(tasks, seed=)``."""
 
 
 @dataclass
@@ -199,6 +202,7 @@ def _curve_row(trainer: MetaTrainer, tasks: TaskSet, seed: int) -> dict[str, Any
     prior = trainer.evaluate_prior(tasks, seed=seed)
     quality = getattr(trainer, "latent_quality", None)
     training_tasks = getattr(trainer, "training_task_metrics", None)
+    prior_context = getattr(trainer, "prior_context_return", None)
     return {
         **dict.fromkeys(CURVE_FIELDS),  # None where the trainer measures no such thing
         "iteration": trainer.iteration,
@@ -210,6 +214,7 @@ def _curve_row(trainer: MetaTrainer, tasks: TaskSet, seed: int) -> dict[str, Any
         "prior_return": prior.post_adaptation_return,
         **(quality(tasks, adapted, seed=seed) if quality is not None else {}),
         **(training_tasks(seed=seed) if training_tasks is not None else {}),
+        "interpolation_prior_context_return": prior_context and prior_context(tasks, seed=seed),
         **family_episode_metrics(tasks, adapted),  # logged, not in the CSV's fixed columns
     }
 
@@ -382,10 +387,10 @@ def _train_and_evaluate(
         "updates": trainer.updates,
         "train_seconds": run["train_seconds"],
         **(extra_metrics(trainer) if extra_metrics is not None else {}),
-        "interpolation": held_out_metrics(trainer, spec.splits.interpolation, spec.seed),
-        "extrapolation": held_out_metrics(trainer, spec.splits.extrapolation, spec.seed),
     }
-    for split in ("interpolation", "extrapolation"):
+    # A split without tasks (the point robot's has no extrapolation set) has no metrics.
+    for split in (name for name in HELD_OUT_SPLITS if len(getattr(spec.splits, name))):
+        metrics[split] = held_out_metrics(trainer, getattr(spec.splits, split), spec.seed)
         scalars = {k: v for k, v in metrics[split].items() if k != "per_task"}
         log_scalars(logger, f"test/{split}", scalars, trainer.iteration)
     _plot_curve(curve, spec.name, run_dir)

@@ -2,27 +2,33 @@
 
 Data variants (the paper's names: letters are the sources, numbers the real tasks):
 
-======== ============ =========== =============================================
-variant  real tasks   sources     meaning
-======== ============ =========== =============================================
-R8       8 = [4, 2]   R           real data only
-R16      16 = [4, 4]  R           real data only, twice the tasks
-R8IR8    8 = [4, 2]   R, IR       plus MDP-imagination of the real tasks
-R8I8     8 = [4, 2]   R, I        plus imaginary (interpolated) tasks
-R16I8    16 = [4, 4]  R, I        plus imaginary tasks, on 16 real tasks
-R8I8s    8 staggered  R, I        R8I8 on rows of 3, 2, 3 tasks (an interior second factor)
-R8x      8 = [4, 2]   R           R8 explore-exploit: z from a random-action episode, held
-R8I8x    8 = [4, 2]   R, I        R8I8 explore-exploit: z from a random-action episode, held
-oracle   8 = [4, 2]   R           SAC given the normalised true factors, not z
-blind    8 = [4, 2]   R           the same SAC given zeros: task-blind, trained on every task
-======== ============ =========== =============================================
+========== ============ =========== =============================================
+variant    real tasks   sources     meaning
+========== ============ =========== =============================================
+R8         8 = [4, 2]   R           real data only
+R16        16 = [4, 4]  R           real data only, twice the tasks
+R8IR8      8 = [4, 2]   R, IR       plus MDP-imagination of the real tasks
+R8I8       8 = [4, 2]   R, I        plus imaginary (interpolated) tasks
+R16I8      16 = [4, 4]  R, I        plus imaginary tasks, on 16 real tasks
+R8I8s      8 staggered  R, I        R8I8 on rows of 3, 2, 3 tasks (an interior second factor)
+R8x        8 = [4, 2]   R           R8 explore-exploit: z from a random-action episode, held
+R8I8x      8 = [4, 2]   R, I        R8I8 explore-exploit: z from a random-action episode, held
+oracle     8 = [4, 2]   R           SAC given the normalised true factors, not z
+blind      8 = [4, 2]   R           the same SAC given zeros: task-blind, trained on every task
+Rref       published    R           R8 on the family's published training tasks (see below)
+oracle_ref published    R           the oracle on them
+blind_ref  published    R           the blind SAC on them
+========== ============ =========== =============================================
 
-``[a, b]`` is ``family.grid([a, b])``: a values of the first factor times b of the second (both
-families have two factors). The held-out tasks are the same for every variant, so that the
-variants compare: the interpolation and extrapolation sets of
+``[a, b]`` is ``family.grid([a, b])``: a values of the first factor times b of the second; on a
+one-factor family (Pick-Place) it is a x b values of its factor. The held-out tasks are the
+same for every variant, so that the variants compare: the interpolation and extrapolation sets of
 ``make_splits(family, train_grid=[4, 2], seed=seed)``, whose training set is R8's. R16's grid
 holds R8's tasks and two more values of the second factor inside its range, so some
 interpolation tasks lie close to an R16 training task: the advantage more real tasks give.
+A family that publishes its own splits (`MetaEnv.benchmark_splits`: the point robot's are oyster's
+80 training and 20 test goals) is tested on their held-out tasks by every variant, and its
+``*ref`` variants train on their training tasks; the grid variants still train on their grids.
 A variant of your own is a `DataVariant` given to `MetaDreamerRunConfig` as ``data`` under a
 name of your own (in the recipe: a YAML file in ``recipes/metadreamer/variant/``).
 """
@@ -30,15 +36,24 @@ name of your own (in the recipe: a YAML file in ``recipes/metadreamer/variant/``
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Mapping
+import math
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import torch
 
-from metadreamer_rl.tasks import TaskFamily, TaskSet
+from metadreamer_rl.families import ENV_CLASSES, get_env_class
+from metadreamer_rl.tasks import TaskFamily, TaskSet, TaskSplits
 
-__all__ = ["STAGGERED_8", "VARIANTS", "DataVariant", "own_variant"]
+__all__ = [
+    "STAGGERED_8",
+    "VARIANTS",
+    "DataVariant",
+    "benchmark_splits",
+    "family_grid",
+    "own_variant",
+]
 
 
 @dataclass(frozen=True)
@@ -62,11 +77,21 @@ class DataVariant:
     """The `MetaDreamerConfig.real_latent` it sets (None: the loop's own)."""
     fresh_imagination: bool | None = None
     """The `MetaDreamerConfig.fresh_imagination` it sets (None: the loop's own)."""
+    benchmark: bool = False
+    """Train on the training tasks of the family's own published splits
+    (`MetaEnv.benchmark_splits`, e.g. oyster's 80 point-robot goals) instead of ``train_grid``'s
+    grid."""
 
-    def train_tasks(self, family: TaskFamily) -> TaskSet:
-        """The real meta-training tasks of ``family``."""
+    def train_tasks(self, family: TaskFamily, seed: int = 0) -> TaskSet:
+        """The real meta-training tasks of ``family`` (``seed``: of its benchmark splits).
+
+        Raises:
+            ValueError: a benchmark variant on a family that publishes no splits.
+        """
+        if self.benchmark:
+            return benchmark_splits(family, seed).train
         if self.layout is None:
-            return family.grid(list(self.train_grid))
+            return family.grid(family_grid(family, self.train_grid))
         unit = torch.tensor(self.layout, dtype=torch.float32)
         if unit.ndim != 2 or unit.shape[1] != len(family.factors):
             raise ValueError(
@@ -169,7 +194,38 @@ VARIANTS: dict[str, DataVariant] = {
     },
     "oracle": DataVariant((4, 2), ("R",), oracle=True),
     "blind": DataVariant((4, 2), ("R",), oracle=True, blind=True),
+    # On the training tasks of a family's published splits (the point robot's: oyster's 80).
+    "Rref": DataVariant((4, 2), ("R",), benchmark=True),
+    "oracle_ref": DataVariant((4, 2), ("R",), oracle=True, benchmark=True),
+    "blind_ref": DataVariant((4, 2), ("R",), oracle=True, blind=True, benchmark=True),
 }
+
+
+def family_grid(family: TaskFamily, train_grid: Sequence[int]) -> list[int]:
+    """A variant's grid on ``family``.
+
+    As written, or on a one-factor family (Pick-Place) as many values of its factor as the grid
+    has points (R8: 8, R16: 16).
+    """
+    if family.num_factors == 1:
+        return [math.prod(train_grid)]
+    return list(train_grid)
+
+
+def benchmark_splits(family: TaskFamily, seed: int) -> TaskSplits:
+    """The family's published splits (`MetaEnv.benchmark_splits`).
+
+    Raises:
+        ValueError: the family publishes none.
+    """
+    make = get_env_class(family.name).benchmark_splits
+    if make is None:
+        publishing = sorted(n for n, env in ENV_CLASSES.items() if env.benchmark_splits)
+        raise ValueError(
+            f"{family.name} publishes no benchmark splits, so the *_ref variants do not apply "
+            f"to it (families with them: {', '.join(publishing)})"
+        )
+    return make(seed)
 
 
 def own_variant(

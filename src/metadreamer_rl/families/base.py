@@ -9,7 +9,7 @@ does the bookkeeping (specs, validation, partial resets, horizon, seeding) once 
 from __future__ import annotations
 
 import abc
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, ClassVar, Protocol
 
 import torch
@@ -20,7 +20,7 @@ from torchrl.envs import EnvBase
 
 from metadreamer_rl import keys
 from metadreamer_rl.config import check_count
-from metadreamer_rl.tasks import TaskFamily, TaskSet
+from metadreamer_rl.tasks import TaskFamily, TaskSet, TaskSplits
 
 __all__ = ["MetaEnv", "PhysicsPrior", "checked_action", "counted_steps", "never_terminal"]
 
@@ -106,6 +106,11 @@ class MetaEnv(EnvBase, abc.ABC):
     # tells a policy that learned to die from one that learned nothing. None: no such row (a
     # family whose episodes cannot end early).
     fall_action: ClassVar[float | None] = None
+    # The family's published task splits as a function of the seed, e.g. oyster's 80 training
+    # and 20 test goals of the point robot. Every run on the family is then tested on their
+    # held-out tasks, and the "ref" variants (Rref, oracle_ref) train on their training tasks.
+    # None: the held-out tasks are `make_splits`' around the R8 grid, as for the paper's families.
+    benchmark_splits: ClassVar[Callable[[int], TaskSplits] | None] = None
 
     def __init__(
         self,

@@ -10,6 +10,8 @@ from metadreamer_rl.config import count_rule
 from metadreamer_rl.experiments import METADREAMER_VARIANTS
 from metadreamer_rl.experiments.comparison import (
     DEFAULT_METHODS,
+    REFERENCE,
+    comparison_reference,
     method_names,
     parse_overrides,
     run_comparison,
@@ -76,6 +78,12 @@ def parser() -> argparse.ArgumentParser:
         nargs="+",
         default=[0.8],
         help="threshold fractions, one table each (the first is the main one)",
+    )
+    compare.add_argument(
+        "--reference",
+        metavar="METHOD",
+        help=f"the method ratios are relative to (default: {REFERENCE} if among the methods, "
+        "else the first method)",
     )
     compare.add_argument(
         "--jobs", type=_positive_int, default=2, help="runs in parallel (one per core)"
@@ -147,6 +155,7 @@ def main(argv: list[str] | None = None) -> None:
             check_engine(args.engine, args.ray_address)
         if args.command == "compare":
             args.overrides = parse_overrides(args.overrides)
+            args.reference = comparison_reference(args.methods, args.reference)
     except (ValueError, ImportError) as error:
         command_parser.error(str(error))
     command = f"{store.COMMAND_PREFIX} " + " ".join(argv if argv is not None else sys.argv[1:])
@@ -181,6 +190,7 @@ def _run_and_write(command_parser: argparse.ArgumentParser, args, command: str) 
             runs_dir=args.runs,
             jobs=args.jobs,
             fractions=args.fractions,
+            reference=args.reference,
             overrides=args.overrides,
             engine=args.engine,
             address=args.ray_address,

@@ -27,6 +27,19 @@ reports 100-1000x fewer real transitions than PEARL on its driving task; the num
 what these runs measure on these families."""
 
 
+_FAMILY_TEXT = {
+    "point_robot": """\
+PEARL's validation where its authors' code (oyster) learns: oyster's point robot with its
+settings (`families/point_robot/defaults.py`), trained on oyster's 80 uniform goals (the `Rref`
+variants) and tested on its 20 test goals, 3 meta-test episodes each (the last is the
+post-adaptation return). The oracle is the same SAC given the true goal, the blind one the SAC
+given zeros; their last episodes start from the same draws as PEARL's. The bar for a sound
+implementation: PEARL's post-adaptation return within 20% of the oracle's (the shortfall
+column below).""",
+}
+"""A family's own paragraph under its heading, where its comparison means something else."""
+
+
 def data_efficiency_lines(comparison: dict[str, dict], commands: dict[str, str]) -> list[str]:
     """The section: per family, its command, the data-efficiency tables and the figure."""
     lines = [
@@ -37,7 +50,10 @@ def data_efficiency_lines(comparison: dict[str, dict], commands: dict[str, str])
     ]
     for family, result in sorted(comparison.items()):
         command = result.get("command", commands.get("compare", ""))
-        lines += [f"### {family}", "", f"Command: `{command}`", ""]
+        lines += [f"### {family}", ""]
+        if family in _FAMILY_TEXT:
+            lines += [*_FAMILY_TEXT[family].splitlines(), ""]
+        lines += [f"Command: `{command}`", ""]
         lines += [*render_data_efficiency(result["efficiency"]), ""]
         for table in result.get("more_efficiency", []):
             lines += [f"With threshold fraction {table['fraction']:g}:", ""]

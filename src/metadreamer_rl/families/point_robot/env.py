@@ -9,12 +9,14 @@ from torchrl.data import Bounded, TensorSpec
 from metadreamer_rl.families.base import MetaEnv, never_terminal
 from metadreamer_rl.families.navigation2d.physics import goal_reward
 from metadreamer_rl.families.navigation2d.speculate import speculate_goal
+from metadreamer_rl.families.point_robot.defaults import RUN_DEFAULTS
 from metadreamer_rl.families.point_robot.task import (
     GOAL_HALF_WIDTH,
     HORIZON,
     MAX_STEP,
     POINT_ROBOT,
     REACH,
+    oyster_splits,
 )
 
 __all__ = ["PointRobotEnv", "PointRobotPhysics"]
@@ -50,6 +52,8 @@ class PointRobotEnv(MetaEnv):
     state_dim = 2
     action_dim = 2
     horizon = HORIZON
+    benchmark_splits = staticmethod(oyster_splits)
+    run_defaults = RUN_DEFAULTS
 
     def _make_observation_spec(self) -> TensorSpec:
         return Bounded(-REACH, REACH, shape=(*self.batch_size, 2), device=self.device)

@@ -21,6 +21,10 @@ HORIZON = 20
 # Where a point can be: a start in the unit square plus at most 20 steps of 0.1 per axis.
 REACH = GOAL_HALF_WIDTH + HORIZON * MAX_STEP
 TRAIN_TASKS, TEST_TASKS = 80, 20
+# The goals' draws are a stream of their own: drawn with the env's seed, they would be the
+# env's first start states (the same uniform draws on the same square), and every training
+# task's first episode would begin at its goal.
+GOAL_SEED_OFFSET = 1_000_003
 
 POINT_ROBOT = TaskFamily(
     name="point_robot",
@@ -46,7 +50,7 @@ def oyster_splits(seed: int = 0) -> TaskSplits:
     The test goals are the interpolation split (drawn like the training goals, not placed
     between them as `make_splits` places its own); there is no extrapolation split.
     """
-    goals = POINT_ROBOT.sample_uniform(TRAIN_TASKS + TEST_TASKS, seed=seed)
+    goals = POINT_ROBOT.sample_uniform(TRAIN_TASKS + TEST_TASKS, seed=GOAL_SEED_OFFSET + seed)
     ids = torch.arange(TRAIN_TASKS + TEST_TASKS)
 
     def part(rows: slice, split: str) -> TaskSet:
