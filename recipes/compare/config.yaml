@@ -8,7 +8,7 @@
 # checkpoints every iteration).
 #
 # methods  a config group of which the comparison selects several (`--help` lists them):
-#          "{MetaDreamer|PEARL|MAML}-{variant}", MetaDreamer with each data variant of
+#          "{MetaDreamer|PEARL|MAML|RecurrentSAC}-{variant}", MetaDreamer with each data variant of
 #          metadreamer_rl.experiments.variants.VARIANTS, the baselines with R8 and R16; each
 #          option shows under methods.NAME the algorithm and variant it stands for.
 #            python recipes/compare/train.py methods=[PEARL-R8,MetaDreamer-R8I8]

@@ -9,6 +9,7 @@ import torch
 
 from metadreamer_rl.algorithms import MAMLTrainer
 from metadreamer_rl.algorithms.pearl import PEARLTrainer
+from metadreamer_rl.algorithms.recurrent_sac import RecurrentSACTrainer
 from metadreamer_rl.checkpoint import CheckpointError
 from metadreamer_rl.evaluation.comparison import PEARL_DIAGNOSTIC_COLUMNS
 from metadreamer_rl.experiments.baselines import BaselineRunConfig, run_baseline
@@ -36,8 +37,17 @@ TINY_ALGO = {
         "eval_context_steps": 10,
     },
     "maml": {"iterations": 3, "meta_batch_size": 2, "trajectories_per_task": 2, "hidden_dim": 8},
+    "recurrent_sac": {
+        "iterations": 3,
+        "history_dim": 8,
+        "hidden_dim": 16,
+        "num_layers": 1,
+        "initial_episodes": 1,
+        "updates_per_iteration": 2,
+        "batch_sequences": 2,
+    },
 }
-TRAINERS = {"pearl": PEARLTrainer, "maml": MAMLTrainer}
+TRAINERS = {"pearl": PEARLTrainer, "maml": MAMLTrainer, "recurrent_sac": RecurrentSACTrainer}
 
 
 def _config(method: str, family: str = "navigation2d", **overrides) -> BaselineRunConfig:
@@ -81,7 +91,7 @@ class TestConfig:
         assert _config("maml", variant="R16", seed=2).run_name() == "navigation2d__maml-R16__2"
 
 
-@pytest.mark.parametrize("method", ["pearl", "maml"])
+@pytest.mark.parametrize("method", sorted(TRAINERS))
 class TestRun:
     def test_writes_curve_metrics_and_checkpoint(self, method, tmp_path):
         config = _config(method)

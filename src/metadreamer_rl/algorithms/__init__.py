@@ -9,6 +9,7 @@ from metadreamer_rl.algorithms.metadreamer import (
     normalised_factors,
 )
 from metadreamer_rl.algorithms.pearl import PEARLConfig, PEARLTrainer
+from metadreamer_rl.algorithms.recurrent_sac import RecurrentSACConfig, RecurrentSACTrainer
 from metadreamer_rl.algorithms.trainer import MetaTrainer, Trainer
 
 __all__ = [
@@ -22,6 +23,8 @@ __all__ = [
     "MetaTrainer",
     "PEARLConfig",
     "PEARLTrainer",
+    "RecurrentSACConfig",
+    "RecurrentSACTrainer",
     "Trainer",
     "normalised_factors",
     "train_until",

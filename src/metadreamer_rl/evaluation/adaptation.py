@@ -35,7 +35,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
-from torchrl.envs import TransformedEnv
+from torchrl.envs import Transform, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from metadreamer_rl import keys
@@ -53,7 +53,7 @@ from metadreamer_rl.modules.latent import (
     Protocol,
 )
 
-__all__ = ["AdaptationResult", "evaluate_fixed_latents", "meta_test"]
+__all__ = ["AdaptationResult", "evaluate_fixed_latents", "evaluate_with_transform", "meta_test"]
 
 
 @dataclass(frozen=True)
@@ -119,16 +119,17 @@ class AdaptationResult:
 def _run_episodes(
     env: MetaEnv,
     actor: TensorDictModuleBase,
-    latents: LatentContext | OnlinePosterior,
+    latents: Transform,
     *,
     num_episodes: int,
     deterministic: bool,
     explorer: TensorDictModuleBase | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, TensorDictBase]:
-    """Returns, lengths ``[N, num_episodes]`` and last rollout of ``actor`` on ``latents``' z.
+    """Returns, lengths ``[N, num_episodes]`` and last rollout of ``actor`` under ``latents``.
 
-    Each episode is one TorchRL rollout of ``env`` under the latent transform, all rows stepped
-    together until every row is done (``break_when_all_done``: done rows are not reset, and
+    ``latents`` is the transform that gives the actor its z: `LatentContext`, `OnlinePosterior`,
+    or a recurrent history's. Each episode is one TorchRL rollout of ``env`` under it, all rows
+    stepped together until every row is done (``break_when_all_done``: done rows are not reset, and
     their later steps count for nothing). The actor reads only its in_keys (the observation and
     the latent): the env's ground-truth factors and task ids never reach it. An ``explorer``
     (reading the observation) acts in the first episode instead of the actor.
@@ -256,6 +257,28 @@ def meta_test(
             explorer=explorer,
         )
     return AdaptationResult(returns, env.task_ids.clone(), tracker.latent.clone(), lengths, last)
+
+
+def evaluate_with_transform(
+    env: MetaEnv,
+    policy: TensorDictModuleBase,
+    transform: Transform,
+    *,
+    num_episodes: int = 1,
+    deterministic: bool = True,
+) -> AdaptationResult:
+    """Episodes of ``policy`` on ``env`` under ``transform``, each from a reset.
+
+    For a policy whose inputs a transform supplies, such as a recurrent policy's history
+    (`metadreamer_rl.modules.history.history_transforms`); ``transform`` must be fresh (it takes
+    ``env`` as its parent).
+    """
+    _check_env(env)
+    check_positive_int("num_episodes", num_episodes)
+    returns, lengths, last = _run_episodes(
+        env, policy, transform, num_episodes=num_episodes, deterministic=deterministic
+    )
+    return AdaptationResult(returns, env.task_ids.clone(), None, lengths, last)
 
 
 def evaluate_fixed_latents(

@@ -15,6 +15,7 @@ from typing import Any, ClassVar
 
 from metadreamer_rl.algorithms.maml import MAMLConfig, MAMLTrainer
 from metadreamer_rl.algorithms.pearl import PEARLConfig, PEARLTrainer
+from metadreamer_rl.algorithms.recurrent_sac import RecurrentSACConfig, RecurrentSACTrainer
 from metadreamer_rl.experiments.family_hooks import family_run_defaults
 from metadreamer_rl.experiments.metadreamer import VARIANTS, held_out_splits
 from metadreamer_rl.experiments.runner import (
@@ -30,6 +31,7 @@ __all__ = ["BASELINE_VARIANTS", "METHODS", "BaselineRunConfig", "run_baseline"]
 METHODS: dict[str, tuple[type, type]] = {
     "pearl": (PEARLConfig, PEARLTrainer),
     "maml": (MAMLConfig, MAMLTrainer),
+    "recurrent_sac": (RecurrentSACConfig, RecurrentSACTrainer),
 }
 BASELINE_VARIANTS = ("R8", "R16", "Rref")
 """Real training task sets (MetaDreamer's variants of the same names, real data only; "Rref":
@@ -41,7 +43,7 @@ class BaselineRunConfig(RunSettings):
     """Everything one baseline run depends on (with the `RunSettings` fields)."""
 
     method: str = "pearl"
-    """"pearl" or "maml"."""
+    """"pearl", "maml" or "recurrent_sac"."""
     family: str = "navigation2d"
     """Task family name."""
     variant: str = "R8"

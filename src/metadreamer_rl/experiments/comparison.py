@@ -1,12 +1,12 @@
 """The side-by-side comparison: MetaDreamer variants and the baselines on the same tasks.
 
 Every method is named ``{Method}-{variant}``: ``MetaDreamer-R8I8`` (any MetaDreamer data
-variant), ``PEARL-R8``, ``PEARL-R16``, ``MAML-R8``. All train on the variant's real tasks
-(``family.grid([4, 2])`` for R8, ``[4, 4]`` for R16) with the same seeds and are tested on the
-same held-out tasks (`held_out_splits`); each runs its own default budget (iterations and data
-per iteration), which the run configs record. `run_comparison` runs (or reuses, or resumes)
-every run and returns, per family, the learning curves and the data-efficiency table of
-`metadreamer_rl.evaluation.comparison.data_efficiency`.
+variant), ``PEARL-R8``, ``PEARL-R16``, ``MAML-R8``, ``RecurrentSAC-R8``. All train on the
+variant's real tasks (``family.grid([4, 2])`` for R8, ``[4, 4]`` for R16) with the same seeds
+and are tested on the same held-out tasks (`held_out_splits`); each runs its own default budget
+(iterations and data per iteration), which the run configs record. `run_comparison` runs (or
+reuses, or resumes) every run and returns, per family, the learning curves and the
+data-efficiency table of `metadreamer_rl.evaluation.comparison.data_efficiency`.
 """
 
 from __future__ import annotations
@@ -66,7 +66,12 @@ REFERENCE = "PEARL-R8"
 # The policy-free references every run measures on the interpolation tasks (the fastest fall
 # only in a family with a `MetaEnv.fall_action`; lengths only in runs that log them).
 REFERENCE_KEYS = ("random_return", "random_length", "fall_return", "fall_length")
-_METHODS = {"MetaDreamer": "metadreamer", "PEARL": "pearl", "MAML": "maml"}
+_METHODS = {
+    "MetaDreamer": "metadreamer",
+    "PEARL": "pearl",
+    "MAML": "maml",
+    "RecurrentSAC": "recurrent_sac",
+}
 
 
 def parse_overrides(items: Sequence[str]) -> dict[str, dict[str, Any]]:

@@ -32,7 +32,7 @@ __all__ = [
     "family_run_defaults",
 ]
 
-RUN_KINDS = ("encoder_decoder", "metadreamer", "pearl", "maml")
+RUN_KINDS = ("encoder_decoder", "metadreamer", "pearl", "maml", "recurrent_sac")
 """The keys of `MetaEnv.run_defaults`."""
 EPISODE_METRICS_PREFIX = "episode/"
 """Prefix of the metrics a family's ``episode_metrics`` hook adds to held-out results."""

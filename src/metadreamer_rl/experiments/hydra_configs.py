@@ -33,6 +33,7 @@ from metadreamer_rl.algorithms import (
     MAMLConfig,
     MetaDreamerConfig,
     PEARLConfig,
+    RecurrentSACConfig,
 )
 from metadreamer_rl.experiments import encoder_decoder, variants
 from metadreamer_rl.experiments.baselines import BaselineRunConfig
@@ -155,7 +156,11 @@ def _store_compare_overrides(store: ConfigStore, loop: type, model: type) -> Non
             exclude=_PER_RUN,
             groups={"algo": nullable_fields(config_class, f"{method.upper()}AlgoFields")},
         )
-        for method, config_class in (("pearl", PEARLConfig), ("maml", MAMLConfig))
+        for method, config_class in (
+            ("pearl", PEARLConfig),
+            ("maml", MAMLConfig),
+            ("recurrent_sac", RecurrentSACConfig),
+        )
     }
     metadreamer = nullable_fields(
         MetaDreamerRunConfig,

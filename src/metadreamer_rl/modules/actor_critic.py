@@ -395,4 +395,7 @@ def make_sac_loss(
             common["target_entropy"] = box_target_entropy(action_spec)
         loss = SACLoss(actor, qvalue, action_spec=action_spec, **common)
     loss.make_value_estimator(value_estimator, gamma=gamma)
+    # TorchRL registers this buffer on first use; made now, a fresh loss's state_dict has the
+    # keys of a trained one's and loads it.
+    _ = loss.target_entropy
     return SACObjective(loss, SoftUpdate(loss, tau=tau))

@@ -126,8 +126,6 @@ class PEARLLoss(LossModule):
         ):
             if not value >= 0:
                 raise ValueError(f"{name} must be non-negative, got {value}")
-        # TorchRL registers this buffer on first use; made now, every state_dict has it.
-        _ = sac_loss.target_entropy
         self.encoder = encoder
         self.sac_loss = sac_loss
         self.kl_lambda = kl_lambda
