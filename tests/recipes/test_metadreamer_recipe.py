@@ -129,11 +129,13 @@ class TestHelp:
 class TestVariantGroup:
     @pytest.mark.parametrize("name", list(VARIANTS))
     def test_each_option_is_the_library_variant_of_its_name(self, name):
-        cfg = compose_recipe(RECIPE, f"variant={name}")
+        # The *_ref variants train on a family's published tasks: the point robot's.
+        family = "point_robot" if VARIANTS[name].benchmark else "navigation2d"
+        cfg = compose_recipe(RECIPE, f"variant={name}", f"family={family}")
         assert cfg.variant == name
         assert DataVariant.from_dict(OmegaConf.to_container(cfg.data)) == VARIANTS[name]
         config = load_recipe(RECIPE).run_config(cfg)
-        assert config == MetaDreamerRunConfig.for_family("navigation2d", variant=name)
+        assert config == MetaDreamerRunConfig.for_family(family, variant=name)
         assert config.data is None
         assert "data" not in config.to_dict()  # its name defines it
 

@@ -316,10 +316,9 @@ class SACObjective(NamedTuple):
 def box_target_entropy(action_spec: TensorSpec) -> float:
     """SAC's ``-dim(A)`` target entropy, moved to the action box the actor's tanh is scaled to.
 
-    The usual target assumes actions in [-1, 1]; scaling by half-widths ``h`` shifts every
-    entropy by ``sum(log h)``. Unshifted, a small box cannot reach it (the point robot's
-    [-0.1, 0.1]^2 holds at most 2 log 0.2 = -3.2 nats against a target of -2), and the
-    temperature grows without bound, driving the policy to uniform.
+    The usual target assumes actions in [-1, 1]; half-widths ``h`` shift every entropy by
+    ``sum(log h)``. Unshifted, a small box never reaches it (the point robot's [-0.1, 0.1]^2
+    holds at most -3.2 nats, the target is -2): the temperature grows without bound.
     """
     half_width = (action_spec.space.high - action_spec.space.low) / 2
     half_width = half_width.reshape(-1, half_width.shape[-1])[0]  # one row of a batched spec
