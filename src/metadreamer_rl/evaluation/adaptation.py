@@ -27,6 +27,7 @@ oracle latent (the normalised true factors).
 
 from __future__ import annotations
 
+import dataclasses
 from contextlib import nullcontext
 from dataclasses import dataclass
 from typing import Any
@@ -304,13 +305,12 @@ def evaluate_fixed_latents(
         deterministic: act with the policy's mode (else sample actions).
     """
     _check_env(env)
-    check_positive_int("num_episodes", num_episodes)
     latents = _check_latents(env, latents)
-    returns, lengths, last = _run_episodes(
+    result = evaluate_with_transform(
         env,
         actor,
         LatentContext(latents, latent_key=latent_key),
         num_episodes=num_episodes,
         deterministic=deterministic,
     )
-    return AdaptationResult(returns, env.task_ids.clone(), latents.clone(), lengths, last)
+    return dataclasses.replace(result, latents=latents.clone())
