@@ -4,9 +4,10 @@ Meta-trains MetaDreamer (variant R8I8x: 8 real goals plus 8 imaginary ones per i
 library's defaults) with a progress bar, meta-tests it on held-out goals (interpolation and
 extrapolation tasks; explore-then-exploit: one episode of random actions, then the policy on the
 GRU posterior of its first context window, held; the protocol training collects under),
-trains the oracle (the same SAC given the true goal) for comparison, prints the returns next to
-the prior-z and random policies, and writes figures: the learning curve and the adapted
-policy's paths to held-out goals. Rerunning resumes (or reuses) the runs.
+trains the oracle (the same SAC given the true goal) beside it in a second process, on the
+second core, prints the returns next to the prior-z and random policies, and writes figures:
+the learning curve and the adapted policy's paths to held-out goals. Rerunning resumes (or
+reuses) the runs.
 Run: ``python -m metadreamer_rl.demo [--out DIR] [--seed N] [--variant NAME] [--no-oracle]``.
 """
 
@@ -21,6 +22,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from metadreamer_rl import keys
 from metadreamer_rl.collectors import LatentContext, OnlinePosterior
+from metadreamer_rl.experiments.jobs import map_jobs
 from metadreamer_rl.experiments.metadreamer import (
     VARIANTS,
     MetaDreamerRunConfig,
@@ -79,6 +81,13 @@ def adapted_paths(config: MetaDreamerRunConfig, run_dir: Path) -> torch.Tensor:
     return torch.cat([start, rollout[keys.NEXT, keys.OBSERVATION]], dim=1)
 
 
+def _train(job: tuple[MetaDreamerRunConfig, Path, bool]) -> dict:
+    """One run (or its resumption), on one core; ``job`` is (config, run_dir, progress)."""
+    config, run_dir, progress = job
+    torch.set_num_threads(1)  # small nets: one thread is as fast and leaves a core free
+    return run_metadreamer(config, run_dir, progress=progress)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Runs (or resumes) the demo run, prints the meta-test table and writes the figures."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -89,23 +98,27 @@ def main(argv: list[str] | None = None) -> None:
         "--no-oracle", action="store_true", help="skip the oracle run (SAC given the true goal)"
     )
     args = parser.parse_args(argv)
-    torch.set_num_threads(1)  # small nets: one thread is as fast and leaves a core free
-
+    torch.set_num_threads(1)  # this process only rolls the trained policy out
     config = MetaDreamerRunConfig.for_family("navigation2d", variant=args.variant, seed=args.seed)
     run_dir = args.out / config.run_name()
     print(f"MetaDreamer {args.variant} on Navigation-2D (seed {args.seed}); outputs in {run_dir}")
-    metrics = run_metadreamer(config, run_dir)
-    print(
-        f"\n{metrics['real_frames']:,} real transitions, {metrics['updates']:,} SAC "
-        f"updates, {metrics['train_seconds'] / 60:.1f} min of training"
-    )
-    oracle = None
+    jobs = [(config, run_dir, True)]
     if not args.no_oracle and args.variant != "oracle":
         oracle_config = MetaDreamerRunConfig.for_family(
             "navigation2d", variant="oracle", seed=args.seed
         )
-        print(f"\nthe oracle, for comparison: SAC given the true goal ({oracle_config.run_name()})")
-        oracle = run_metadreamer(oracle_config, args.out / oracle_config.run_name())
+        print(
+            f"the oracle for comparison, SAC given the true goal, trains beside it "
+            f"({args.out / oracle_config.run_name()})"
+        )
+        jobs.append((oracle_config, args.out / oracle_config.run_name(), False))
+    # One process per run, one core each: the oracle's run is shorter and overlaps the other.
+    results = map_jobs(_train, jobs, workers=len(jobs))
+    metrics, oracle = results[0], (results[1] if len(results) > 1 else None)
+    print(
+        f"\n{metrics['real_frames']:,} real transitions, {metrics['updates']:,} SAC "
+        f"updates, {metrics['train_seconds'] / 60:.1f} min of training"
+    )
     print_table(metrics, oracle)
 
     splits = held_out_splits(NAVIGATION2D, args.seed)

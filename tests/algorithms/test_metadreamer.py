@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import threading
 
 import pytest
 import torch
@@ -14,6 +15,7 @@ from metadreamer_rl.algorithms import (
     MetaDreamerTrainer,
     normalised_factors,
 )
+from metadreamer_rl.algorithms import metadreamer as metadreamer_module
 from metadreamer_rl.collectors.mixed_source import Source
 from metadreamer_rl.collectors.worker_posterior import PolicyPosterior
 from metadreamer_rl.data import collect_transitions
@@ -23,6 +25,7 @@ from metadreamer_rl.families.highway_merge import HIGHWAY_MERGE_V0
 from metadreamer_rl.families.navigation2d import NAVIGATION2D
 from metadreamer_rl.families.point_robot import POINT_ROBOT
 from metadreamer_rl.modules.relabel import online_labelled
+from metadreamer_rl.objectives import weighted_sources
 
 TINY_LOOP = {
     "iterations": 3,
@@ -154,19 +157,18 @@ class TestPolicyUpdate:
             not torch.equal(p, q)
             for p, q in zip(trainer.actor.parameters(), actor_before, strict=True)
         )
-        assert {"real_loss_actor", "imagined_loss_qvalue", "alpha"} <= set(metrics.keys())
+        assert {"loss_actor", "loss_qvalue", "loss_alpha", "alpha"} <= set(metrics.keys())
 
     @staticmethod
     def _spy_on_loss(trainer, monkeypatch) -> dict:
+        """Records the real batch (the first source) of the update's loss mix."""
         seen = {}
-        loss = trainer.objective.loss
-        original = type(loss).forward
 
-        def spy(self, tensordict):
-            seen.setdefault("batch", tensordict)  # the first call: the real batch
-            return original(self, tensordict)
+        def spy(loss, sources):
+            seen.setdefault("batch", sources[0][0])
+            return weighted_sources(loss, sources)
 
-        monkeypatch.setattr(type(loss), "forward", spy)
+        monkeypatch.setattr(metadreamer_module, "weighted_sources", spy)
         return seen
 
     def test_task_latent_names_the_transitions_task(self, monkeypatch):
@@ -511,16 +513,19 @@ def test_discrete_actions_use_discrete_sac():
     assert result.returns.shape == (2, 2)
 
 
+@pytest.mark.parametrize("concurrent", [True, False], ids=["concurrent", "sequential"])
 @pytest.mark.parametrize("sources", [("R",), ("R", "IR", "I")], ids=["R", "R+IR+I"])
-def test_resume_from_state_dict_is_exact(sources):
-    reference = make_trainer(sources)
+def test_resume_from_state_dict_is_exact(sources, concurrent):
+    """Also with the encoder steps on a second thread: their draws are their own."""
+    reference = make_trainer(sources, concurrent_updates=concurrent)
     reference.pretrain()
     reference.train_iteration()
     state = copy.deepcopy(reference.state_dict())  # a state holds live tensors, as torch's do
     rng = torch.get_rng_state()
     reference.train_iteration()
 
-    resumed = make_trainer(sources, seed=1)  # other init: everything must come from the state
+    # Other init: everything must come from the state.
+    resumed = make_trainer(sources, seed=1, concurrent_updates=concurrent)
     resumed.load_state_dict(state)
     torch.set_rng_state(rng)
     assert resumed.iteration == 1
@@ -534,6 +539,30 @@ def test_resume_from_state_dict_is_exact(sources):
         strict=True,
     ):
         assert torch.equal(p, q)
+
+
+@pytest.mark.parametrize("concurrent", [True, False])
+def test_encoder_steps_run_beside_the_updates_when_concurrent(concurrent, monkeypatch):
+    trainer = make_trainer(("R", "I"), concurrent_updates=concurrent)
+    trainer.pretrain()
+    seen = {}
+    train, update = trainer.encoder_decoder.train, trainer.policy_update
+
+    def spy_train(*args, **kwargs):
+        seen["encoder"] = threading.current_thread().name
+        return train(*args, **kwargs)
+
+    def spy_update():
+        seen["updates"] = threading.current_thread().name
+        return update()
+
+    monkeypatch.setattr(trainer.encoder_decoder, "train", spy_train)
+    monkeypatch.setattr(trainer, "policy_update", spy_update)
+    metrics = trainer.train_iteration()
+    assert seen["updates"] == threading.current_thread().name
+    assert (seen["encoder"] != seen["updates"]) == concurrent
+    assert trainer.encoder_decoder.iteration == 3 + 2  # pretraining's steps, the iteration's
+    assert "encoder_loss" in metrics.keys()  # noqa: SIM118 (a TensorDict)
 
 
 def test_load_state_dict_refuses_other_configs_and_families():

@@ -238,7 +238,7 @@ class TestOutputs:
 
     def test_csv_logs_every_iteration_and_the_test_returns(self, finished):
         config, run_dir, _ = finished
-        assert _logged_steps(run_dir, config, "train/real_loss_qvalue") == [1, 2]
+        assert _logged_steps(run_dir, config, "train/loss_qvalue") == [1, 2]
         assert _logged_steps(run_dir, config, "eval/interpolation_return") == [0, 1, 2]
         for split in ("interpolation", "extrapolation"):
             assert _logged_steps(run_dir, config, f"test/{split}/random_return") == [2]
@@ -350,7 +350,7 @@ class TestResume:
         assert _checkpoint(tmp_path, config)["trainer"]["iteration"] == 2
         _run(config, tmp_path, progress=True)
         assert "resuming navigation2d__R8__0 from iteration 2" in capsys.readouterr().out
-        assert _logged_steps(tmp_path, config, "train/real_loss_qvalue") == [1, 2, 3]
+        assert _logged_steps(tmp_path, config, "train/loss_qvalue") == [1, 2, 3]
 
     def test_the_logger_resumes_its_files(self, finished, tmp_path, monkeypatch):
         config = finished[0]
@@ -360,7 +360,7 @@ class TestResume:
             with pytest.raises(KeyboardInterrupt):
                 _run(config, run_dir)
         _run(config, run_dir)
-        assert _logged_steps(run_dir, config, "train/real_loss_qvalue") == [1, 2]
+        assert _logged_steps(run_dir, config, "train/loss_qvalue") == [1, 2]
         assert _logged_steps(run_dir, config, "eval/interpolation_return") == [0, 1, 2]
 
     def test_rerunning_a_finished_run_returns_its_metrics_without_training(

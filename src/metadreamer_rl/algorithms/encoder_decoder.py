@@ -13,6 +13,7 @@ from typing import Any, ClassVar
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from metadreamer_rl.algorithms.concurrency import backward_concurrently
 from metadreamer_rl.algorithms.loop import Every, train_until
 from metadreamer_rl.checkpoint import check_trainer_state
 from metadreamer_rl.config import Config
@@ -217,7 +218,11 @@ class EncoderDecoderTrainer:
             transition_weights=env_class.transition_error_weights,
         )
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=c.lr)
+        # Every draw of a training step (tasks, windows, the loss's) comes from this one, not
+        # torch's global stream: the steps may run beside a policy's updates on another thread
+        # and stay reproducible.
         self.generator = torch.Generator().manual_seed(seed)
+        self.loss.generator = self.generator
         self.iteration = 0
 
     def sample_batch(self, replay: TaskReplay) -> TensorDictBase:
@@ -229,22 +234,31 @@ class EncoderDecoderTrainer:
             )
         ids = replay.task_ids
         pick = torch.randperm(len(ids), generator=self.generator)[: self.config.tasks_per_batch]
-        return replay.sample_context(self.config.windows_per_task, [ids[i] for i in pick.tolist()])
+        return replay.sample_context(
+            self.config.windows_per_task,
+            [ids[i] for i in pick.tolist()],
+            generator=self.generator,
+        )
 
     def update(self, batch: TensorDictBase) -> TensorDict:
         """One gradient step on a context batch; returns the detached loss terms."""
         c = self.config
         warmup = min(1.0, self.iteration / c.beta_warmup_steps) if c.beta_warmup_steps else 1.0
         self.loss.beta = c.beta * warmup
-        out = self.loss(batch.to(self.device))
+        self.optimizer.zero_grad(set_to_none=True)
+        out, imagined = self.loss.terms(batch.to(self.device))
         total = sum(value for key, value in out.items() if key.startswith("loss_"))
-        if not torch.isfinite(total):
+        # The imagined-context terms meet the others only at the parameters: they are
+        # computed and backpropagated on the second core while these backpropagate here.
+        imagined_terms = backward_concurrently(total, imagined)
+        if imagined_terms is not None:
+            out.update(imagined_terms)
+            total = total + imagined_terms["loss_imagined"]
+        if not torch.isfinite(total):  # before the step: the weights stay as they were
             raise FloatingPointError(
                 f"encoder-decoder loss became {total.item()} at step {self.iteration}: "
                 f"{ {k: float(v.detach()) for k, v in out.items() if k.startswith('loss_')} }"
             )
-        self.optimizer.zero_grad(set_to_none=True)
-        total.backward()
         torch.nn.utils.clip_grad_norm_(self.loss.parameters(), c.grad_clip)
         self.optimizer.step()
         self.iteration += 1

@@ -36,6 +36,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, OneHot, TensorDictReplayBuffer
 
 from metadreamer_rl import keys
+from metadreamer_rl.algorithms.concurrency import beside
 from metadreamer_rl.algorithms.encoder_decoder import EncoderDecoderConfig, EncoderDecoderTrainer
 from metadreamer_rl.algorithms.metadreamer_config import MetaDreamerConfig
 from metadreamer_rl.checkpoint import check_trainer_state, with_current_names
@@ -65,6 +66,7 @@ from metadreamer_rl.modules.actor_critic import (
 from metadreamer_rl.modules.latent import OnlinePosterior, explored_latents
 from metadreamer_rl.modules.latent import normalised_factors as _normalised
 from metadreamer_rl.modules.relabel import online_labelled, sample_labelable
+from metadreamer_rl.objectives.source_mix import weighted_sources
 from metadreamer_rl.tasks import TaskSet
 
 __all__ = ["MetaDreamerConfig", "MetaDreamerTrainer", "normalised_factors"]
@@ -409,10 +411,6 @@ class MetaDreamerTrainer:
             self.replay, task_ids=self.tasks.task_ids.tolist(), windows_per_task=2
         )
 
-    def _sac_loss(self, batch: TensorDictBase) -> tuple[torch.Tensor, TensorDict]:
-        out = self.objective.loss(batch)
-        return sum(out[k] for k in _SAC_TERMS), out
-
     def prepare_policy_data(self) -> None:
         """Draws or labels what the next policy updates need of the real transitions.
 
@@ -457,39 +455,47 @@ class MetaDreamerTrainer:
     def policy_update(self) -> TensorDict:
         """One SAC step on ``alpha_PR * L(B) + alpha_PI * L(B~)``; returns detached metrics.
 
+        Both means come from one loss call on the two batches together (`weighted_sources`).
         Call `prepare_policy_data` first (`train_iteration` does).
         """
         c = self.config
-        real = self._real_batch()
-        real_loss, out = self._sac_loss(real)
-        loss = c.alpha_pr * real_loss
-        metrics = {f"real_{k}": out[k].detach() for k in _SAC_TERMS}
+        sources = [(self._real_batch(), c.alpha_pr)]
         if len(self.imagined) > 0 and c.alpha_pi > 0:
-            imagined_loss, out_i = self._sac_loss(self.imagined.sample().to(self.device))
-            loss = loss + c.alpha_pi * imagined_loss
-            metrics.update({f"imagined_{k}": out_i[k].detach() for k in _SAC_TERMS})
+            sources.append((self.imagined.sample().to(self.device), c.alpha_pi))
+        batch, factor = weighted_sources(self.objective.loss, sources)
+        out = self.objective.loss(batch)
+        loss = factor * sum(out[k] for k in _SAC_TERMS)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
         self.objective.target_updater.step()
         self.updates += 1
-        metrics.update(alpha=out["alpha"].detach(), entropy=out["entropy"].detach())
-        return TensorDict(metrics, [])
+        return TensorDict({k: out[k].detach() for k in (*_SAC_TERMS, "alpha", "entropy")}, [])
 
     def train_iteration(self) -> TensorDict:
         """One pass of collect, encoder-decoder training and policy training; its metrics."""
         if not self.pretrained:
             raise RuntimeError("call pretrain() before train_iteration()")
+        c = self.config
         frames = self.collect()
+        encoder_steps = None
+        if not c.oracle and c.encoder_steps_per_iteration > 0:
+            target = self.encoder_decoder.iteration + c.encoder_steps_per_iteration
+            encoder_steps = partial(self.encoder_decoder.train, self.replay, target, progress=False)
         ed_metrics = TensorDict({}, [])
-        if not self.config.oracle and self.config.encoder_steps_per_iteration > 0:
-            target = self.encoder_decoder.iteration + self.config.encoder_steps_per_iteration
-            ed_metrics = self.encoder_decoder.train(self.replay, target, progress=False)
+        if encoder_steps is not None and not c.concurrent_updates:
+            ed_metrics, encoder_steps = encoder_steps(), None
             self._update_label_encoder()
+        # The labels are drawn before the encoder steps that may run beside the updates. The
+        # encoder's trainer draws from its own generator, SAC from torch's: both reproducible.
         self.prepare_policy_data()
         sac_metrics = TensorDict({}, [])
-        for _ in range(self.config.policy_updates_per_iteration):
-            sac_metrics = self.policy_update()
+        with beside(encoder_steps) as pending:
+            for _ in range(c.policy_updates_per_iteration):
+                sac_metrics = self.policy_update()
+        if pending is not None:
+            ed_metrics = pending.result()
+            self._update_label_encoder()
         self.iteration += 1
         out = {f"frames_{label}": float(n) for label, n in frames.items()}
         out["real_frames"] = float(self.real_frames)

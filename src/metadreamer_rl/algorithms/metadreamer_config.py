@@ -42,6 +42,10 @@ class MetaDreamerConfig(Config):
     """Encoder-decoder updates per iteration."""
     policy_updates_per_iteration: int = 250
     """SAC updates per iteration."""
+    concurrent_updates: bool = True
+    """Run an iteration's encoder-decoder steps on a second thread while its SAC updates run
+    (two cores busy). The SAC labels are then the label encoder's before this iteration's
+    encoder steps; False: the steps, then the labels and updates, one after the other."""
     batch_size: int = 256
     """Transitions per SAC batch (each source: real and imagined)."""
     posterior_windows: int = 16

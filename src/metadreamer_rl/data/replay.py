@@ -230,12 +230,16 @@ class TaskReplay:
         return self.gather(rows[:, None], positions, entries)
 
     def sample_context(
-        self, windows_per_task: int, task_ids: Sequence[int] | None = None
+        self,
+        windows_per_task: int,
+        task_ids: Sequence[int] | None = None,
+        *,
+        generator: torch.Generator | None = None,
     ) -> TensorDictBase:
         """``windows_per_task`` context windows of length L from each task: ``[N, M, L]``.
 
         A window starts uniformly among the positions that leave L transitions after it in
-        the task's stream (global torch generator).
+        the task's stream (drawn with ``generator``, a CPU one; None: torch's global one).
         """
         check_count("windows_per_task", windows_per_task)
         L = self.context_length
@@ -245,7 +249,8 @@ class TaskReplay:
             problem=f"hold fewer than context_length={L} transitions; collect more before "
             f"sampling context",
         )
-        starts = torch.rand(len(slots), windows_per_task) * (sizes - L + 1)[:, None]
+        starts = torch.rand(len(slots), windows_per_task, generator=generator)
+        starts = starts * (sizes - L + 1)[:, None]
         offsets = starts.long()[..., None] + torch.arange(L)
         positions = (self._oldest(slots)[:, None, None] + offsets) % self.capacity_per_task
         return self.gather(slots[:, None, None], positions)

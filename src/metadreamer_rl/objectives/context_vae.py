@@ -115,6 +115,9 @@ class ContextVAELoss(LossModule):
             `MetaEnv.transition_error_weights`, which leaves out what is no dynamics (None,
             or a callable returning None: every dimension weighs 1). ``transition_error`` is
             the weighted error too.
+        generator: a CPU generator for the loss's random draws (the latent sample, the
+            prefix lengths, the imagined-context targets); None: torch's global one. A trainer
+            whose steps run beside other work on another thread passes its own.
 
     Returns (``forward``): ``loss_transition``, ``loss_reward``, ``loss_kl``, ``loss_intra``,
     ``loss_inter`` (weighted; their sum is Eq. 6), and detached diagnostics: the unweighted
@@ -164,6 +167,7 @@ class ContextVAELoss(LossModule):
         reward_trains_transition: bool = True,
         reward_trains_latent: bool = True,
         transition_weights: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
+        generator: torch.Generator | None = None,
     ) -> None:
         super().__init__()
         if min_context is not None and (int(min_context) != min_context or min_context < 1):
@@ -197,6 +201,7 @@ class ContextVAELoss(LossModule):
         self.reward_trains_transition = bool(reward_trains_transition)
         self.reward_trains_latent = bool(reward_trains_latent)
         self.transition_weights = transition_weights
+        self.generator = generator
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -231,13 +236,16 @@ class ContextVAELoss(LossModule):
         loc, scale = self._posteriors(tensordict)
         return loc[..., -1, :], scale[..., -1, :]
 
+    def _randint(self, low: int, high: int, shape: tuple[int, ...]) -> torch.Tensor:
+        return torch.randint(low, high, shape, generator=self.generator)
+
     def _trained_posterior(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         """The posterior the loss trains: after the window, or after a random prefix of it."""
         loc, scale = self._posteriors(tensordict)  # [..., L, Z]
         L = loc.shape[-2]
         if self.min_context is None or self.min_context >= L:
             return loc[..., -1, :], scale[..., -1, :]
-        last = torch.randint(self.min_context - 1, L, loc.shape[:-2], device=loc.device)
+        last = self._randint(self.min_context - 1, L, loc.shape[:-2]).to(loc.device)
         index = last[..., None, None].expand(*last.shape, 1, loc.shape[-1])
         return loc.gather(-2, index).squeeze(-2), scale.gather(-2, index).squeeze(-2)
 
@@ -253,10 +261,10 @@ class ContextVAELoss(LossModule):
         start, L = observation[..., 0, :], observation.shape[-2]
         flat = anchors.detach().reshape(-1, anchors.shape[-1])
         n = len(flat)
-        first_end = flat[torch.randint(n, (n,), device=flat.device)]
-        second_end = flat[torch.randint(n, (n,), device=flat.device)]
+        first_end = flat[self._randint(0, n, (n,)).to(flat.device)]
+        second_end = flat[self._randint(0, n, (n,)).to(flat.device)]
         e = self.imagined_extrapolation
-        lam = torch.empty(n, 1, device=flat.device).uniform_(-e, 1.0 + e)
+        lam = torch.empty(n, 1).uniform_(-e, 1.0 + e, generator=self.generator).to(flat.device)
         target = (first_end + lam * (second_end - first_end)).reshape(anchors.shape)
         states, rewards, state = [], [], start
         with torch.no_grad():
@@ -277,6 +285,21 @@ class ContextVAELoss(LossModule):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Loss terms and diagnostics for context windows ``[..., L]`` (at least two dims)."""
+        out, imagined = self.terms(tensordict)
+        if imagined is not None:
+            out.update(imagined())
+        return out
+
+    def terms(
+        self, tensordict: TensorDictBase
+    ) -> tuple[TensorDict, Callable[[], TensorDict] | None]:
+        """`forward`'s terms of the real windows, and a function giving the imagined ones.
+
+        The imagined-context terms (``loss_imagined``, ``imagined_error``; the function is None
+        when ``alpha_imagined`` is 0) read the real terms' graph only detached: the two graphs
+        meet at the parameters alone, so their backward passes may run at once (see
+        `algorithms.concurrency.backward_concurrently`).
+        """
         if tensordict.ndim < 2:
             raise ValueError(
                 "ContextVAELoss needs context windows [..., L], got batch "
@@ -289,7 +312,8 @@ class ContextVAELoss(LossModule):
         task_id = self._read(tensordict, "task_id")
 
         loc, scale = self._trained_posterior(tensordict)  # [..., Z]
-        latent = loc + scale * torch.randn_like(scale)
+        noise = torch.randn(scale.shape, dtype=scale.dtype, generator=self.generator)
+        latent = loc + scale * noise.to(scale.device)
         L = observation.shape[-2]
         latent_per_step = latent.unsqueeze(-2).expand(*latent.shape[:-1], L, latent.shape[-1])
         predicted_next = self.decoder.transition(observation, action, latent_per_step)
@@ -326,13 +350,19 @@ class ContextVAELoss(LossModule):
         intra, inter = cluster_losses(
             loc.reshape(-1, loc.shape[-1]), window_task.reshape(-1), sigma=self.sigma
         )
-        terms = {}
+        imagined = None
         if self.alpha_imagined > 0:
-            nll = self.imagined_context_error(observation, action, loc)
-            terms = {"loss_imagined": self.alpha_imagined * nll, "imagined_error": nll.detach()}
+            anchors = loc.detach()
+
+            def imagined() -> TensorDict:
+                nll = self.imagined_context_error(observation, action, anchors)
+                return TensorDict(
+                    {"loss_imagined": self.alpha_imagined * nll, "imagined_error": nll.detach()},
+                    batch_size=[],
+                )
+
         return TensorDict(
             {
-                **terms,
                 "loss_transition": self.alpha_transition * L * transition_error,
                 "loss_reward": self.alpha_reward * L * reward_error,
                 "loss_kl": self.beta * kl,
@@ -349,4 +379,4 @@ class ContextVAELoss(LossModule):
                 "num_active_dims": (kl_per_dim.detach() > self.active_kl_threshold).sum().float(),
             },
             batch_size=[],
-        )
+        ), imagined
