@@ -35,4 +35,5 @@ benchmarks: $(STAMP)
 	$(PY) -m pytest benchmarks/test_rollout_overhead.py --torch-threads 1 --benchmark-json docs/benchmarks/rollout_overhead.json
 	$(PY) -m pytest benchmarks/test_real_workers.py --torch-threads 1 --benchmark-json docs/benchmarks/real_workers.json
 	$(PY) -m pytest benchmarks/test_relabel_cost.py --torch-threads 1 --benchmark-json docs/benchmarks/relabel_cost.json
+	$(PY) -m pytest benchmarks/test_iteration_profile.py --torch-threads 1 --benchmark-json docs/benchmarks/iteration_profile.json
 	$(PY) benchmarks/report.py docs/benchmarks/*.json

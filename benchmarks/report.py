@@ -56,6 +56,10 @@ ROLLOUT_GROUP = "rollout_overhead"
 # test_real_workers.py).
 REAL_WORKERS_GROUP = "real_workers"
 
+# A MetaDreamer iteration's phases per family (benchmarks/test_iteration_profile.py), and the
+# most an iteration may take over its SAC updates.
+PROFILE_GROUP, PROFILE_TARGET_RATIO = "iteration_profile", 2.0
+
 # An iteration's policy phase (labelling and SAC updates) at the largest replay against the
 # smallest (benchmarks/test_relabel_cost.py): at most this ratio.
 RELABEL_GROUP, RELABEL_TARGET_RATIO = "relabel_cost", 1.2
@@ -605,6 +609,72 @@ def relabel_cost_section(run: Run, benchmarks: list[dict]) -> list[str]:
     return lines
 
 
+_PROFILE_COLUMNS = (
+    ("R", "seconds_R"),
+    ("IR", "seconds_IR"),
+    ("I", "seconds_I"),
+    ("exploration", "seconds_explore"),
+    ("labels", "seconds_labels"),
+    ("encoder steps", "seconds_encoder"),
+    ("SAC updates", "seconds_updates"),
+)
+
+
+def iteration_profile_section(run: Run, benchmarks: list[dict]) -> list[str]:
+    """Each family's iteration, phase by phase, with and without the encoder beside SAC."""
+    lines = [
+        "One MetaDreamer iteration of each family's policy run (its run defaults and leading",
+        "data variant), timed phase by phase by the trainer itself (the `seconds_*` metrics",
+        "every run logs): collection by source (R: the real envs stepped with the policy; IR,",
+        "I: decoder rollouts), the random exploration episode of explore-then-exploit, labelling",
+        "the real batches, the encoder-decoder steps and the SAC updates. *Concurrent*: the",
+        "encoder steps run on a second thread beside the SAC updates (the default); *sequential*:",
+        "one after the other. A learning-curve point's meta-test is paid every `eval_every`",
+        "iterations. Medians of the rounds, seconds. The reference for the ratio is the",
+        "family's SAC updates alone (its sequential row): beside the encoder steps they share",
+        "the cores and take longer.",
+        "",
+        "| family | variant | mode | iteration | "
+        + " | ".join(name for name, _ in _PROFILE_COLUMNS)
+        + " | meta-test point (every k) | iteration / SAC updates alone |",
+        "|---|---|---|" + "---:|" * (len(_PROFILE_COLUMNS) + 3),
+    ]
+    verdicts = []
+    ordered = sorted(
+        benchmarks,
+        key=lambda b: (b["extra_info"]["family"], not b["extra_info"]["concurrent"]),
+    )
+    alone = {
+        b["extra_info"]["family"]: b["extra_info"]["phases"]["seconds_updates"]
+        for b in benchmarks
+        if not b["extra_info"]["concurrent"]
+    }
+    for bench in ordered:
+        info = bench["extra_info"]
+        phases = info["phases"]
+        cells = " | ".join(
+            f"{phases[key]:.2f}" if key in phases else "-" for _, key in _PROFILE_COLUMNS
+        )
+        if info["family"] not in alone:
+            raise ValueError(f"{run.path}: {info['family']} has no sequential profile")
+        ratio = phases["seconds_iteration"] / alone[info["family"]]
+        mode = "concurrent" if info["concurrent"] else "sequential"
+        lines.append(
+            f"| {info['family']} | {info['variant']} | {mode} "
+            f"| {phases['seconds_iteration']:.2f} | {cells} "
+            f"| {phases['seconds_evaluation']:.2f} ({info['eval_every']}) | {ratio:.2f}x |"
+        )
+        if info["concurrent"]:
+            verdict = "PASS" if ratio <= PROFILE_TARGET_RATIO else "FAIL"
+            verdicts.append(f"{info['family']} {verdict} ({ratio:.2f}x)")
+    lines += [
+        "",
+        f"**Target:** an iteration (concurrent) within {PROFILE_TARGET_RATIO}x of the time "
+        f"of its SAC updates alone: **{'; '.join(verdicts)}**.",
+    ]
+    return lines
+
+
 def generic_section(run: Run, benchmarks: list[dict]) -> list[str]:
     """Fallback for a group without its own section: round times and rates."""
     lines = [
@@ -678,6 +748,12 @@ SECTIONS: dict[str, Section] = {
         pytest_command=".venv/bin/pytest benchmarks/test_real_workers.py --torch-threads 1 "
         "--benchmark-json docs/benchmarks/real_workers.json",
         write=real_workers_section,
+    ),
+    PROFILE_GROUP: Section(
+        title="Where an iteration's time goes, per family",
+        pytest_command=".venv/bin/pytest benchmarks/test_iteration_profile.py --torch-threads 1 "
+        "--benchmark-json docs/benchmarks/iteration_profile.json",
+        write=iteration_profile_section,
     ),
     ROLLOUT_GROUP: Section(
         title="TorchRL's rollout against a hand loop of steps",

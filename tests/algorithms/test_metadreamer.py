@@ -563,6 +563,12 @@ def test_encoder_steps_run_beside_the_updates_when_concurrent(concurrent, monkey
     assert (seen["encoder"] != seen["updates"]) == concurrent
     assert trainer.encoder_decoder.iteration == 3 + 2  # pretraining's steps, the iteration's
     assert "encoder_loss" in metrics.keys()  # noqa: SIM118 (a TensorDict)
+    # The iteration's own profile: each phase, and collection by source.
+    phases = ("collect", "labels", "updates", "encoder", "iteration", "R", "I")
+    seconds = {name: float(metrics[f"seconds_{name}"]) for name in phases}
+    assert all(value > 0 for value in seconds.values())
+    assert seconds["iteration"] >= seconds["collect"] + seconds["labels"] + seconds["updates"]
+    assert seconds["collect"] >= seconds["R"] + seconds["I"]
 
 
 def test_load_state_dict_refuses_other_configs_and_families():

@@ -82,6 +82,9 @@ class EncoderDecoderConfig(Config):
     imagined_extrapolation: float = 0.0
     """How far beyond the segment between two real tasks' latents the imagined-context term's
     targets may lie, as a fraction of it (`ContextVAELoss`; 0: between them only)."""
+    imagined_windows_per_task: int | None = None
+    """Windows of each task in a batch that the imagined-context term replays (None: all
+    ``windows_per_task``); fewer costs less."""
     fit_terminal_transitions: bool = True
     """Whether the next-state error counts episode-ending transitions (see `ContextVAELoss`;
     Highway-Merging sets False: a crash's stop is no kinematics)."""
@@ -212,6 +215,7 @@ class EncoderDecoderTrainer:
             min_context=c.min_context_length,
             alpha_imagined=c.alpha_imagined,
             imagined_extrapolation=c.imagined_extrapolation,
+            imagined_windows=c.imagined_windows_per_task,
             fit_terminal_transitions=c.fit_terminal_transitions,
             reward_trains_transition=c.reward_trains_transition,
             reward_trains_latent=c.reward_trains_latent,

@@ -39,6 +39,7 @@ from metadreamer_rl import keys
 from metadreamer_rl.algorithms.concurrency import beside
 from metadreamer_rl.algorithms.encoder_decoder import EncoderDecoderConfig, EncoderDecoderTrainer
 from metadreamer_rl.algorithms.metadreamer_config import MetaDreamerConfig
+from metadreamer_rl.algorithms.timing import PhaseTimes, timed_call
 from metadreamer_rl.checkpoint import check_trainer_state, with_current_names
 from metadreamer_rl.collectors.mixed_source import MixedSourceCollector, Source
 from metadreamer_rl.collectors.worker_posterior import PolicyPosterior
@@ -181,6 +182,7 @@ class MetaDreamerTrainer:
         self._posteriors: tuple[torch.Tensor, torch.Tensor] | None = None
         self._online_batches: Iterator[TensorDictBase] | None = None
         self.last_real_return = float("nan")
+        self._explore_seconds = PhaseTimes()
         self.pretrained = False
         self.iteration = 0
         self.real_frames = 0
@@ -364,7 +366,8 @@ class MetaDreamerTrainer:
     def explore(self) -> torch.Tensor:
         """A random-action episode per task into B; ``[N, Z]``: the z revealed after each."""
         seed = int(torch.randint(2**31, (1,), generator=self.generator))
-        data = self._random_episodes(1, seed=seed)
+        with self._explore_seconds.phase("seconds_explore"):
+            data = self._random_episodes(1, seed=seed)
         z = explored_latents(
             self.label_encoder, data, context_steps=self.model_config.context_length
         )
@@ -376,6 +379,7 @@ class MetaDreamerTrainer:
     def collect(self) -> dict[str, int]:
         """Step 1: real, imagined-real and imaginary rollouts into B and B~; frames per source."""
         c, rows = self.config, self.config.imagined_rollouts_per_task
+        self._explore_seconds = PhaseTimes()
         loc, scale = self.task_posteriors()
         real = self.explore() if self.explores_randomly else loc.mean(1)
         update: dict[str, torch.Tensor] = {"real": real}
@@ -477,25 +481,30 @@ class MetaDreamerTrainer:
         if not self.pretrained:
             raise RuntimeError("call pretrain() before train_iteration()")
         c = self.config
-        frames = self.collect()
-        encoder_steps = None
-        if not c.oracle and c.encoder_steps_per_iteration > 0:
-            target = self.encoder_decoder.iteration + c.encoder_steps_per_iteration
-            encoder_steps = partial(self.encoder_decoder.train, self.replay, target, progress=False)
-        ed_metrics = TensorDict({}, [])
-        if encoder_steps is not None and not c.concurrent_updates:
-            ed_metrics, encoder_steps = encoder_steps(), None
-            self._update_label_encoder()
-        # The labels are drawn before the encoder steps that may run beside the updates. The
-        # encoder's trainer draws from its own generator, SAC from torch's: both reproducible.
-        self.prepare_policy_data()
-        sac_metrics = TensorDict({}, [])
-        with beside(encoder_steps) as pending:
-            for _ in range(c.policy_updates_per_iteration):
-                sac_metrics = self.policy_update()
-        if pending is not None:
-            ed_metrics = pending.result()
-            self._update_label_encoder()
+        times = PhaseTimes()
+        with times.phase("seconds_iteration"):
+            with times.phase("seconds_collect"):
+                frames = self.collect()
+            encoder_steps = None
+            if not c.oracle and c.encoder_steps_per_iteration > 0:
+                target = self.encoder_decoder.iteration + c.encoder_steps_per_iteration
+                steps = partial(self.encoder_decoder.train, self.replay, target, progress=False)
+                encoder_steps = timed_call(times, "seconds_encoder", steps)
+            ed_metrics = TensorDict({}, [])
+            if encoder_steps is not None and not c.concurrent_updates:
+                ed_metrics, encoder_steps = encoder_steps(), None
+                self._update_label_encoder()
+            # The labels are drawn before the encoder steps that may run beside the updates.
+            # The encoder's trainer draws from its own generator, SAC from torch's.
+            with times.phase("seconds_labels"):
+                self.prepare_policy_data()
+            sac_metrics = TensorDict({}, [])
+            with beside(encoder_steps) as pending, times.phase("seconds_updates"):
+                for _ in range(c.policy_updates_per_iteration):
+                    sac_metrics = self.policy_update()
+            if pending is not None:
+                ed_metrics = pending.result()
+                self._update_label_encoder()
         self.iteration += 1
         out = {f"frames_{label}": float(n) for label, n in frames.items()}
         out["real_frames"] = float(self.real_frames)
@@ -504,6 +513,10 @@ class MetaDreamerTrainer:
             if name in ed_metrics:
                 out[f"encoder_{name}"] = float(ed_metrics[name])
         out.update({k: float(v) for k, v in sac_metrics.items()})
+        # Where the time went: the phases above, the collection's by source and exploration.
+        times.update({f"seconds_{label}": s for label, s in self.collector.seconds.items()})
+        times.update(self._explore_seconds)
+        out.update(times)
         return TensorDict(out, [])
 
     # ---- evaluation ---------------------------------------------------------------------------

@@ -8,6 +8,7 @@ fixed latent per task, or `OnlinePosterior`); `MixedSourceCollector` mixes sourc
 from __future__ import annotations
 
 import math
+import time
 import weakref
 from collections import OrderedDict
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -260,6 +261,8 @@ class MixedSourceCollector(BaseCollector):
                 auto_register_policy_transforms=False,
             )
         self._iterators: dict[str, Iterator[TensorDictBase]] = {}
+        self.seconds: dict[str, float] = {}
+        """Wall-clock seconds each source took in the last batch, by label."""
         self.closed = False
 
     # ---- configuration ------------------------------------------------------------------------
@@ -410,10 +413,13 @@ class MixedSourceCollector(BaseCollector):
     def _collect(self) -> TensorDictBase:
         self._batches += 1
         out: dict[str, TensorDictBase] = {}
+        self.seconds = {}
         for label, collector in self._collectors.items():
             if label not in self._iterators:
                 self._iterators[label] = collector.iterator()
+            start = time.perf_counter()
             data = next(self._iterators[label])
+            self.seconds[label] = time.perf_counter() - start
             tag = torch.full(
                 data.batch_size,
                 int(Source.from_label(label)),

@@ -342,9 +342,10 @@ def _train_and_evaluate(
         checkpoint.save()
 
     def add_curve_row() -> None:
-        row = _curve_row(trainer, spec.splits.interpolation, spec.seed)
-        curve.append(row)
+        start = time.perf_counter()
+        curve.append(row := _curve_row(trainer, spec.splits.interpolation, spec.seed))
         scalars = {k: v for k, v in row.items() if k != "iteration"}  # the step already
+        scalars["seconds"] = time.perf_counter() - start  # what a learning-curve point costs
         log_scalars(logger, "eval", scalars, trainer.iteration)
         _write_curve(curve, run_dir)
 

@@ -89,6 +89,10 @@ class ContextVAELoss(LossModule):
             z* as its mean (squared error). The encoder thus learns to infer the tasks between
             the real ones that the decoder imagines, where the real tasks alone leave it to
             memorise them.
+        imagined_windows: how many windows (along the batch's last dimension before L, a
+            task's windows in a trainer's [tasks, windows, L] batch) the imagined-context term
+            replays, the first ones (None: all). Fewer costs less; the windows are drawn at
+            random, so the first ones are a random subset.
         imagined_extrapolation: how far beyond the segment between the two anchors z* may
             lie, as a fraction of it (0: between the real tasks only). The anchors are the
             encoder's own posterior means, so targets beyond them push those means apart,
@@ -163,6 +167,7 @@ class ContextVAELoss(LossModule):
         min_context: int | None = None,
         alpha_imagined: float = 0.0,
         imagined_extrapolation: float = 0.0,
+        imagined_windows: int | None = None,
         fit_terminal_transitions: bool = True,
         reward_trains_transition: bool = True,
         reward_trains_latent: bool = True,
@@ -170,8 +175,9 @@ class ContextVAELoss(LossModule):
         generator: torch.Generator | None = None,
     ) -> None:
         super().__init__()
-        if min_context is not None and (int(min_context) != min_context or min_context < 1):
-            raise ValueError(f"min_context must be a positive integer or None, got {min_context}")
+        for name, count in (("min_context", min_context), ("imagined_windows", imagined_windows)):
+            if count is not None and (int(count) != count or count < 1):
+                raise ValueError(f"{name} must be a positive integer or None, got {count}")
         weights = {
             "beta": beta,
             "alpha_transition": alpha_transition,
@@ -197,6 +203,7 @@ class ContextVAELoss(LossModule):
         self.min_context = min_context
         self.alpha_imagined = alpha_imagined
         self.imagined_extrapolation = imagined_extrapolation
+        self.imagined_windows = imagined_windows
         self.fit_terminal_transitions = bool(fit_terminal_transitions)
         self.reward_trains_transition = bool(reward_trains_transition)
         self.reward_trains_latent = bool(reward_trains_latent)
@@ -352,10 +359,12 @@ class ContextVAELoss(LossModule):
         )
         imagined = None
         if self.alpha_imagined > 0:
-            anchors = loc.detach()
+            windows = slice(self.imagined_windows)
+            anchors = loc.detach()[..., windows, :]
+            replayed = observation[..., windows, :, :], action[..., windows, :, :]
 
             def imagined() -> TensorDict:
-                nll = self.imagined_context_error(observation, action, anchors)
+                nll = self.imagined_context_error(*replayed, anchors)
                 return TensorDict(
                     {"loss_imagined": self.alpha_imagined * nll, "imagined_error": nll.detach()},
                     batch_size=[],
