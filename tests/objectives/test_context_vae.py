@@ -660,3 +660,30 @@ class TestImaginedContext:
     def test_negative_values_are_named(self, field):
         with pytest.raises(ValueError, match=field):
             self._loss(Navigation2DEnv, **{field: -1.0})
+
+    @pytest.mark.parametrize("windows", [None, 2])
+    def test_the_term_replays_the_first_windows_of_each_task(self, monkeypatch, windows):
+        """k windows: each task's first k, with their own posterior means as anchors."""
+        data = TestContextVAELoss()._create_mock_data(Navigation2DEnv, N=3, M=4)
+        loss = self._loss(Navigation2DEnv, alpha_imagined=1.0, imagined_windows=windows)
+        seen = {}
+        original = loss.imagined_context_error
+
+        def spy(observation, action, anchors):
+            seen.update(observation=observation, action=action, anchors=anchors)
+            return original(observation, action, anchors)
+
+        monkeypatch.setattr(loss, "imagined_context_error", spy)
+        out = loss(data)
+        k = 4 if windows is None else windows
+        assert torch.isfinite(out["imagined_error"])
+        torch.testing.assert_close(seen["observation"], data[:, :k][keys.OBSERVATION])
+        torch.testing.assert_close(seen["action"], data[:, :k][keys.ACTION])
+        with torch.no_grad():
+            means = loss.infer(data)[0]  # the whole windows' posteriors: no min_context here
+        torch.testing.assert_close(seen["anchors"], means[:, :k])
+
+    @pytest.mark.parametrize("windows", [0, -1, 1.5])
+    def test_a_bad_imagined_window_count_is_named(self, windows):
+        with pytest.raises(ValueError, match="imagined_windows"):
+            self._loss(Navigation2DEnv, imagined_windows=windows)
