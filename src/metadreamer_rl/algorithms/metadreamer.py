@@ -9,11 +9,15 @@ Each `MetaDreamerTrainer.iteration` (after a first `pretrain` on random-policy d
    real start states; R goes to the per-task replay B, IR and I to the imagined buffer B~;
 2. trains the encoder-decoder on context windows of B (Eq. 6);
 3. trains the z-conditioned SAC agent: each update is ``alpha_PR * L(B) + alpha_PI * L(B~)``
-   (critic, actor and temperature losses of TorchRL's `SACLoss` / `DiscreteSACLoss`). Real
+   (critic, actor and temperature losses of TorchRL's `SACLoss` / `DiscreteSACLoss`, in one
+   call on both batches, `weighted_sources`). Real
    transitions get the z the policy acts on at meta-test: the online posterior of the steps
    before them in their episode (``real_latent``; PEARL's sample of a random context window's
    posterior is an option); imagined ones carry the latent they were imagined with. z enters
    the agent detached: no policy gradient reaches the encoder or decoder.
+
+Steps 2 and 3 run at once by default (``concurrent_updates``): the encoder steps on a second
+thread, beside the SAC updates, whose labels are then drawn first.
 
 Imagination uses the latents and decoder of the previous iteration's end, i.e. step 1 of
 iteration k is the imagination step of the pseudocode's iteration k-1; the order of work is the
