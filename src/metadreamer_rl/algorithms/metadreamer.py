@@ -186,7 +186,8 @@ class MetaDreamerTrainer:
         self._posteriors: tuple[torch.Tensor, torch.Tensor] | None = None
         self._online_batches: Iterator[TensorDictBase] | None = None
         self.last_real_return = float("nan")
-        self._explore_seconds = PhaseTimes()
+        self.times = PhaseTimes()
+        """Wall-clock seconds of the last iteration's phases (its ``seconds_*`` metrics)."""
         self.pretrained = False
         self.iteration = 0
         self.real_frames = 0
@@ -370,7 +371,7 @@ class MetaDreamerTrainer:
     def explore(self) -> torch.Tensor:
         """A random-action episode per task into B; ``[N, Z]``: the z revealed after each."""
         seed = int(torch.randint(2**31, (1,), generator=self.generator))
-        with self._explore_seconds.phase("seconds_explore"):
+        with self.times.phase("seconds_explore"):
             data = self._random_episodes(1, seed=seed)
         z = explored_latents(
             self.label_encoder, data, context_steps=self.model_config.context_length
@@ -383,7 +384,6 @@ class MetaDreamerTrainer:
     def collect(self) -> dict[str, int]:
         """Step 1: real, imagined-real and imaginary rollouts into B and B~; frames per source."""
         c, rows = self.config, self.config.imagined_rollouts_per_task
-        self._explore_seconds = PhaseTimes()
         loc, scale = self.task_posteriors()
         real = self.explore() if self.explores_randomly else loc.mean(1)
         update: dict[str, torch.Tensor] = {"real": real}
@@ -485,7 +485,7 @@ class MetaDreamerTrainer:
         if not self.pretrained:
             raise RuntimeError("call pretrain() before train_iteration()")
         c = self.config
-        times = PhaseTimes()
+        self.times = times = PhaseTimes()
         with times.phase("seconds_iteration"):
             with times.phase("seconds_collect"):
                 frames = self.collect()
@@ -517,9 +517,8 @@ class MetaDreamerTrainer:
             if name in ed_metrics:
                 out[f"encoder_{name}"] = float(ed_metrics[name])
         out.update({k: float(v) for k, v in sac_metrics.items()})
-        # Where the time went: the phases above, the collection's by source and exploration.
+        # Where the time went: the phases above (exploration's among them), collection by source.
         times.update({f"seconds_{label}": s for label, s in self.collector.seconds.items()})
-        times.update(self._explore_seconds)
         out.update(times)
         return TensorDict(out, [])
 

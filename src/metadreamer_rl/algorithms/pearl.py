@@ -56,11 +56,11 @@ from typing import Any, ClassVar
 
 import torch
 from tensordict import TensorDict
-from torchrl.data import OneHot
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from metadreamer_rl import keys
+from metadreamer_rl.algorithms.trainer import trainer_env
 from metadreamer_rl.checkpoint import check_trainer_state
 from metadreamer_rl.collectors import LatentContext
 from metadreamer_rl.config import Config
@@ -71,7 +71,7 @@ from metadreamer_rl.evaluation.adaptation import (
     meta_test,
 )
 from metadreamer_rl.evaluation.latent_quality import latent_quality, task_identification
-from metadreamer_rl.families import get_env_class, make_meta_env
+from metadreamer_rl.families import make_meta_env
 from metadreamer_rl.modules.actor_critic import (
     make_discrete_sac_agent,
     make_sac_agent,
@@ -255,16 +255,11 @@ class PEARLTrainer:
         device: torch.device | str = "cpu",
         seed: int = 0,
     ) -> None:
-        if not isinstance(tasks, TaskSet) or len(tasks) == 0:
-            raise ValueError(f"tasks must be a non-empty TaskSet, got {tasks!r}")
+        self.device = torch.device(device)
+        self.env_class, reference, discrete = trainer_env(tasks, self.device, seed)
         self.tasks = tasks
         self.config = c = config or PEARLConfig()
-        self.env_class = get_env_class(tasks.family.name)
-        self.device = torch.device(device)
         self.seed = seed
-        torch.manual_seed(seed)  # network initialisation
-        reference = make_meta_env(tasks[:1], device=self.device)
-        discrete = isinstance(reference.action_spec, OneHot)
         self.encoder = ProductOfGaussiansEncoder(
             self.env_class.state_dim,
             reference.action_dim,

@@ -26,11 +26,12 @@ from typing import Any, ClassVar
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
-from torchrl.data import LazyTensorStorage, OneHot
+from torchrl.data import LazyTensorStorage
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from metadreamer_rl import keys
+from metadreamer_rl.algorithms.trainer import trainer_env
 from metadreamer_rl.checkpoint import check_trainer_state
 from metadreamer_rl.config import Config
 from metadreamer_rl.data.exploration import make_exploration_policy
@@ -39,7 +40,7 @@ from metadreamer_rl.evaluation.adaptation import (
     evaluate_fixed_latents,
     evaluate_with_transform,
 )
-from metadreamer_rl.families import get_env_class, make_meta_env
+from metadreamer_rl.families import make_meta_env
 from metadreamer_rl.modules.actor_critic import (
     make_discrete_sac_agent,
     make_sac_agent,
@@ -154,16 +155,11 @@ class RecurrentSACTrainer:
         device: torch.device | str = "cpu",
         seed: int = 0,
     ) -> None:
-        if not isinstance(tasks, TaskSet) or len(tasks) == 0:
-            raise ValueError(f"tasks must be a non-empty TaskSet, got {tasks!r}")
+        self.device = torch.device(device)
+        self.env_class, reference, discrete = trainer_env(tasks, self.device, seed)
         self.tasks = tasks
         self.config = c = config or RecurrentSACConfig()
-        self.env_class = get_env_class(tasks.family.name)
-        self.device = torch.device(device)
-        torch.manual_seed(seed)  # network initialisation
-        reference = make_meta_env(tasks[:1], device=self.device)
         self.action_dim = reference.action_dim
-        discrete = isinstance(reference.action_spec, OneHot)
         self.history, self.gru = make_history_encoder(
             self.env_class.state_dim, self.action_dim, c.history_dim, device=self.device
         )

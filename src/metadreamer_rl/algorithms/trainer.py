@@ -11,11 +11,29 @@ from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import torch
 from tensordict import TensorDictBase
+from torchrl.data import OneHot
 
 from metadreamer_rl.evaluation.adaptation import AdaptationResult
+from metadreamer_rl.families import MetaEnv, get_env_class, make_meta_env
 from metadreamer_rl.tasks import TaskSet
 
-__all__ = ["MetaTrainer", "Trainer"]
+__all__ = ["MetaTrainer", "Trainer", "trainer_env"]
+
+
+def trainer_env(
+    tasks: TaskSet, device: torch.device, seed: int
+) -> tuple[type[MetaEnv], MetaEnv, bool]:
+    """A baseline trainer's start: its family's env class, a one-row env and whether it is discrete.
+
+    Refuses anything but a non-empty `TaskSet`, and seeds torch for the networks the caller
+    builds next (the one-row env's specs size them).
+    """
+    if not isinstance(tasks, TaskSet) or len(tasks) == 0:
+        raise ValueError(f"tasks must be a non-empty TaskSet, got {tasks!r}")
+    env_class = get_env_class(tasks.family.name)
+    torch.manual_seed(seed)  # network initialisation
+    reference = make_meta_env(tasks[:1], device=device)
+    return env_class, reference, isinstance(reference.action_spec, OneHot)
 
 
 @runtime_checkable
