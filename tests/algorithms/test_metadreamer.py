@@ -430,6 +430,20 @@ class TestOracle:
         result = trainer.evaluate(NAVIGATION2D.grid([2, 1]))
         assert bool((result.latents == 0).all())
 
+    def test_the_oracle_has_no_decoder_to_measure_between_tasks(self):
+        assert make_trainer(("R",), oracle=True).between_task_error() == {}
+
+
+def test_a_trainer_measures_its_decoder_between_its_tasks():
+    trainer = make_trainer()
+    trainer.pretrain()
+    errors = trainer.between_task_error(seed=0)
+    assert len(errors) == 8
+    assert all(torch.isfinite(torch.tensor(value)) for value in errors.values())
+    assert errors == trainer.between_task_error(seed=0)  # a function of the seed
+    # Three pretraining steps leave the reward model far from the -distance rewards.
+    assert errors["between_reward_error_interpolated"] > 0.1
+
 
 def test_no_interpolation_yet_falls_back_to_the_mean_latent():
     trainer = make_trainer(("R", "I"), interpolation_tolerance=1e6)  # every task one instance

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import os
+import subprocess
+import sys
 
 import pytest
 
@@ -76,3 +79,56 @@ def test_the_registry_view_is_read_only():
         ENV_CLASSES["x"] = Navigation2DEnv  # type: ignore[index]
     with pytest.raises(KeyError, match=r"unknown task family 'ant'; known: \["):
         get_env_class("ant")
+
+
+FAMILY_MODULE = """
+import dataclasses
+from metadreamer_rl.families import Navigation2DEnv, register_family
+from metadreamer_rl.families.navigation2d import NAVIGATION2D
+
+family = dataclasses.replace(NAVIGATION2D, name="{name}")
+register_family(type("ModuleNavEnv", (Navigation2DEnv,), {{"family": family}}))
+"""
+
+
+def _family_module(tmp_path, name: str):
+    path = tmp_path / f"{name}_module.py"
+    path.write_text(FAMILY_MODULE.format(name=name))
+    return path
+
+
+def test_a_family_module_in_the_variable_is_imported_on_the_first_unknown_name(
+    tmp_path, monkeypatch, registered
+):
+    path = _family_module(tmp_path, "test_lazy_nav")
+    registered.append("test_lazy_nav")
+    monkeypatch.setenv(registry.FAMILY_MODULES_VARIABLE, str(path))
+    assert get_env_class("test_lazy_nav").family.name == "test_lazy_nav"
+    with pytest.raises(KeyError, match=registry.FAMILY_MODULES_VARIABLE):
+        get_env_class("test_still_unknown")
+
+
+def test_imported_family_modules_reach_processes_started_later(tmp_path, monkeypatch, registered):
+    path = _family_module(tmp_path, "test_spawned_nav")
+    registered.append("test_spawned_nav")
+    monkeypatch.setenv(registry.FAMILY_MODULES_VARIABLE, "")
+    registry.import_family_modules([str(path)])
+    assert "test_spawned_nav" in ENV_CLASSES  # here, at once
+    assert os.environ[registry.FAMILY_MODULES_VARIABLE] == str(path)
+    registry.import_family_modules([str(path)])  # again: neither re-run nor listed twice
+    assert os.environ[registry.FAMILY_MODULES_VARIABLE] == str(path)
+    lookup = "from metadreamer_rl.families import get_env_class; "
+    lookup += "print(get_env_class('test_spawned_nav').family.name)"
+    child = subprocess.run(
+        [sys.executable, "-c", lookup], capture_output=True, text=True, check=True
+    )  # a fresh interpreter, as a spawned run worker is
+    assert child.stdout.split()[-1] == "test_spawned_nav"
+
+
+def test_a_missing_family_module_is_named(tmp_path, monkeypatch):
+    monkeypatch.setenv(registry.FAMILY_MODULES_VARIABLE, "")
+    with pytest.raises(ImportError, match=r"no_such_families\.py"):
+        registry.import_family_modules([str(tmp_path / "no_such_families.py")])
+    with pytest.raises(ModuleNotFoundError, match="no_such_package"):
+        registry.import_family_modules(["no_such_package.families"])
+    assert os.environ[registry.FAMILY_MODULES_VARIABLE] == ""  # nothing half-registered

@@ -125,17 +125,17 @@ class TestDecoders:
         next_obs, reward = decoder(observation, action, latent)
         torch.testing.assert_close(reward, decoder.reward(observation, action, next_obs, latent))
 
-    def test_missing_physics_prior_raises(self):
+    def test_a_family_without_a_physics_prior_gets_the_plain_transition(self):
         class NoPrior(Navigation2DEnv):
             @classmethod
             def physics_prior(cls):
                 return None
 
-        with pytest.raises(ValueError, match="gives no physics prior"):
-            make_decoder(NoPrior, latent_dim=2)
-        assert isinstance(
-            make_decoder(NoPrior, latent_dim=2, physics=False).transition, MLPTransition
-        )
+        # The default (physics=True) works on every family: informed where a prior exists.
+        for physics in (True, False):
+            decoder = make_decoder(NoPrior, latent_dim=2, physics=physics)
+            assert isinstance(decoder.transition, MLPTransition)
+        assert not isinstance(make_decoder(Navigation2DEnv, latent_dim=2).transition, MLPTransition)
 
     @pytest.mark.parametrize("physics", [True, False])
     def test_transition_model_hook(self, physics):

@@ -38,7 +38,9 @@ class EncoderDecoderConfig(Config):
     decoder_hidden_dim: int = 128
     """Width of the decoder's layers."""
     physics: bool = True
-    """Physics-informed transition model (False: plain MLP, the ablation)."""
+    """Physics-informed transition model where the family gives a prior (`MetaEnv.physics_prior`
+    or `MetaEnv.transition_model`; a family without one gets the plain MLP); False: the plain
+    MLP everywhere, the ablation."""
     physics_reward: bool = False
     """Physics-informed reward model: the family's known reward form with its task parameters
     read from z (`MetaEnv.reward_model`); False: the paper's plain network."""

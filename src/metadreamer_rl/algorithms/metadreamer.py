@@ -54,6 +54,7 @@ from metadreamer_rl.evaluation.adaptation import (
     evaluate_fixed_latents,
     meta_test,
 )
+from metadreamer_rl.evaluation.between_tasks import between_task_error
 from metadreamer_rl.evaluation.latent_quality import latent_quality
 from metadreamer_rl.evaluation.metrics import window_posterior
 from metadreamer_rl.families import get_env_class, make_meta_env
@@ -581,6 +582,31 @@ class MetaDreamerTrainer:
             adapted.latents,
             tasks.factors,
             self.own_latents(tasks, seed=seed),
+        )
+
+    @torch.no_grad()
+    def between_task_error(self, *, seed: int = 0) -> dict[str, float]:
+        """`evaluation.between_task_error` of the trained encoder-decoder (empty for the oracle).
+
+        The training tasks' z are the trained encoder's mean posteriors of their stored
+        context, as the imagined-context term mixes them.
+        """
+        if self.config.oracle:
+            return {}
+        encoder = self.encoder_decoder.encoder
+        context = self.replay.sample_context(
+            self.config.posterior_windows,
+            self.tasks.task_ids.tolist(),
+            generator=torch.Generator().manual_seed(seed),
+        )
+        return between_task_error(
+            encoder,
+            self.encoder_decoder.decoder,
+            self.tasks,
+            window_posterior(encoder, context)[0].mean(1),
+            context_length=self.model_config.context_length,
+            seed=seed,
+            device=self.device,
         )
 
     def evaluate_prior(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:

@@ -20,7 +20,6 @@ from metadreamer_rl.checkpoint import CHECKPOINT_FILE, RunCheckpoint
 from metadreamer_rl.experiments.family_hooks import family_run_defaults
 from metadreamer_rl.experiments.runner import (
     CURVE_FIELDS,
-    MetaTrainer,
     RunSettings,
     RunSpec,
     random_policy_result,
@@ -234,12 +233,14 @@ def run_metadreamer(
         resolved_fields=config.resolved_fields,
     )
 
-    def extra(trainer: MetaTrainer) -> dict[str, Any]:
+    def extra(trainer: MetaDreamerTrainer) -> dict[str, Any]:
+        between = trainer.between_task_error(seed=config.seed)  # leaves the RNG streams alone
         return {
             "family": config.family,
             "method": "metadreamer",
             "variant": config.variant,
             "seed": config.seed,
+            **({"between_tasks": between} if between else {}),
         }
 
     return run_meta_training(

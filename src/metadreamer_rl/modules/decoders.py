@@ -144,9 +144,8 @@ def make_decoder(
         else None
     )
     if transition is None:
+        # A family without a prior gets the plain network: the library's default works on any.
         prior = env_class.physics_prior() if physics else None
-        if physics and prior is None:
-            raise ValueError(f"{env_class.__name__} gives no physics prior; use physics=False")
         transition = (
             PhysicsInformedTransition(prior, latent_dim, hidden_dim=hidden_dim)
             if prior is not None

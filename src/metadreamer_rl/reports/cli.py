@@ -18,6 +18,7 @@ from metadreamer_rl.experiments.comparison import (
 )
 from metadreamer_rl.experiments.jobs import ENGINES, check_engine
 from metadreamer_rl.families.highway_merge.outcomes import outcome_tables
+from metadreamer_rl.registry import import_family_modules
 from metadreamer_rl.reports import store
 from metadreamer_rl.reports.comparison import write_comparison_figures
 from metadreamer_rl.reports.policy import run_policy, write_policy_figures
@@ -111,6 +112,16 @@ def parser() -> argparse.ArgumentParser:
         default=64,
         help="start states per task of the value-of-information grid",
     )
+    for subcommand in (table1, policy, compare):
+        subcommand.add_argument(
+            "--family-module",
+            dest="family_modules",
+            action="append",
+            default=[],
+            metavar="MODULE",
+            help="a module name or .py file that registers families of your own "
+            "(register_family), imported here and in every run's process; repeatable",
+        )
     for subcommand in (table1, policy, compare, outcomes):
         subcommand.add_argument(
             "--out",
@@ -152,6 +163,7 @@ def main(argv: list[str] | None = None) -> None:
     args = command_parser.parse_args(argv)
     try:  # before any run starts
         if args.command != "outcomes":
+            import_family_modules(args.family_modules)
             check_engine(args.engine, args.ray_address)
         if args.command == "compare":
             args.overrides = parse_overrides(args.overrides)
