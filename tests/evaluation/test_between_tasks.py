@@ -43,7 +43,9 @@ class ConstantEncoder(nn.Module):
 
 def test_tasks_between_mix_every_pair():
     between, pairs, lam = tasks_between(TASKS, fractions=(0.25, 0.5))
-    assert len(between) == 15 * 2 and pairs.shape == (30, 2) and lam.tolist()[:2] == [0.25, 0.5]
+    assert len(between) == 15 * 2
+    assert pairs.shape == (30, 2)
+    assert lam.tolist()[:2] == [0.25, 0.5]
     i, j = pairs[3].tolist()  # the second pair, mixed at 0.5
     expected = 0.5 * TASKS.factors[i] + 0.5 * TASKS.factors[j]
     assert torch.allclose(between.factors[3], expected)

@@ -7,6 +7,7 @@ import contextlib
 import csv
 import json
 import math
+from collections import defaultdict
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -897,6 +898,25 @@ def test_policy_section_reports_the_latent_quality_of_the_last_curve_point():
     assert rows == ["| R8I8 | 2 | 0.50 ± 0.14 | 0.70 ± 0.00 | 0.30 ± 0.14 |"]
     assert not any(line.startswith("| oracle") for line in lines)  # it logs no latent
     assert policy_section._latent_lines("navigation2d", {"oracle": [0]}, curves) == []
+
+
+def test_policy_section_reports_the_decoder_between_tasks_of_the_runs_that_measured_it():
+    keys = [key for _, key in policy_section._BETWEEN_COLUMNS]
+    values = defaultdict(list)
+    for scale in (1.0, 3.0):  # two seeds: 1x and 3x 0.1, 0.2, ...
+        for i, key in enumerate(keys):
+            metric = f"between_tasks/between_{key}"
+            values[("polar", "R8I8x", metric)].append(scale * 0.1 * (i + 1))
+    variants = {"R8I8x": [0, 1], "oracle": [0, 1]}  # the oracle has no decoder
+    lines = policy_section._between_lines("polar", variants, values)
+    rows = [line for line in lines if line.startswith("| ")]
+    assert rows[0].startswith("| policy | seeds | reward: interpolated z |")
+    assert rows[1] == (
+        "| R8I8x | 2 | 0.200 ± 0.141 | 0.400 ± 0.283 | 0.600 ± 0.424 | 0.800 ± 0.566 "
+        "| 1.000 ± 0.707 | 1.200 ± 0.849 |"
+    )
+    assert len(rows) == 2
+    assert policy_section._between_lines("polar", {"oracle": [0]}, values) == []
 
 
 def test_each_policy_family_names_the_command_that_ran_it(tmp_path, monkeypatch):
