@@ -57,10 +57,17 @@ HELD_OUT_TASKS = 64
 set by which few tasks were drawn."""
 
 
-POLICY_MODEL_DEFAULTS: dict[str, Any] = {"min_context_length": 4}
-"""Where a MetaDreamer run's encoder-decoder differs from the encoder-decoder study's: its
-posteriors train on short prefixes too, since meta-test infers z online from the first
-transition on."""
+POLICY_MODEL_DEFAULTS: dict[str, Any] = {"min_context_length": 4, "alpha_imagined": 10.0}
+"""Where a MetaDreamer run's encoder-decoder differs from the encoder-decoder study's (the
+paper's objective). Its posteriors train on short prefixes too, since meta-test infers z
+online from the first transition on. And its encoder also learns from the decoder's
+imagined context between the real tasks (``alpha_imagined``): trained on 8 tasks alone it
+names those tasks but reads nothing of the tasks between, worst on a family whose tasks
+differ in their rewards only (the polar-goal test family; measured in the commit message
+that set it). The weight is small because a plain reward network's imagined rewards are only
+roughly right between the tasks; a family with a reward model (`MetaEnv.reward_model`) can
+afford more (Navigation-2D's 200).
+"""
 
 
 def model_defaults(family: str) -> dict[str, Any]:

@@ -170,6 +170,13 @@ policy with z fixed at the prior mean (z = 0), one episode of uniformly random a
 where episodes can end early, the fastest fall (one episode of the constant action that ends
 them soonest, `MetaEnv.fall_action`), with a table of episode lengths.
 Cells are mean ± std over seeds (sample std); real transitions and train time are per run.
+The families named test_* are a user's own, defined in `tests/families/own_families.py` and
+given to the command with `--family-module`: they set no run defaults and give no reward
+model, so their runs show what the library's defaults do on a new family. test_polar_goal is
+Navigation-2D's dynamics with the goal given by a bearing in [0, pi] and a distance in
+[1, 2.5] m (the tasks differ in their rewards only); test_steer_gain has a fixed goal and
+dynamics that differ by task: the commanded velocity is turned by a steer in [-2.4, 2.4] rad
+and scaled by a gain in [0.5, 1.5] (no physics prior).
 """
 _LATENT_TEXT = """\
 The latent's quality on the interpolation-test tasks at the last learning-curve point

@@ -8,17 +8,18 @@ RUN_DEFAULTS = {
     "metadreamer": {
         # The encoder, trained on 8 goals' few episodes, memorises their trajectories
         # (measured in commit 862f771's message). It learns the tasks between the real ones
-        # from its decoder's imagination (`alpha_imagined`), which needs a decoder whose rewards
-        # are right between the real tasks: the physics-informed reward (the goal distance, the
-        # goal read from z). The plain reward network's imagined rewards mislead it (the more so
-        # the larger `alpha_imagined`). Pretraining is long enough for that encoder to settle;
-        # the policy reads z from a slow label encoder so that the later updates do not pull
-        # its inputs away.
-        "loop": {
-            "label_encoder_tau": 0.2,
-            "encoder_pretrain_steps": 4000,
-            "encoder_steps_per_iteration": 50,
-        },
+        # from its decoder's imagination (`alpha_imagined`; the library's MetaDreamer runs
+        # default to a small weight of it since it helped a second family, see
+        # `POLICY_MODEL_DEFAULTS`). Here a large weight pays, since the physics-informed
+        # reward (the goal distance, the goal read from z), a reward form this family knows,
+        # makes the imagined rewards right between the real tasks; a plain reward network's
+        # mislead the encoder the more, the larger the weight. With it, pretraining is long
+        # and the policy reads z from a slow label encoder so that the later updates do not
+        # pull its inputs away. Neither of those two is the library's: on the polar-goal test
+        # family (goals by bearing and distance, no reward model) they made R8I8x worse, on
+        # the steer-gain one (dynamics by task) they did not help (measured in the commit
+        # message that sorted these settings).
+        "loop": {"label_encoder_tau": 0.2, "encoder_pretrain_steps": 4000},
         "model": {"physics_reward": True, "alpha_imagined": 200.0},
     },
     # oyster's point-robot reward scale: with -distance rewards the default 5 let the KL wash z
