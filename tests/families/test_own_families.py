@@ -1,11 +1,11 @@
-"""The two test families of `own_families`: their env contract, their physics at the range
-ends, and that a run on them gets the library's defaults only."""
+"""The two test families of `own_families`: their physics at the range ends, their factor
+speculation, and that a run on them gets the library's defaults only (the env contract they
+meet is checked with every registered family's, in test_registry_contract.py)."""
 
 from __future__ import annotations
 
 import own_families as own
 import pytest
-import test_registry_contract as contract
 import torch
 
 from metadreamer_rl import keys
@@ -18,22 +18,6 @@ from metadreamer_rl.modules.decoders import MLPTransition, make_decoder
 
 ENVS = [own.PolarGoalEnv, own.SteerGainEnv]
 NAMES = [env.family.name for env in ENVS]
-
-
-@pytest.mark.parametrize(
-    "check",
-    [
-        contract.test_torchrl_s_checks_pass,
-        contract.test_random_steps_stay_inside_the_specs_and_count,
-        contract.test_the_same_seed_gives_the_same_rollout,
-        contract.test_set_tasks_and_its_refusals,
-        contract.test_a_factor_past_its_physical_range_is_named,
-    ],
-    ids=lambda check: check.__name__.removeprefix("test_"),
-)
-@pytest.mark.parametrize("env_class", ENVS, ids=NAMES)
-def test_the_registry_contract_holds(check, env_class):
-    check(env_class)
 
 
 def _step(tasks, action):

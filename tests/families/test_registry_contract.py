@@ -2,11 +2,13 @@
 
 Only what holds for any family: specs, outputs inside them, step counts, seeding, task changes
 and refused tasks. The behaviour-specific checks of the families with a 100-step horizon are
-in test_meta_env.py; a family registered from outside runs these too (test_own_family.py).
+in test_meta_env.py; a family registered from outside runs these too (test_own_family.py),
+and the registry here holds the two test families of own_families.py beside the built-in ones.
 """
 
 from __future__ import annotations
 
+import own_families  # noqa: F401 - registers the test families, so that they are checked too
 import pytest
 import torch
 from torchrl.envs.utils import check_env_specs, step_mdp
