@@ -119,7 +119,9 @@ class TestSpecs:
         assert set(env.done_spec.keys()) == {keys.DONE, keys.TERMINATED, keys.TRUNCATED}
 
     def test_registry(self):
-        assert set(ENV_CLASSES) == {
+        # The test families of own_families.py may be registered too; these are the package's.
+        built_in = {n for n, c in ENV_CLASSES.items() if c.__module__.startswith("metadreamer_rl.")}
+        assert built_in == {
             "navigation2d",
             "cartpole",
             "highway_merge_v0",

@@ -22,7 +22,7 @@ from metadreamer_rl.experiments import (
 from metadreamer_rl.experiments.metadreamer import CURVE_FIELDS
 from metadreamer_rl.families.highway_merge import outcomes
 from metadreamer_rl.families.highway_merge.analysis import PROFILES_FILE
-from metadreamer_rl.reports import METRICS, cli, main, render_markdown, store
+from metadreamer_rl.reports import METRICS, cli, decoder_tables, main, render_markdown, store
 from metadreamer_rl.reports import policy as policy_section
 from metadreamer_rl.reports import runs as report_runs
 from metadreamer_rl.reports import table1 as table1_section
@@ -901,14 +901,14 @@ def test_policy_section_reports_the_latent_quality_of_the_last_curve_point():
 
 
 def test_policy_section_reports_the_decoder_between_tasks_of_the_runs_that_measured_it():
-    keys = [key for _, key in policy_section._BETWEEN_COLUMNS]
+    keys = [key for _, key in decoder_tables.BETWEEN_COLUMNS]
     values = defaultdict(list)
     for scale in (1.0, 3.0):  # two seeds: 1x and 3x 0.1, 0.2, ...
         for i, key in enumerate(keys):
             metric = f"between_tasks/between_{key}"
             values[("polar", "R8I8x", metric)].append(scale * 0.1 * (i + 1))
     variants = {"R8I8x": [0, 1], "oracle": [0, 1]}  # the oracle has no decoder
-    lines = policy_section._between_lines("polar", variants, values)
+    lines = decoder_tables.between_lines("polar", variants, values)
     rows = [line for line in lines if line.startswith("| ")]
     assert rows[0].startswith("| policy | seeds | reward: interpolated z |")
     assert rows[1] == (
@@ -916,7 +916,7 @@ def test_policy_section_reports_the_decoder_between_tasks_of_the_runs_that_measu
         "| 1.000 ± 0.707 | 1.200 ± 0.849 |"
     )
     assert len(rows) == 2
-    assert policy_section._between_lines("polar", {"oracle": [0]}, values) == []
+    assert decoder_tables.between_lines("polar", {"oracle": [0]}, values) == []
 
 
 def test_each_policy_family_names_the_command_that_ran_it(tmp_path, monkeypatch):

@@ -14,6 +14,7 @@ from metadreamer_rl.experiments.runner import read_learning_curve
 from metadreamer_rl.plotting import plot_learning_curves, save_figure
 from metadreamer_rl.reports import store
 from metadreamer_rl.reports.cells import number, table_row
+from metadreamer_rl.reports.decoder_tables import BETWEEN_TASKS, between_lines
 from metadreamer_rl.reports.episode_tables import SPLITS, episode_metric_lines, length_lines
 from metadreamer_rl.reports.runs import Job, run_job, run_or_reuse
 from metadreamer_rl.reports.store import policy_run_name
@@ -211,42 +212,6 @@ def _latent_lines(
     return [*_LATENT_TEXT.splitlines(), "", header, "|---|---|---|---|---|", *rows, ""]
 
 
-BETWEEN_TASKS = "between_tasks"
-_BETWEEN_TEXT = """\
-The decoder between the real tasks, at the end of each run (`evaluation.between_tasks`): RMS
-errors of its rewards and next states on real random-action episodes of the tasks between
-every pair of training tasks (factor mixes 0.25, 0.5, 0.75), with z the same mix of the two
-tasks' latents (interpolated, as meta-imagination mixes them), the task's own z inferred from
-those episodes, or the nearer real task's z; real: on the training tasks, at their own z.
-"""
-_BETWEEN_COLUMNS = (
-    ("reward: interpolated z", "reward_error_interpolated"),
-    ("reward: own z", "reward_error_own"),
-    ("reward: nearer task's z", "reward_error_nearest"),
-    ("reward: real tasks", "reward_error_real"),
-    ("next state: interpolated z", "transition_error_interpolated"),
-    ("next state: real tasks", "transition_error_real"),
-)
-
-
-def _between_lines(family: str, variants: dict[str, list[int]], values: dict) -> list[str]:
-    """The decoder-between-tasks table of one family (none where no run measured it)."""
-    rows = []
-    for variant in variants:
-        columns = [
-            values[(family, variant, f"{BETWEEN_TASKS}/between_{key}")]
-            for _, key in _BETWEEN_COLUMNS
-        ]
-        if all(columns):
-            cells = " | ".join(number(*mean_std(v), digits=3) for v in columns)
-            rows.append(f"| {variant} | {len(columns[0])} | {cells} |")
-    if not rows:
-        return []
-    header = f"| policy | seeds | {' | '.join(label for label, _ in _BETWEEN_COLUMNS)} |"
-    rule = "|---" * (len(_BETWEEN_COLUMNS) + 2) + "|"
-    return [*_BETWEEN_TEXT.splitlines(), "", header, rule, *rows, ""]
-
-
 _GAP_TEXT = """\
 Fraction of the gap from uniformly random actions to the oracle that each policy closes, per
 seed on the same held-out tasks: (policy - random) / (oracle - random), the random return from
@@ -380,7 +345,7 @@ def policy_lines(
         lines += length_lines(variants, column, source, _label)
         lines += episode_metric_lines(family, variants, values, _label)
         lines += _latent_lines(family, variants, curves)
-        lines += _between_lines(family, variants, values)
+        lines += between_lines(family, variants, values)
         lines += [*_comparison_lines(mean_curves[family])]
         figure = store.FIGURES / f"{family}{POLICY_FIGURE}"
         if figure.exists():
