@@ -51,13 +51,13 @@ def env_class_named(name: str) -> Any:
 
     An unknown name first imports the modules of ``METADREAMER_RL_FAMILY_MODULES``.
     """
+    entries = _variable_entries()
     if name not in _ENV_CLASSES:
-        _import_modules(_variable_entries())
+        _import_modules(entries)
     try:
         return _ENV_CLASSES[name]
     except KeyError:
-        hint = f" (and none registered by {FAMILY_MODULES_VARIABLE})"
-        hint = hint if _variable_entries() else ""
+        hint = f" (and none registered by {FAMILY_MODULES_VARIABLE})" if entries else ""
         raise KeyError(
             f"unknown task family {name!r}; known: {sorted(_ENV_CLASSES)}{hint}"
         ) from None

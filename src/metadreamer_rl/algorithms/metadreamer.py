@@ -37,6 +37,7 @@ from typing import Any, ClassVar
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from torch import nn
 from torchrl.data import LazyTensorStorage, OneHot, TensorDictReplayBuffer
 
 from metadreamer_rl import keys
@@ -56,7 +57,7 @@ from metadreamer_rl.evaluation.adaptation import (
 )
 from metadreamer_rl.evaluation.between_tasks import between_task_error
 from metadreamer_rl.evaluation.latent_quality import latent_quality
-from metadreamer_rl.evaluation.metrics import window_posterior
+from metadreamer_rl.evaluation.metrics.base import task_mean_posterior, window_posterior
 from metadreamer_rl.families import get_env_class, make_meta_env
 from metadreamer_rl.imagination import (
     ImaginedMetaEnv,
@@ -261,15 +262,21 @@ class MetaDreamerTrainer:
         return torch.zeros_like(z) if self.config.blind else z
 
     @torch.no_grad()
-    def task_posteriors(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Label-encoder posteriors of ``posterior_windows`` windows per task: ``[N, W, Z]``."""
+    def task_posteriors(
+        self, *, encoder: nn.Module | None = None, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posteriors of ``posterior_windows`` stored windows per task: ``[N, W, Z]``.
+
+        ``encoder``: the label encoder by default; ``generator``: draws the windows (None:
+        torch's global one).
+        """
         if self.config.oracle:
             z = self._oracle_latents(self.tasks)[:, None]
             return z, torch.zeros_like(z)
         context = self.replay.sample_context(
-            self.config.posterior_windows, self.tasks.task_ids.tolist()
+            self.config.posterior_windows, self.tasks.task_ids.tolist(), generator=generator
         )
-        return window_posterior(self.label_encoder, context)
+        return window_posterior(encoder or self.label_encoder, context)
 
     @torch.no_grad()
     def _update_label_encoder(self) -> None:
@@ -561,13 +568,12 @@ class MetaDreamerTrainer:
         The label encoder's mean posterior over the windows of two random-policy episodes of
         the task (the kind of data the encoder is pretrained on).
         """
-        L = self.model_config.context_length
         data = collect_transitions(
             tasks, rollouts_per_task=2, policy="random", seed=seed, device=self.device
         )
-        T = data.shape[1] // L * L
-        windows = data[:, :T].reshape(len(tasks), -1, L)
-        return window_posterior(self.label_encoder, windows)[0].mean(1)
+        return task_mean_posterior(
+            self.label_encoder, data, len(tasks), self.model_config.context_length
+        )
 
     def latent_quality(
         self, tasks: TaskSet, adapted: AdaptationResult, *, seed: int = 0
@@ -594,16 +600,12 @@ class MetaDreamerTrainer:
         if self.config.oracle:
             return {}
         encoder = self.encoder_decoder.encoder
-        context = self.replay.sample_context(
-            self.config.posterior_windows,
-            self.tasks.task_ids.tolist(),
-            generator=torch.Generator().manual_seed(seed),
-        )
+        generator = torch.Generator().manual_seed(seed)
         return between_task_error(
             encoder,
             self.encoder_decoder.decoder,
             self.tasks,
-            window_posterior(encoder, context)[0].mean(1),
+            self.task_posteriors(encoder=encoder, generator=generator)[0].mean(1),
             context_length=self.model_config.context_length,
             seed=seed,
             device=self.device,

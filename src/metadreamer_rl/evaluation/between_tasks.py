@@ -31,7 +31,7 @@ from tensordict import TensorDictBase
 
 from metadreamer_rl import keys
 from metadreamer_rl.data.collection import collect_transitions
-from metadreamer_rl.evaluation.metrics.base import seeded, window_posterior
+from metadreamer_rl.evaluation.metrics.base import seeded, task_mean_posterior
 from metadreamer_rl.modules.decoders import ContextDecoder
 from metadreamer_rl.modules.encoders import ContextEncoder
 from metadreamer_rl.tasks import TaskSet
@@ -126,8 +126,7 @@ def between_task_error(
     with seeded(seed, torch.device(device)):  # the caller's RNG streams stay as they were
         data = collect_transitions(between, rollouts_per_task=ROLLOUTS, seed=seed, device=device)
         real = collect_transitions(tasks, rollouts_per_task=ROLLOUTS, seed=seed + 1, device=device)
-    windows = data[:, : data.shape[1] // context_length * context_length]
-    own = window_posterior(encoder, windows.reshape(len(between), -1, context_length))[0].mean(1)
+    own = task_mean_posterior(encoder, data, len(between), context_length)
     latents = {
         "interpolated": z_i.lerp(z_j, lam),
         "own": own,

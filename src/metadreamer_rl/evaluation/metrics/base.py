@@ -27,6 +27,7 @@ __all__ = [
     "imagine",
     "posterior_mean",
     "seeded",
+    "task_mean_posterior",
     "window_posterior",
 ]
 
@@ -75,6 +76,19 @@ def window_posterior(
         context.get((keys.NEXT, keys.OBSERVATION)),
     )
     return loc[..., -1, :], scale[..., -1, :]
+
+
+def task_mean_posterior(
+    encoder: ContextEncoder, transitions: TensorDictBase, num_tasks: int, context_length: int
+) -> torch.Tensor:
+    """Each task's mean posterior mean ``[num_tasks, Z]`` over the windows of its rows.
+
+    ``transitions`` ``[num_tasks * R, T]``, rows grouped task by task (as `collect_transitions`
+    returns them), are cut into windows of ``context_length``; a last partial one is dropped.
+    """
+    usable = transitions.shape[1] // context_length * context_length
+    windows = transitions[:, :usable].reshape(num_tasks, -1, context_length)
+    return window_posterior(encoder, windows)[0].mean(1)
 
 
 def posterior_mean(encoder: ContextEncoder, context: TensorDictBase) -> torch.Tensor:
