@@ -19,11 +19,12 @@ demo: $(STAMP)
 	MPLBACKEND=Agg $(PY) -m metadreamer_rl.demo
 
 # Two pytest-xdist workers, one per core of the CI machine; each test file runs whole on one
-# worker, so its module fixtures (the learning runs) are built once.
+# worker, so its module fixtures (the learning runs) are built once. The slowest setups and
+# tests are listed at the end, to see where CI's time goes.
 test: $(STAMP)
 	$(PY) -m ruff check src tests benchmarks recipes
 	$(PY) -m ruff format --check src tests benchmarks recipes
-	MPLBACKEND=Agg $(PY) -m pytest -q -n 2 --dist loadfile
+	MPLBACKEND=Agg $(PY) -m pytest -q -n 2 --dist loadfile --durations=25
 
 benchmarks: $(STAMP)
 	$(PY) -m pytest benchmarks/test_env_throughput.py --benchmark-json docs/benchmarks/env_throughput.json
