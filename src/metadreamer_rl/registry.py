@@ -51,9 +51,10 @@ def env_class_named(name: str) -> Any:
 
     An unknown name first imports the modules of ``METADREAMER_RL_FAMILY_MODULES``.
     """
+    if name in _ENV_CLASSES:  # the common case: no environment read, no import
+        return _ENV_CLASSES[name]
     entries = _variable_entries()
-    if name not in _ENV_CLASSES:
-        _import_modules(entries)
+    _import_modules(entries)
     try:
         return _ENV_CLASSES[name]
     except KeyError:

@@ -276,7 +276,7 @@ class MetaDreamerTrainer:
         context = self.replay.sample_context(
             self.config.posterior_windows, self.tasks.task_ids.tolist(), generator=generator
         )
-        return window_posterior(encoder or self.label_encoder, context)
+        return window_posterior(self.label_encoder if encoder is None else encoder, context)
 
     @torch.no_grad()
     def _update_label_encoder(self) -> None:
