@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import zipfile
 from dataclasses import asdict, dataclass
+from typing import ClassVar
 
 import pytest
 import torch
@@ -258,6 +259,12 @@ class _TrainerConfig:
     updates: int = 10
 
 
+@dataclass
+class _OptionalFieldConfig(_TrainerConfig):
+    cap: int | None = None
+    omitted_when_none: ClassVar[tuple[str, ...]] = ("cap",)
+
+
 class TestCheckTrainerState:
     def _state(self, config: dict) -> dict:
         return {"family": "navigation2d", "config": config}
@@ -282,6 +289,13 @@ class TestCheckTrainerState:
         # A checkpoint from before a field existed: the diff must not come out empty.
         with pytest.raises(ValueError, match=r"'updates': \(<absent>, 10\)"):
             self._check(self._state({"lr": 1e-3}), _TrainerConfig())
+
+    def test_an_optional_field_added_since_the_save_passes_while_unset(self):
+        # `Config.omitted_when_none`: unset, the config is the one saved before it existed.
+        saved = {"lr": 1e-3, "updates": 10}
+        self._check(self._state(saved), _OptionalFieldConfig())
+        with pytest.raises(ValueError, match=r"'cap': \(<absent>, 4\)"):
+            self._check(self._state(saved), _OptionalFieldConfig(cap=4))
 
     def test_a_field_removed_since_the_save_is_named(self):
         saved = {**asdict(_TrainerConfig()), "gone": 3}

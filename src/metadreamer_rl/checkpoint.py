@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import json
 from collections.abc import Collection, Iterable, Mapping
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import torch
 from torchrl.checkpoint import Checkpoint, GlobalRNGState, StateDictCheckpointAdapter
 from torchrl.checkpoint import CheckpointError as TorchRLCheckpointError
+
+from metadreamer_rl.config import config_fields
 
 __all__ = [
     "CHECKPOINT_FILE",
@@ -214,9 +215,8 @@ def check_trainer_state(
     if state["family"] != family:
         raise ValueError(f"checkpoint is for family {state['family']!r}, not {family!r}")
     for name, config in configs.items():
-        now = asdict(config)
-        if state[name] != now:
-            saved = state[name]
+        saved, now = state[name], config_fields(config)
+        if saved != now:
             # Both sides' keys: a field added (or removed) since the save differs too.
             changed = {
                 k: (saved.get(k, _ABSENT), now.get(k, _ABSENT))

@@ -16,10 +16,29 @@ from collections.abc import Mapping
 from dataclasses import asdict, fields
 from typing import Any, ClassVar, TypeVar
 
-__all__ = ["Config", "check_count", "check_positive_int", "count_rule", "from_checked_dict"]
+__all__ = [
+    "Config",
+    "check_count",
+    "check_positive_int",
+    "config_fields",
+    "count_rule",
+    "from_checked_dict",
+]
 
 T = TypeVar("T")
 C = TypeVar("C", bound="Config")
+
+
+def config_fields(config: Any) -> dict[str, Any]:
+    """A config dataclass's fields as `dataclasses.asdict` gives them, as checkpoints hold them.
+
+    Less its ``omitted_when_none`` fields while they are None (see `Config`).
+    """
+    values = asdict(config)
+    for name in getattr(config, "omitted_when_none", ()):
+        if values[name] is None:
+            del values[name]
+    return values
 
 
 def from_checked_dict(cls: type[T], data: Mapping[str, Any], what: str) -> T:

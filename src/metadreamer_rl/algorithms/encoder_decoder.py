@@ -7,7 +7,7 @@ draws balanced context batches from a `TaskReplay` and is resumable through `sta
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import torch
@@ -16,7 +16,7 @@ from tensordict import TensorDict, TensorDictBase
 from metadreamer_rl.algorithms.concurrency import backward_concurrently
 from metadreamer_rl.algorithms.loop import Every, train_until
 from metadreamer_rl.checkpoint import check_trainer_state
-from metadreamer_rl.config import Config
+from metadreamer_rl.config import Config, config_fields
 from metadreamer_rl.data import TaskReplay
 from metadreamer_rl.families.base import MetaEnv
 from metadreamer_rl.modules import make_context_encoder, make_decoder
@@ -319,7 +319,7 @@ class EncoderDecoderTrainer:
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume: networks, optimiser, step, config and sampler RNG."""
         return {
-            "config": asdict(self.config),
+            "config": config_fields(self.config),
             "family": self.env_class.family.name,
             "networks": self.loss.state_dict(),
             "optimizer": self.optimizer.state_dict(),

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any, ClassVar, NamedTuple
 
 import torch
@@ -62,7 +62,7 @@ from metadreamer_rl.algorithms.trpo import (
     unflatten,
 )
 from metadreamer_rl.checkpoint import check_trainer_state, with_current_names
-from metadreamer_rl.config import Config
+from metadreamer_rl.config import Config, config_fields
 from metadreamer_rl.evaluation.adaptation import AdaptationResult
 from metadreamer_rl.families import get_env_class
 from metadreamer_rl.families.base import MetaEnv
@@ -563,7 +563,7 @@ class MAMLTrainer:
         adds anything.
         """
         return {
-            "config": asdict(self.config),
+            "config": config_fields(self.config),
             "family": self.tasks.family.name,
             "policy": {k: v.clone() for k, v in self.policy.state_dict().items()},
             "generator": self.generator.get_state(),

@@ -51,7 +51,7 @@ Where this differs from oyster, and why:
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import torch
@@ -63,7 +63,7 @@ from metadreamer_rl import keys
 from metadreamer_rl.algorithms.trainer import trainer_env
 from metadreamer_rl.checkpoint import check_trainer_state
 from metadreamer_rl.collectors import LatentContext
-from metadreamer_rl.config import Config
+from metadreamer_rl.config import Config, config_fields
 from metadreamer_rl.data import TaskReplay, collect_transitions
 from metadreamer_rl.evaluation.adaptation import (
     AdaptationResult,
@@ -543,7 +543,7 @@ class PEARLTrainer:
     def state_dict(self) -> dict[str, Any]:
         """Networks (with targets), optimiser, both replays, generator and counters."""
         return {
-            "config": asdict(self.config),
+            "config": config_fields(self.config),
             "family": self.tasks.family.name,
             "loss": self.loss.state_dict(),
             "optimizer": self.optimizer.state_dict(),

@@ -20,7 +20,7 @@ the policy adapts within each episode, through the state the GRU carries.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import torch
@@ -33,7 +33,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from metadreamer_rl import keys
 from metadreamer_rl.algorithms.trainer import trainer_env
 from metadreamer_rl.checkpoint import check_trainer_state
-from metadreamer_rl.config import Config
+from metadreamer_rl.config import Config, config_fields
 from metadreamer_rl.data.exploration import make_exploration_policy
 from metadreamer_rl.evaluation.adaptation import (
     AdaptationResult,
@@ -283,7 +283,7 @@ class RecurrentSACTrainer:
     def state_dict(self) -> dict[str, Any]:
         """Networks (with the target critics and temperature), optimiser, replay, counters."""
         return {
-            "config": asdict(self.config),
+            "config": config_fields(self.config),
             "family": self.tasks.family.name,
             "networks": self.networks.state_dict(),
             "optimizer": self.optimizer.state_dict(),

@@ -9,13 +9,14 @@ the training tasks of the family's published splits (the point robot's: oyster's
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
 from metadreamer_rl.algorithms.maml import MAMLConfig, MAMLTrainer
 from metadreamer_rl.algorithms.pearl import PEARLConfig, PEARLTrainer
 from metadreamer_rl.algorithms.recurrent_sac import RecurrentSACConfig, RecurrentSACTrainer
+from metadreamer_rl.config import config_fields
 from metadreamer_rl.experiments.family_hooks import family_run_defaults
 from metadreamer_rl.experiments.metadreamer import VARIANTS, held_out_splits
 from metadreamer_rl.experiments.runner import (
@@ -86,7 +87,7 @@ class BaselineRunConfig(RunSettings):
 
     def resolved_configs(self) -> dict[str, Any]:
         """The trainer's config, defaults included, as its checkpoint holds it."""
-        return {"config": asdict(self.algo_config())}
+        return {"config": config_fields(self.algo_config())}
 
     def run_name(self) -> str:
         """``{family}__{method}-{variant}__{seed}``."""

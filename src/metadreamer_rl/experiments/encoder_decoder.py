@@ -21,7 +21,7 @@ from tensordict import TensorDictBase
 from metadreamer_rl.algorithms import EncoderDecoderConfig, EncoderDecoderTrainer
 from metadreamer_rl.algorithms.loop import Every
 from metadreamer_rl.checkpoint import CHECKPOINT_FILE, RunCheckpoint
-from metadreamer_rl.config import Config
+from metadreamer_rl.config import Config, config_fields
 from metadreamer_rl.data import TaskReplay, collect_transitions
 from metadreamer_rl.evaluation.metrics import evaluate_encoder_decoder
 from metadreamer_rl.experiments.family_hooks import family_analysis, family_run_defaults
@@ -176,7 +176,7 @@ class EncoderDecoderRunConfig(Config):
 
     def resolved_configs(self) -> dict[str, Any]:
         """The trainer's config, defaults included, as its checkpoint holds it."""
-        return {"config": asdict(self.model_config())}
+        return {"config": config_fields(self.model_config())}
 
     def run_name(self) -> str:
         """``{family}__{variant}__{seed}``."""

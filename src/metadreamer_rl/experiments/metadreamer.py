@@ -7,7 +7,7 @@ Its data variants (R8, R8I8, ...) are in `metadreamer_rl.experiments.variants`.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -17,6 +17,7 @@ from metadreamer_rl.algorithms import (
     MetaDreamerTrainer,
 )
 from metadreamer_rl.checkpoint import CHECKPOINT_FILE, RunCheckpoint
+from metadreamer_rl.config import config_fields
 from metadreamer_rl.experiments.family_hooks import family_run_defaults
 from metadreamer_rl.experiments.runner import (
     CURVE_FIELDS,
@@ -177,7 +178,10 @@ class MetaDreamerRunConfig(RunSettings):
 
     def resolved_configs(self) -> dict[str, Any]:
         """Both trainer configs, defaults included, as its checkpoint holds them."""
-        return {"config": asdict(self.loop_config()), "model_config": asdict(self.model_config())}
+        return {
+            "config": config_fields(self.loop_config()),
+            "model_config": config_fields(self.model_config()),
+        }
 
     def run_name(self) -> str:
         """``{family}__{variant}__{seed}``."""
