@@ -24,7 +24,7 @@ from metadreamer_rl.families.cartpole import CARTPOLE
 from metadreamer_rl.families.highway_merge import HIGHWAY_MERGE_V0
 from metadreamer_rl.families.navigation2d import NAVIGATION2D
 from metadreamer_rl.families.point_robot import POINT_ROBOT
-from metadreamer_rl.modules.relabel import online_labelled
+from metadreamer_rl.modules.relabel import online_labelled, sample_labelable
 from metadreamer_rl.objectives import weighted_sources
 
 TINY_LOOP = {
@@ -217,6 +217,23 @@ class TestPolicyUpdate:
             torch.testing.assert_close(z[1 : L + 1], loc)  # after 1..L tuples
             torch.testing.assert_close(z[L + 5], loc[-1])  # held after L
             torch.testing.assert_close(next_z[:L], loc)
+
+    def test_label_episodes_bounds_the_episodes_an_iterations_draws_come_from(self, monkeypatch):
+        trainer = make_trainer(("R",), label_episodes=3)
+        trainer.pretrain()
+        trainer.collect()  # 8 episodes stored: more than 3
+        drawn = []
+
+        def spy(*args, **kwargs):
+            drawn.append(sample_labelable(*args, **kwargs))
+            return drawn[-1]
+
+        monkeypatch.setattr(metadreamer_module, "sample_labelable", spy)
+        trainer.prepare_policy_data()
+        rows, positions = drawn[0]
+        assert len(rows) == trainer.config.policy_updates_per_iteration * trainer.config.batch_size
+        starts = trainer.replay.episode_starts(rows, positions)
+        assert len(set(zip(rows.tolist(), starts.tolist(), strict=True))) <= 3
 
 
 class TestLatentPath:

@@ -31,7 +31,6 @@ from __future__ import annotations
 import copy
 import warnings
 from collections.abc import Iterator
-from dataclasses import asdict
 from functools import partial
 from typing import Any, ClassVar
 
@@ -48,6 +47,7 @@ from metadreamer_rl.algorithms.timing import PhaseTimes, timed_call
 from metadreamer_rl.checkpoint import check_trainer_state, with_current_names
 from metadreamer_rl.collectors.mixed_source import MixedSourceCollector, Source
 from metadreamer_rl.collectors.worker_posterior import PolicyPosterior
+from metadreamer_rl.config import config_fields
 from metadreamer_rl.data import TaskReplay, collect_transitions
 from metadreamer_rl.data.collection import seeded_worker_env, split_tasks
 from metadreamer_rl.evaluation.adaptation import (
@@ -443,7 +443,7 @@ class MetaDreamerTrainer:
             labelled = online_labelled(
                 self.label_encoder,
                 self.replay,
-                *sample_labelable(self.replay, drawn),
+                *sample_labelable(self.replay, drawn, max_episodes=c.label_episodes),
                 context_steps=self.model_config.context_length,
             )
             self._online_batches = iter(labelled.split(c.batch_size))
@@ -625,8 +625,8 @@ class MetaDreamerTrainer:
     def state_dict(self) -> dict[str, Any]:
         """Networks, optimisers, replay (B and B~), collector, generators and counters."""
         return {
-            "config": asdict(self.config),
-            "model_config": asdict(self.model_config),
+            "config": config_fields(self.config),
+            "model_config": config_fields(self.model_config),
             "family": self.tasks.family.name,
             "encoder_decoder": self.encoder_decoder.state_dict(),
             "label_encoder": self.label_encoder.state_dict(),

@@ -79,6 +79,11 @@ class MetaDreamerConfig(Config):
     """With ``real_latent="online"`` and the online protocol, label the real transitions of
     each round of policy updates with the label encoder's online z, when the round's batches
     are drawn (False: keep the z they acted on)."""
+    label_episodes: int | None = None
+    """With relabelling: the most episodes one iteration's real draws come from, where they
+    would meet more (`sample_labelable`'s ``max_episodes``), so that labelling costs the same
+    however many short episodes the replay holds; the draws then come grouped by episode.
+    None: every draw independent."""
     label_encoder_tau: float = 1.0
     """Polyak rate, per iteration, of the label encoder toward the trained encoder. The label
     encoder gives every z the policy sees (collection, labels, imagination's task latents,
@@ -131,6 +136,7 @@ class MetaDreamerConfig(Config):
         "policy_updates_per_iteration",
         "batch_size",
         "eval_episodes",
+        "label_episodes",
         "posterior_windows",
         "imagined_rollouts_per_task",
         "num_imaginary_tasks",
@@ -153,6 +159,7 @@ class MetaDreamerConfig(Config):
         "alpha_pi",
     )
     unit_interval: ClassVar[tuple[str, ...]] = ("label_encoder_tau",)
+    omitted_when_none: ClassVar[tuple[str, ...]] = ("label_episodes",)  # runs recorded before it
 
     def __post_init__(self) -> None:
         self.sources = tuple(self.sources)  # a YAML or JSON list reads as a tuple

@@ -212,6 +212,41 @@ class TaskReplay:
         offsets = (positions - self._oldest(rows)) % self.capacity_per_task
         return offsets - steps.reshape(offsets.shape).to(offsets.device)
 
+    def episode_lengths(self, rows: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
+        """Stored transitions of the episodes that begin at ``starts`` (`episode_starts`).
+
+        An episode runs while the step counts go 0, 1, 2, ... from its start; the one still
+        being collected counts up to its task's newest transition. Found by bisection on the
+        step counts, so the cost follows the episodes asked about, not the replay.
+        """
+        steps = self._data.get(keys.STEP_COUNT)
+        steps = steps.reshape(*steps.shape[:2])
+        oldest = self._oldest(rows)
+        low = torch.ones_like(starts)  # the episode holds at least `low` transitions ...
+        high = self._sizes()[rows] - starts  # ... and at most `high`
+        while bool((low < high).any()):
+            middle = (low + high + 1) // 2
+            position = (oldest + starts + middle - 1) % self.capacity_per_task
+            inside = steps[rows, position].to(middle.dtype) == middle - 1
+            low, high = torch.where(inside, middle, low), torch.where(inside, high, middle - 1)
+        return low
+
+    def sample_in_episodes(
+        self, rows: torch.Tensor, starts: torch.Tensor, batch_size: int
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Rows and positions of ``batch_size`` draws from the given episodes ``[E]``.
+
+        Each draw picks one of the episodes uniformly, then one of its stored transitions
+        (`episode_lengths`) uniformly.
+        """
+        check_count("batch_size", batch_size)
+        lengths = self.episode_lengths(rows, starts)
+        episode = torch.randint(len(rows), (batch_size,))
+        offset = (torch.rand(batch_size) * lengths[episode]).long()
+        offset = torch.minimum(offset, lengths[episode] - 1)  # rand() may round up to 1
+        rows = rows[episode]
+        return rows, (self._oldest(rows) + starts[episode] + offset) % self.capacity_per_task
+
     def episode_prefixes(
         self,
         rows: torch.Tensor,

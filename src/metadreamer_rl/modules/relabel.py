@@ -17,21 +17,42 @@ from metadreamer_rl.data.replay import TaskReplay
 from metadreamer_rl.modules.encoders import ContextEncoder
 from metadreamer_rl.modules.latent import episode_latents
 
-__all__ = ["online_labelled", "sample_labelable"]
+__all__ = ["episode_codes", "online_labelled", "sample_labelable"]
 
 
-def sample_labelable(replay: TaskReplay, batch_size: int) -> tuple[torch.Tensor, torch.Tensor]:
+def episode_codes(replay: TaskReplay, rows: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
+    """One integer per episode, its row then its start (`TaskReplay.episode_starts`).
+
+    A flat unique of these is much faster than unique rows of a ``[n, 2]`` tensor.
+    """
+    return rows.to(starts.device) * replay.capacity_per_task + starts
+
+
+def sample_labelable(
+    replay: TaskReplay, batch_size: int, *, max_episodes: int | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """`TaskReplay.sample_positions` over the transitions whose episode start is stored.
 
     Uniform over those: a draw whose episode began in transitions the circular buffer has
-    dropped is drawn again.
+    dropped is drawn again. ``max_episodes``: where the draws would meet more episodes than
+    that (many short ones), they come from ``max_episodes`` episodes instead, so that
+    labelling encodes no more prefixes however many episodes the replay holds. Those are
+    the episodes of the first ``max_episodes`` uniform draws (an episode in proportion to its
+    length), each draw then a uniform one of their transitions: every transition is still
+    equally likely, but the draws of one call are grouped by episode.
     """
     rows, positions = replay.sample_positions(batch_size)
-    lost = (replay.episode_starts(rows, positions) < 0).nonzero().reshape(-1)
+    starts = replay.episode_starts(rows, positions)
+    lost = (starts < 0).nonzero().reshape(-1)
     while len(lost):
         rows[lost], positions[lost] = replay.sample_positions(len(lost))
-        lost = lost[replay.episode_starts(rows[lost], positions[lost]) < 0]
-    return rows, positions
+        starts[lost] = replay.episode_starts(rows[lost], positions[lost])
+        lost = lost[starts[lost] < 0]
+    if max_episodes is None or batch_size <= max_episodes:
+        return rows, positions
+    if len(torch.unique(episode_codes(replay, rows, starts))) <= max_episodes:
+        return rows, positions
+    return replay.sample_in_episodes(rows[:max_episodes], starts[:max_episodes], batch_size)
 
 
 @torch.no_grad()
@@ -63,10 +84,7 @@ def online_labelled(
             "some transitions' episode starts are no longer stored; draw them with sample_labelable"
         )
     L = context_steps
-    # One integer per episode (its row, then its start): a flat unique is much faster than
-    # unique rows of a [n, 2] tensor.
-    rows = rows.to(starts.device)
-    codes, episode = torch.unique(rows * replay.capacity_per_task + starts, return_inverse=True)
+    codes, episode = torch.unique(episode_codes(replay, rows, starts), return_inverse=True)
     episodes = torch.stack(
         [codes // replay.capacity_per_task, codes % replay.capacity_per_task], dim=-1
     )

@@ -6,5 +6,9 @@ RUN_DEFAULTS = {
     # A checkpoint holds the replay buffers (hundreds of MB for 1000-step episodes) and was
     # written after every iteration of 30-120 s; every 5th bounds the loss the same way (at
     # most one interval) at a fifth of the writes.
-    "metadreamer": {"checkpoint_every": 5},
+    # A falling walker's episodes are about 20 steps: the iteration's 64,000 real draws meet
+    # tens of thousands of them once the replay is large, and labelling encodes each one's
+    # prefix. Drawing from at most 2048 episodes keeps that cost flat (measured in
+    # docs/benchmarks.md, labels at sample time).
+    "metadreamer": {"checkpoint_every": 5, "loop": {"label_episodes": 2048}},
 }
