@@ -579,10 +579,13 @@ def relabel_cost_section(run: Run, benchmarks: list[dict]) -> list[str]:
         f"({info['updates']} x {info['batch_size']}: {update_s:.2f} s, median of "
         f"{updates['stats']['rounds']} rounds, spread {_spread(updates)}), which the",
         "replay's size does not touch; each kind's smallest replay is its reference.",
+        "Labelling encodes each drawn episode's prefix once: episodes labelled counts those",
+        "of one iteration's draws, which Walker-2D's run defaults take from at most",
+        "`label_episodes` episodes where independent draws would meet more.",
         "",
-        "| episodes | stored transitions | labelling | policy phase | vs reference | rounds "
-        "| spread |",
-        "|---|---:|---:|---:|---:|---:|---:|",
+        "| episodes | stored transitions | episodes labelled | labelling | policy phase "
+        "| vs reference | rounds | spread |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     by_kind: dict[str, list[dict]] = {}
     for bench in sorted(labellings, key=lambda b: b["extra_info"]["stored"]):
@@ -594,8 +597,10 @@ def relabel_cost_section(run: Run, benchmarks: list[dict]) -> list[str]:
         for bench in subjects:
             phase = update_s + _median_s(bench)
             ratio = phase / smallest
+            labelled = bench["extra_info"].get("episodes_labelled")
             lines.append(
-                f"| {kind} | {bench['extra_info']['stored']:,} | {_median_s(bench):.2f} s "
+                f"| {kind} | {bench['extra_info']['stored']:,} "
+                f"| {'-' if labelled is None else f'{labelled:,}'} | {_median_s(bench):.2f} s "
                 f"| {phase:.2f} s | {ratio:.2f}x | {bench['stats']['rounds']} "
                 f"| {_spread(bench)} |"
             )

@@ -15,8 +15,10 @@ iteration's 250 SAC updates, which the replay's size does not touch: the report 
 labelling beside them, as the policy phase of an iteration.
 
 Labelling encodes each drawn episode's prefix once, so its cost follows the drawn episodes:
-with 20-step episodes the 64,000 draws of an iteration meet about 38,000 distinct episodes
-at 1.3M stored, against the 2,000 that 40k holds.
+with 20-step episodes the 64,000 independent draws of an iteration would meet about 38,000
+distinct episodes at 1.3M stored, against the 2,000 that 40k holds. Walker-2D's run defaults
+therefore draw an iteration's batches from at most 2048 episodes (`label_episodes`), which
+the trainer here inherits.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import torch
 
 from metadreamer_rl import keys
 from metadreamer_rl.experiments import MetaDreamerRunConfig
+from metadreamer_rl.modules.relabel import episode_codes, sample_labelable
 
 # A sibling in benchmarks/: the report's group name.
 from report import RELABEL_GROUP
@@ -64,6 +67,16 @@ def _trainer(stored: int, episodes_kind: str = "falling"):
     return trainer
 
 
+def _episodes_met(trainer) -> int:
+    """Distinct episodes of one iteration's draws: the prefixes labelling encodes."""
+    c = trainer.config
+    rows, positions = sample_labelable(
+        trainer.replay, c.policy_updates_per_iteration * c.batch_size, max_episodes=c.label_episodes
+    )
+    starts = trainer.replay.episode_starts(rows, positions)
+    return len(torch.unique(episode_codes(trainer.replay, rows, starts)))
+
+
 def _updates(trainer) -> None:
     for _ in range(trainer.config.policy_updates_per_iteration):
         trainer.policy_update()
@@ -79,6 +92,7 @@ def test_labelling_against_replay_size(benchmark, episodes: str, stored: int) ->
     )
     torch.manual_seed(0)
     benchmark.pedantic(trainer.prepare_policy_data, rounds=ROUNDS, warmup_rounds=WARMUP_ROUNDS)
+    benchmark.extra_info["episodes_labelled"] = _episodes_met(trainer)
     assert len(trainer.replay) == stored
     assert len(list(trainer._online_batches)) == trainer.config.policy_updates_per_iteration
 
