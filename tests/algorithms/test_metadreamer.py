@@ -455,7 +455,7 @@ def test_a_trainer_measures_its_decoder_between_its_tasks():
     trainer = make_trainer()
     trainer.pretrain()
     errors = trainer.between_task_error(seed=0)
-    assert len(errors) == 8
+    assert len(errors) == 10  # reward and next state: 4 latents on random states, the policy's
     assert all(torch.isfinite(torch.tensor(value)) for value in errors.values())
     assert errors == trainer.between_task_error(seed=0)  # a function of the seed
     # Three pretraining steps leave the reward model far from the -distance rewards.

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from tensordict.nn import TensorDictModule
 from torch import nn
 
 from metadreamer_rl import keys
@@ -39,6 +40,31 @@ class ConstantEncoder(nn.Module):
     def forward(self, observation, action, reward, next_observation):
         loc = self.value.expand(*observation.shape[:-1], 2)
         return loc, torch.ones_like(loc)
+
+
+class NearStartDecoder(ExactNavigationDecoder):
+    """The true reward within 1 m of the start; beyond, that of the nearest point 1 m out."""
+
+    def reward(self, observation, action, next_observation, latent):
+        reach = next_observation.norm(dim=-1, keepdim=True).clamp_min(1.0)
+        return super().reward(observation, action, next_observation / reach, latent)
+
+
+def _goal_seeker() -> TensorDictModule:
+    """Heads for the goal its z names at full speed (Navigation-2D moves 0.1 * action)."""
+    return TensorDictModule(
+        lambda observation, z: ((z - observation) / 0.1).clamp(-1.0, 1.0),
+        in_keys=[keys.OBSERVATION, keys.LATENT_SAMPLE],
+        out_keys=[keys.ACTION],
+    )
+
+
+def _errors(decoder=None, latents=TASKS.factors, **options) -> dict[str, float]:
+    """`between_task_error` on TASKS with a constant encoder (z at the origin)."""
+    decoder = ExactNavigationDecoder() if decoder is None else decoder
+    return between_task_error(
+        ConstantEncoder([0.0, 0.0]), decoder, TASKS, latents, context_length=10, **options
+    )
 
 
 def test_tasks_between_mix_every_pair():
@@ -88,25 +114,38 @@ def test_the_measurement_leaves_the_global_rng_alone():
     torch.manual_seed(3)
     expected = torch.rand(3)
     torch.manual_seed(3)
-    between_task_error(
-        ConstantEncoder([0.0, 0.0]),
-        ExactNavigationDecoder(),
-        TASKS,
-        TASKS.factors,
-        context_length=10,
-    )
+    _errors(actor=_goal_seeker())
     assert torch.equal(torch.rand(3), expected)
 
 
 def test_bad_latents_are_named():
     with pytest.raises(ValueError, match="task_latents"):
-        between_task_error(
-            ConstantEncoder([0.0, 0.0]),
-            ExactNavigationDecoder(),
-            TASKS,
-            TASKS.factors[:2],
-            context_length=10,
-        )
+        _errors(latents=TASKS.factors[:2])
     data = collect_transitions(TASKS, steps=5)
     with pytest.raises(ValueError, match="latents"):
         decoder_errors(ExactNavigationDecoder(), torch.zeros(2, 2), data)
+
+
+def test_the_policys_states_are_scored_at_the_mixed_latent():
+    exact = _errors(actor=_goal_seeker())
+    assert exact["between_reward_error_policy"] < 1e-5
+    assert exact["between_transition_error_policy"] < 1e-5
+    # A reward right near the start only: random actions barely leave it, the policy's
+    # episodes reach the goals, where the error shows.
+    near_start = _errors(NearStartDecoder(), actor=_goal_seeker())
+    random_states = near_start["between_reward_error_interpolated"]
+    assert near_start["between_reward_error_policy"] > 3 * random_states
+    assert "between_reward_error_policy" not in _errors(NearStartDecoder())
+
+
+def test_decoder_errors_score_only_the_valid_steps():
+    data = collect_transitions(TASKS, steps=6, seed=0)
+    valid = torch.ones(data.shape, dtype=torch.bool)
+    valid[:, 4:] = False
+    spoiled = data.clone()
+    spoiled[keys.NEXT, keys.REWARD][:, 4:] = 100.0
+    spoiled[keys.NEXT, keys.OBSERVATION][:, 4:] = 100.0
+    decoder, latents = ExactNavigationDecoder(), TASKS.factors
+    errors = decoder_errors(decoder, latents, spoiled, valid=valid)
+    assert errors == decoder_errors(decoder, latents, data[:, :4])
+    assert decoder_errors(decoder, latents, spoiled)["reward"] > 10

@@ -907,15 +907,19 @@ def test_policy_section_reports_the_decoder_between_tasks_of_the_runs_that_measu
         for i, key in enumerate(keys):
             metric = f"between_tasks/between_{key}"
             values[("polar", "R8I8x", metric)].append(scale * 0.1 * (i + 1))
-    variants = {"R8I8x": [0, 1], "oracle": [0, 1]}  # the oracle has no decoder
+    for key in keys:  # a run recorded before the policy's states were measured
+        if key != "reward_error_policy":
+            values[("polar", "R8x", f"between_tasks/between_{key}")].append(0.5)
+    variants = {"R8I8x": [0, 1], "R8x": [0], "oracle": [0, 1]}  # the oracle has no decoder
     lines = decoder_tables.between_lines("polar", variants, values)
     rows = [line for line in lines if line.startswith("| ")]
     assert rows[0].startswith("| policy | seeds | reward: interpolated z |")
     assert rows[1] == (
         "| R8I8x | 2 | 0.200 ± 0.141 | 0.400 ± 0.283 | 0.600 ± 0.424 | 0.800 ± 0.566 "
-        "| 1.000 ± 0.707 | 1.200 ± 0.849 |"
+        "| 1.000 ± 0.707 | 1.200 ± 0.849 | 1.400 ± 0.990 |"
     )
-    assert len(rows) == 2
+    assert rows[2] == "| R8x | 1 | 0.500 ± 0.000 | - |" + " 0.500 ± 0.000 |" * 5
+    assert len(rows) == 3
     assert decoder_tables.between_lines("polar", {"oracle": [0]}, values) == []
 
 

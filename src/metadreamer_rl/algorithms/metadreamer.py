@@ -609,6 +609,7 @@ class MetaDreamerTrainer:
             context_length=self.model_config.context_length,
             seed=seed,
             device=self.device,
+            actor=self.actor,
         )
 
     def evaluate_prior(self, tasks: TaskSet, *, seed: int = 0) -> AdaptationResult:

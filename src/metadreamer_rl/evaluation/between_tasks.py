@@ -11,6 +11,11 @@ next states from
 * ``own``: the task's own z, inferred by the encoder from that real data;
 * ``nearest``: the z of the nearer of the two real tasks (imagining a real task instead).
 
+Random actions keep to the states near the episodes' starts; imagination rolls the policy
+out. Given the ``actor``, its own episodes of the tasks between, acting on the mixed latent,
+are scored too (``policy``): the states imagination visits under that latent, where a reward
+model that merely blends the two tasks' rewards misplaces the goal.
+
 On the real tasks themselves (``real``, their own z) the same errors give the floor. Errors
 are root mean squares over transitions: rewards in the family's reward units, next states
 over every state dimension. An ``interpolated`` reward error near or above ``nearest`` says
@@ -28,10 +33,13 @@ from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 
 from metadreamer_rl import keys
 from metadreamer_rl.data.collection import collect_transitions
+from metadreamer_rl.evaluation.adaptation import evaluate_fixed_latents
 from metadreamer_rl.evaluation.metrics.base import seeded, task_mean_posterior
+from metadreamer_rl.families import make_meta_env
 from metadreamer_rl.modules.decoders import ContextDecoder
 from metadreamer_rl.modules.encoders import ContextEncoder
 from metadreamer_rl.tasks import TaskSet
@@ -64,13 +72,17 @@ def tasks_between(
 
 @torch.no_grad()
 def decoder_errors(
-    decoder: ContextDecoder, latents: torch.Tensor, transitions: TensorDictBase
+    decoder: ContextDecoder,
+    latents: torch.Tensor,
+    transitions: TensorDictBase,
+    *,
+    valid: torch.Tensor | None = None,
 ) -> dict[str, float]:
     """RMS reward and next-state errors of ``decoder`` on ``transitions`` ``[M, T]``.
 
     ``latents`` ``[M, Z]``: one z per row. The reward model is given the true next state, so
     the reward error is the reward model's alone; episode-ending steps are left out of the
-    next-state error.
+    next-state error. ``valid`` ``[M, T]``: the steps to score (default: all).
     """
     if latents.ndim != 2 or latents.shape[0] != transitions.shape[0]:
         raise ValueError(
@@ -82,8 +94,10 @@ def decoder_errors(
     next_observation = transitions[keys.NEXT, keys.OBSERVATION]
     predicted_next, _ = decoder(observation, action, z)
     predicted_reward = decoder.reward(observation, action, next_observation, z)
-    reward_error = (predicted_reward - transitions[keys.NEXT, keys.REWARD]).square().mean()
-    continuing = ~transitions[keys.NEXT, keys.DONE].squeeze(-1)
+    scored = torch.ones(transitions.shape, dtype=torch.bool) if valid is None else valid
+    scored = scored.to(predicted_reward.device)
+    reward_error = (predicted_reward - transitions[keys.NEXT, keys.REWARD])[scored].square().mean()
+    continuing = ~transitions[keys.NEXT, keys.DONE].squeeze(-1) & scored
     state_error = (predicted_next - next_observation)[continuing].square().mean()
     return {"reward": float(reward_error.sqrt()), "transition": float(state_error.sqrt())}
 
@@ -99,6 +113,7 @@ def between_task_error(
     fractions: Sequence[float] = FRACTIONS,
     seed: int = 0,
     device: torch.device | str = "cpu",
+    actor: TensorDictModuleBase | None = None,
 ) -> dict[str, float]:
     """The decoder's errors between and on the real tasks (see the module docstring).
 
@@ -111,9 +126,12 @@ def between_task_error(
         fractions: the mixes ``lam`` of every pair.
         seed: seeds the real data.
         device: where the envs run.
+        actor: a z-conditioned policy (reading ``"z"``); where given, also the errors on its
+            deterministic episodes of the tasks between, acting on the mixed latent.
 
     Returns:
-        ``between_{reward,transition}_error_{interpolated,own,nearest,real}``.
+        ``between_{reward,transition}_error_{interpolated,own,nearest,real}``, and with an
+        ``actor`` ``..._policy``.
     """
     if task_latents.ndim != 2 or len(task_latents) != len(tasks):
         raise ValueError(
@@ -137,4 +155,13 @@ def between_task_error(
         errors = decoder_errors(decoder, z.repeat_interleave(ROLLOUTS, 0), data)
         out |= {f"between_{kind}_error_{name}": value for kind, value in errors.items()}
     errors = decoder_errors(decoder, task_latents.repeat_interleave(ROLLOUTS, 0), real)
-    return out | {f"between_{kind}_error_real": value for kind, value in errors.items()}
+    out |= {f"between_{kind}_error_real": value for kind, value in errors.items()}
+    if actor is not None:
+        with seeded(seed, torch.device(device)):
+            env = make_meta_env(between, seed=seed, device=device)
+            played = evaluate_fixed_latents(env, actor, latents["interpolated"])
+        episode, length = played.last_episode, played.lengths[:, -1:]
+        before_end = torch.arange(episode.shape[1], device=length.device) < length
+        errors = decoder_errors(decoder, latents["interpolated"], episode, valid=before_end)
+        out |= {f"between_{kind}_error_policy": value for kind, value in errors.items()}
+    return out

@@ -14,9 +14,13 @@ errors of its rewards and next states on real random-action episodes of the task
 every pair of training tasks (factor mixes 0.25, 0.5, 0.75), with z the same mix of the two
 tasks' latents (interpolated, as meta-imagination mixes them), the task's own z inferred from
 those episodes, or the nearer real task's z; real: on the training tasks, at their own z.
+Policy's states: the reward error at the interpolated z on the run's policy's own episodes of
+the tasks between, acting on that z (the states imagination visits; "-" for runs recorded
+before it was measured).
 """
 BETWEEN_COLUMNS = (
     ("reward: interpolated z", "reward_error_interpolated"),
+    ("reward: interpolated z, policy's states", "reward_error_policy"),
     ("reward: own z", "reward_error_own"),
     ("reward: nearer task's z", "reward_error_nearest"),
     ("reward: real tasks", "reward_error_real"),
@@ -33,9 +37,9 @@ def between_lines(family: str, variants: dict[str, list[int]], values: dict) -> 
             values[(family, variant, f"{BETWEEN_TASKS}/between_{key}")]
             for _, key in BETWEEN_COLUMNS
         ]
-        if all(columns):
-            cells = " | ".join(number(*mean_std(v), digits=3) for v in columns)
-            rows.append(f"| {variant} | {len(columns[0])} | {cells} |")
+        if any(columns):
+            cells = " | ".join(number(*mean_std(v), digits=3) if v else "-" for v in columns)
+            rows.append(f"| {variant} | {max(map(len, columns))} | {cells} |")
     if not rows:
         return []
     header = f"| policy | seeds | {' | '.join(label for label, _ in BETWEEN_COLUMNS)} |"
