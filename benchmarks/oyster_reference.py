@@ -134,23 +134,37 @@ def oracle_return(results: Path) -> float:
     return sum(finals) / len(finals)
 
 
-def plateau_lines(curves: dict[str, list[dict]], last: int, oracle: float) -> list[str]:
+def mean_lines(curves: dict[str, list[dict]], pick, oracle: float) -> list[str]:
+    """One row per run: the mean of each return over the rows ``pick(rows)`` gives."""
     lines = [
-        f"Plateau: the mean of each run's last {last} iterations (fewer where it ran fewer), and",
-        f"the test return's shortfall from the oracle SAC given the goal, {oracle:.2f} (this",
-        "project's, from `docs/results.json`: the mean final return of `MetaDreamer-oracle_ref`",
-        "in the point-robot comparison), as (oracle - return) / |oracle|; the bar is 20%.",
-        "",
         "| run | iterations | test | train (meta-test) | train (stored z) | test shortfall |",
         "|---|---:|---:|---:|---:|---:|",
     ]
     for label, rows in curves.items():
-        tail = rows[-last:]
-        means = [sum(float(row[c]) for row in tail) / len(tail) for c in COLUMNS]
+        chosen = pick(rows)
+        means = [sum(float(row[c]) for row in chosen) / len(chosen) for c in COLUMNS]
         shortfall = (oracle - means[0]) / abs(oracle)
         cells = " | ".join(f"{m:.2f}" for m in means)
-        lines.append(f"| {label} | {len(rows)} | {cells} | {shortfall:.0%} |")
+        span = f"{chosen[0]['Epoch']}-{chosen[-1]['Epoch']} of {len(rows)}"
+        lines.append(f"| {label} | {span} | {cells} | {shortfall:.0%} |")
     return [*lines, ""]
+
+
+def summary_lines(curves: dict[str, list[dict]], last: int, oracle: float) -> list[str]:
+    """The plateau table and the table over the iterations every run finished."""
+    common = min(len(rows) for rows in curves.values())
+    return [
+        f"The test return's shortfall from the oracle SAC given the goal, {oracle:.2f} (this",
+        "project's, from `docs/results.json`: the mean final return of `MetaDreamer-oracle_ref`",
+        "in the point-robot comparison), is (oracle - return) / |oracle|; the bar is 20%.",
+        "",
+        f"Plateau: the mean over each run's last {last} iterations (all, where it ran fewer):",
+        "",
+        *mean_lines(curves, lambda rows: rows[-last:], oracle),
+        f"Early learning: the mean over the {common} iterations that every run finished:",
+        "",
+        *mean_lines(curves, lambda rows: rows[:common], oracle),
+    ]
 
 
 def report(runs: list[str], out: Path, command: str, last: int, results: Path) -> None:
@@ -159,9 +173,8 @@ def report(runs: list[str], out: Path, command: str, last: int, results: Path) -
         label, _, path = spec.partition("=")
         with open(path) as file:
             curves[label] = list(csv.DictReader(file))
-        made_by.append(
-            f"- {label}: `{path}`, by `{Path(path).with_suffix('.command').read_text().strip()}`"
-        )
+        run_command, *note = Path(path).with_suffix(".command").read_text().strip().splitlines()
+        made_by.append(f"- {label}: `{path}`, by `{run_command}`" + "".join(f" {n}" for n in note))
     lines = [
         "# PEARL against oyster on oyster's point robot",
         "",
@@ -170,11 +183,11 @@ def report(runs: list[str], out: Path, command: str, last: int, results: Path) -
         "",
         *made_by,
         "",
-        "Returns per iteration (oyster's",
-        "`Epoch`, from 0): meta-test on the 20 test goals (last of 3 episodes), the same on",
-        "training goals, and training goals with z from their stored context.",
+        "Returns per iteration (oyster's `Epoch`, from 0): meta-test on the 20 test goals (last",
+        "of 3 episodes), the same on training goals, and training goals with z from their",
+        "stored context.",
         "",
-        *plateau_lines(curves, last, oracle_return(results)),
+        *summary_lines(curves, last, oracle_return(results)),
     ]
     for label, rows in curves.items():
         lines += [f"## {label}", "", "| iteration | test | train (meta-test) | train (stored z) |",
