@@ -14,7 +14,12 @@ The loop of oyster's ``MetaRLAlgorithm.train`` with ``PEARLSoftActorCritic``'s u
   RL batch of ``batch_size_per_task`` per task from the RL replay, and `PEARLLoss` (encoder
   trained by the critic's loss plus ``kl_lambda`` times the KL; actor and value on a detached z).
 
-Where this differs from oyster, and why:
+Where this differs from oyster, and why. On oyster's point robot, run beside oyster's own code
+with the same RL batch of 16 per task, the two plateau at the same returns (meta-test on the
+test goals, on the training goals, and with stored-context z: `docs/oyster_reference.md`, from
+``benchmarks/oyster_reference.py``), which measures the items below together at that batch.
+At oyster's own batch of 256 the first iterations of oyster's meta-test came out better than
+this trainer's (one seed each, in the same document): that difference is not yet explained.
 
 * ``batch_size_per_task`` defaults to 16 (oyster: 256 per task, 4096 transitions per update
   with 16 tasks): 16 x 16 = 256 transitions per update, the batch MetaDreamer's SAC uses, and

@@ -4,7 +4,8 @@ PEARL gets oyster's point-robot settings, since the family exists to validate PE
 its authors' code: 200 initial, 200 prior-z and 200 extra posterior-z steps per task (10
 episodes of 20 steps each), 1000 updates an iteration, reward scale 100, discount 0.99, and 3
 meta-test episodes (``num_steps_per_eval`` 60). The one departure kept from the library's
-PEARL defaults is the RL batch, 16 transitions per task rather than 256 (see `PEARLConfig`).
+PEARL defaults is the RL batch, 16 transitions per task rather than 256 (see `PEARLConfig`;
+`docs/oyster_reference.md` runs both batches beside oyster's own code).
 """
 
 RUN_DEFAULTS = {
