@@ -21,6 +21,7 @@ from metadreamer_rl import keys
 from metadreamer_rl.algorithms.pearl import PEARLConfig, PEARLTrainer
 from metadreamer_rl.evaluation.latent_quality import task_identification
 from metadreamer_rl.experiments.runner import random_policy_result
+from metadreamer_rl.families.navigation2d.physics import goal_reward
 from metadreamer_rl.families.point_robot.defaults import RUN_DEFAULTS
 from metadreamer_rl.families.point_robot.task import POINT_ROBOT
 from metadreamer_rl.objectives.pearl import task_posterior
@@ -64,10 +65,7 @@ def relabelled_posteriors(trainer, shift: int) -> tuple[torch.Tensor, torch.Tens
     other_goal = tasks.factors.roll(shift, 0)[:, None]  # [N, 1, 2]
     position = context.get((keys.NEXT, keys.OBSERVATION))
     relabelled = context.clone()
-    relabelled.set(
-        (keys.NEXT, keys.REWARD),
-        -torch.linalg.vector_norm(position - other_goal, dim=-1, keepdim=True),
-    )
+    relabelled.set((keys.NEXT, keys.REWARD), goal_reward(position, other_goal))
     with torch.no_grad():
         own, _ = task_posterior(trainer.encoder, context)
         moved, _ = task_posterior(trainer.encoder, relabelled)
